@@ -1,0 +1,81 @@
+// Uniform cell grid over the simulation box (cells 2h wide, the kernel support), in the
+// layout of the CUDA samples' "particles": particles sorted by cell, cell c holding the
+// sorted range [cell_start[c], cell_start[c + 1]). Cells are numbered x fastest, so the
+// three cells of a row around a particle are one contiguous range, and a 27-cell query
+// is 9 ranges. Key n_cells() marks a removed particle (it sorts after every cell).
+#pragma once
+
+#include <cstdint>
+
+#include "vesph/core/vec.h"
+
+namespace vesph {
+
+struct GridGeometry {
+  Vec3 origin;     // lower corner of cell (0, 0, 0)
+  float cell;      // cell width (m)
+  float inv_cell;
+  int nx, ny, nz;
+
+  VESPH_HD VESPH_INLINE uint32_t n_cells() const {
+    return static_cast<uint32_t>(nx) * static_cast<uint32_t>(ny) * static_cast<uint32_t>(nz);
+  }
+
+  VESPH_HD VESPH_INLINE int clamp_axis(float coord, int n) const {
+    int c = static_cast<int>(floorf(coord));
+    return c < 0 ? 0 : (c >= n ? n - 1 : c);
+  }
+
+  // Cell of a point inside the box (clamped, so rounding at the box faces is safe).
+  VESPH_HD VESPH_INLINE void cell_of(const Vec3& x, int* cx, int* cy, int* cz) const {
+    *cx = clamp_axis((x.x - origin.x) * inv_cell, nx);
+    *cy = clamp_axis((x.y - origin.y) * inv_cell, ny);
+    *cz = clamp_axis((x.z - origin.z) * inv_cell, nz);
+  }
+
+  VESPH_HD VESPH_INLINE uint32_t index(int cx, int cy, int cz) const {
+    return (static_cast<uint32_t>(cz) * static_cast<uint32_t>(ny) + static_cast<uint32_t>(cy)) *
+               static_cast<uint32_t>(nx) +
+           static_cast<uint32_t>(cx);
+  }
+};
+
+// True when x is a finite point inside the closed box [lo, hi].
+VESPH_HD VESPH_INLINE bool inside_box(const Vec3& x, const Vec3& lo, const Vec3& hi) {
+  // Written so that NaN compares false and counts as outside.
+  return x.x >= lo.x && x.x <= hi.x && x.y >= lo.y && x.y <= hi.y && x.z >= lo.z && x.z <= hi.z;
+}
+
+// Read-only view of a built grid: geometry plus cell offsets (n_cells + 1 entries).
+struct GridView {
+  GridGeometry geo;
+  const uint32_t* cell_start;
+
+  // Calls fn(j, pos_j, x_ij, r2) for every sorted particle j != i with |x_i - x_j|^2 < radius2
+  // (radius at most one cell), visiting cells z, y, x ascending and particles in sorted
+  // order: the same order on every backend.
+  template <class Fn>
+  VESPH_HD VESPH_INLINE void for_each_neighbor(uint32_t i, const Vec3& x_i, const Vec4* pos,
+                                               float radius2, Fn&& fn) const {
+    int cx, cy, cz;
+    geo.cell_of(x_i, &cx, &cy, &cz);
+    const int x0 = cx > 0 ? cx - 1 : 0;
+    const int x1 = cx + 1 < geo.nx ? cx + 1 : geo.nx - 1;
+    for (int z = cz - 1; z <= cz + 1; ++z) {
+      if (z < 0 || z >= geo.nz) continue;
+      for (int y = cy - 1; y <= cy + 1; ++y) {
+        if (y < 0 || y >= geo.ny) continue;
+        const uint32_t begin = cell_start[geo.index(x0, y, z)];
+        const uint32_t end = cell_start[geo.index(x1, y, z) + 1];
+        for (uint32_t j = begin; j < end; ++j) {
+          const Vec4 pj = pos[j];
+          const Vec3 x_ij = Vec3{x_i.x - pj.x, x_i.y - pj.y, x_i.z - pj.z};
+          const float r2 = norm2(x_ij);
+          if (r2 < radius2 && j != i) fn(j, pj, x_ij, r2);
+        }
+      }
+    }
+  }
+};
+
+}  // namespace vesph

@@ -1,0 +1,48 @@
+// Constants of one simulation, derived once on the host and passed by value to every
+// stage (plain struct: it lives in kernel parameters on the GPU, on the stack on the CPU).
+#pragma once
+
+#include <cstdint>
+
+#include "vesph/core/vec.h"
+
+namespace vesph {
+
+// Most distinct (correction, xsph_eps) materials one scene may use.
+constexpr int kMaxMaterials = 16;
+// Capacity of a fluid particle's boundary ("stick") connection list.
+constexpr int kMaxBoundaryConnections = 16;
+
+// A fluid material: the connection stiffness c of Takahashi et al. 2016 (Eq. 9) and the
+// XSPH coefficient eps (Eq. 6).
+struct Material {
+  float correction;  // c in [0, 1]: fraction of a connection's stretch removed per step
+  float xsph_eps;    // eps in [0, 1]
+};
+
+struct SphParams {
+  // Kernel and lattice.
+  float dp;        // particle spacing (m)
+  float h;         // smoothing length (m); support radius 2h
+  float mass;      // particle mass rho0 dp^3 (kg), same for fluid and boundary
+  // Equation of state (Tait, seed Eq. 3).
+  float rho0;      // reference density (kg/m^3)
+  float c0;        // speed of sound (m/s)
+  float B;         // c0^2 rho0 / 7 (Pa); the Tait exponent is fixed at 7
+  Vec3 gravity;    // (m/s^2)
+  // Optional terms (0 = off).
+  float alpha;     // Monaghan artificial viscosity
+  float delta;     // Molteni-Colagrossi density diffusion
+  // Connections (Takahashi et al. 2016).
+  float connection_radius;  // (m), at most 2h
+  float dt_ref;             // reference step of c (s); 0 = c applies per step as is
+  int stick;                // 1 = fluid-boundary connections rebuilt (seed Eq. 10)
+  int n_materials;
+  Material materials[kMaxMaterials];
+  // Particles with id < n_fluid are fluid, the rest boundary.
+  uint32_t n_fluid;
+  // Fluid outside [box_min, box_max] is removed from the run.
+  Vec3 box_min, box_max;
+};
+
+}  // namespace vesph

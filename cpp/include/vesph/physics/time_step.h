@@ -1,0 +1,40 @@
+// Time step (SPEC §1): fixed, or adaptive
+//   dt = CFL min_i min( sqrt(h / |a_i - g|), h / (c0 + max_j |h v_ij . x_ij / (r_ij^2 + 0.01 h^2)|) )
+// from the per-particle bounds the first sweep writes (wcsph_pair.h: particle_time_step).
+#pragma once
+
+#include <cmath>
+
+#include "vesph/core/hd.h"
+#include "vesph/physics/sph_params.h"
+
+namespace vesph {
+
+struct TimeStepRule {
+  double dt_fixed;  // > 0: fixed step (s)
+  double cfl;       // CFL number of the adaptive step
+};
+
+// The first step, before any force is known: the acoustic and gravity bounds.
+VESPH_HD inline double initial_time_step(const SphParams& p, const TimeStepRule& r) {
+  if (r.dt_fixed > 0.0) return r.dt_fixed;
+  const double g = sqrt(double(p.gravity.x) * p.gravity.x + double(p.gravity.y) * p.gravity.y +
+                        double(p.gravity.z) * p.gravity.z);
+  double dt = double(p.h) / p.c0;
+  if (g > 0.0) {
+    const double dt_g = sqrt(p.h / g);
+    dt = dt_g < dt ? dt_g : dt;
+  }
+  return r.cfl * dt;
+}
+
+// The next step from the smallest particle bound; with no fluid left, the acoustic bound.
+VESPH_HD inline double next_time_step(const SphParams& p, const TimeStepRule& r,
+                                      float min_bound) {
+  if (r.dt_fixed > 0.0) return r.dt_fixed;
+  const double acoustic = double(p.h) / p.c0;
+  const double b = double(min_bound);
+  return r.cfl * (b < acoustic ? b : acoustic);
+}
+
+}  // namespace vesph

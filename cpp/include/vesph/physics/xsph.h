@@ -1,0 +1,24 @@
+// XSPH velocity smoothing (Schechter and Bridson 2012; seed Eq. 6 with the sign of its
+// CUDA listing, the printed equation's sign is wrong):
+//   v_i = v*_i - eps sum_j (m_j / rho_j) (v*_i - v*_j) W_ij     over fluid neighbours j.
+// The sum is antisymmetric in (i, j), so it conserves linear momentum.
+#pragma once
+
+#include "vesph/core/vec.h"
+#include "vesph/physics/kernel_wendland.h"
+#include "vesph/physics/sph_params.h"
+
+namespace vesph {
+
+// One neighbour's share of sum_j (m_j / rho_j) (v*_i - v*_j) W_ij.
+VESPH_HD VESPH_INLINE Vec3 xsph_term(const SphParams& p, const WendlandC2& k, float r,
+                                     const Vec3& vstar_ij, float rho_j) {
+  return (p.mass / rho_j * k.w(r)) * vstar_ij;
+}
+
+// v_i from v*_i and the gathered sum.
+VESPH_HD VESPH_INLINE Vec3 xsph_apply(float eps, const Vec3& vstar_i, const Vec3& sum) {
+  return vstar_i - eps * sum;
+}
+
+}  // namespace vesph

@@ -1,0 +1,90 @@
+// The backend interface: what the Simulation facade needs from an executor. Free of CUDA
+// types so the CPU-only build never sees nvcc; the CUDA backend hides behind it (pimpl).
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+#include <memory>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+#include "vesph/core/vec.h"
+#include "vesph/neighbors/cell_grid.h"
+#include "vesph/physics/sph_params.h"
+#include "vesph/physics/time_step.h"
+
+namespace vesph {
+
+// Bad input to the core (wrong sizes, impossible parameters): Python ValueError.
+class InputError : public std::invalid_argument {
+ public:
+  using std::invalid_argument::invalid_argument;
+};
+
+// A backend that cannot run (no GPU, CUDA failure, out of memory): Python RuntimeError.
+class BackendError : public std::runtime_error {
+ public:
+  using std::runtime_error::runtime_error;
+};
+
+// Everything a backend starts from, host side, indexed by particle id (fluid ids first).
+struct InitialState {
+  SphParams params;
+  GridGeometry grid;
+  TimeStepRule time_step{0.0, 0.2};
+  std::vector<Vec4> pos;     // x, material index (fluid) or -1 (boundary)
+  std::vector<Vec4> velrho;  // v, rho
+  // Fluid-fluid connections by fluid id, `conn_stride` slots each.
+  uint32_t conn_stride = 0;
+  std::vector<uint32_t> conn_partner;
+  std::vector<float> conn_rest;
+  std::vector<uint8_t> conn_count;
+
+  uint32_t n_total() const { return static_cast<uint32_t>(pos.size()); }
+};
+
+// Where the run stands; cheap to read.
+struct StepState {
+  double time = 0.0;
+  double dt = 0.0;  // the step the next advance will take
+  int64_t step = 0;
+  uint32_t n_active = 0;  // particles still in the run (fluid + boundary)
+};
+
+// State by particle id, for output and tests.
+struct Snapshot {
+  std::vector<Vec4> pos;
+  std::vector<Vec4> velrho;
+  std::vector<uint8_t> active;  // 0: removed (left the box)
+};
+
+struct ConnectionStats {
+  uint64_t fluid_connections = 0;     // fluid-fluid slots in use (each pair counted twice)
+  uint64_t boundary_connections = 0;  // fluid-boundary connections in use
+  uint64_t stuck_particles = 0;       // fluid particles with at least one boundary connection
+};
+
+class Backend {
+ public:
+  virtual ~Backend() = default;
+  virtual std::string name() const = 0;    // "cpu" or "cuda"
+  virtual std::string device() const = 0;  // e.g. "16 OpenMP threads", "NVIDIA H100 80GB HBM3"
+  // Steps while time < t_stop, at most max_steps steps.
+  virtual void advance(double t_stop, int64_t max_steps) = 0;
+  virtual StepState state() = 0;
+  virtual Snapshot snapshot() = 0;
+  virtual ConnectionStats connection_stats() = 0;
+  virtual std::size_t bytes_allocated() const = 0;
+};
+
+std::unique_ptr<Backend> make_cpu_backend(const InitialState& init, int threads);
+bool cuda_compiled();
+int cuda_device_count();  // 0 when not compiled or no GPU
+std::string cuda_device_name(int device);
+std::unique_ptr<Backend> make_cuda_backend(const InitialState& init, int device);
+
+// Bytes a backend allocates per particle for this state (for memory checks before a run).
+std::size_t bytes_per_particle(const InitialState& init);
+
+}  // namespace vesph

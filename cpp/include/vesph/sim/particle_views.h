@@ -1,0 +1,52 @@
+// Plain views (pointers + counts) of the particle arrays one step reads and writes. The
+// backends own the memory; every stage gets these by value. Arrays named *_sorted are in
+// this step's cell order (index i); connection tables are indexed by particle id.
+#pragma once
+
+#include <cstdint>
+
+#include "vesph/core/vec.h"
+
+namespace vesph {
+
+// pos.w holds the particle's material index (>= 0) for fluid, -1 for boundary, so the
+// neighbour loop learns a neighbour's kind from the position it loads anyway.
+// velrho packs (v, rho) as DualSPHysics does: one 16-byte load per neighbour.
+VESPH_HD VESPH_INLINE bool is_fluid(const Vec4& pos) { return pos.w >= 0.0f; }
+VESPH_HD VESPH_INLINE int material_of(const Vec4& pos) { return static_cast<int>(pos.w); }
+
+// Fluid-fluid connections of Takahashi et al. 2016: at most `stride` per particle, by id.
+struct ConnectionView {
+  const uint32_t* partner;  // [id * stride + k]: partner particle id
+  const float* rest;        // [id * stride + k]: rest length r0 (m)
+  const uint8_t* count;     // [id]: connections in use
+  uint32_t stride;
+};
+
+// Fluid-boundary connections (seed Eq. 10), rebuilt in the first sweep when stick is on.
+struct BoundaryConnectionView {
+  uint32_t* partner;   // [id * kMaxBoundaryConnections + k]: boundary particle id
+  float* rest;         // rest length at the rebuild (m)
+  uint8_t* count;      // [id]: connections in use
+  uint16_t* best;      // [id]: boundary neighbours counted at the last rebuild
+};
+
+struct StepViews {
+  uint32_t n_total;   // all particles (active first, removed at the tail)
+  uint32_t n_active;  // particles in the grid
+  // This step's sorted state.
+  const Vec4* pos;     // x, material
+  const Vec4* velrho;  // v, rho
+  const uint32_t* id;
+  const int32_t* index_of_id;  // id -> sorted index
+  // First sweep's outputs.
+  Vec4* vstar;        // v*, rho at the end of the step
+  float* dt_bound;    // per-particle time step bound (fluid), 1e30 otherwise
+  // Second sweep's outputs: the next step's state (still in this step's order).
+  Vec4* pos_out;
+  Vec4* velrho_out;
+  ConnectionView conn;
+  BoundaryConnectionView bconn;
+};
+
+}  // namespace vesph

@@ -1,0 +1,171 @@
+// The stages of one step (SPEC §2), each a function of one particle i that writes only
+// particle i's outputs. Backends are executors: they call these for every i (an OpenMP
+// loop, a CUDA kernel) and do the sorting; the physics lives here and in physics/, once.
+#pragma once
+
+#include <cstdint>
+
+#include "vesph/core/vec.h"
+#include "vesph/neighbors/cell_grid.h"
+#include "vesph/physics/connections_takahashi2016.h"
+#include "vesph/physics/eos_tait.h"
+#include "vesph/physics/kernel_wendland.h"
+#include "vesph/physics/sph_params.h"
+#include "vesph/physics/wcsph_pair.h"
+#include "vesph/physics/xsph.h"
+#include "vesph/sim/particle_views.h"
+
+namespace vesph {
+
+// Stage 1 key: the particle's cell, or n_cells for fluid that left the box (or is not
+// finite), which sorts it behind every cell and out of the run.
+VESPH_HD VESPH_INLINE uint32_t cell_key(const SphParams& p, const GridGeometry& geo,
+                                        const Vec4& pos) {
+  const Vec3 x = xyz(pos);
+  if (is_fluid(pos) && !inside_box(x, p.box_min, p.box_max)) return geo.n_cells();
+  int cx, cy, cz;
+  geo.cell_of(x, &cx, &cy, &cz);
+  return geo.index(cx, cy, cz);
+}
+
+// Stage 2 + 3: continuity for every particle, momentum for fluid, then
+//   v*_i = v_i + a_i dt (seed Eq. 5), rho_i += drho_i/dt dt, boundary rho >= rho0,
+// the particle's CFL bound, and (stick on) the rebuild of its boundary connections.
+VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, const WendlandC2& k,
+                                             const GridView& grid, const StepViews& s,
+                                             float dt) {
+  if (i >= s.n_active) {  // removed particles keep their last state
+    s.vstar[i] = s.velrho[i];
+    s.dt_bound[i] = 1e30f;
+    return;
+  }
+  const Vec4 pos_i = s.pos[i];
+  const Vec4 vr_i = s.velrho[i];
+  const Vec3 x_i = xyz(pos_i);
+  const Vec3 v_i = xyz(vr_i);
+  const float rho_i = vr_i.w;
+  const bool fluid_i = is_fluid(pos_i);
+  const float p_over_rho2_i = tait_pressure(p, rho_i) / (rho_i * rho_i);
+  const bool rebuild = fluid_i && p.stick;
+  const float conn_r2 = p.connection_radius * p.connection_radius;
+
+  ForceAccumulator f{0.0f, Vec3{0.0f, 0.0f, 0.0f}, 0.0f};
+  uint32_t found[kMaxBoundaryConnections];
+  float found_r[kMaxBoundaryConnections];
+  uint32_t n_found = 0;  // boundary particles within the connection radius
+
+  grid.for_each_neighbor(i, x_i, s.pos, k.support2, [&](uint32_t j, const Vec4& pos_j,
+                                                        const Vec3& x_ij, float r2) {
+    const bool fluid_j = is_fluid(pos_j);
+    if (!fluid_i && !fluid_j) return;  // two walls: v_ij = 0, nothing to add
+    const Vec4 vr_j = s.velrho[j];
+    const Vec3 v_ij = v_i - xyz(vr_j);
+    const float rho_j = vr_j.w;
+    const PairGeometry g = make_pair(k, x_ij, r2);
+    f.drho_dt += continuity_term(p, g, v_ij);
+    if (!fluid_i) return;
+    if (fluid_j && p.delta > 0.0f) f.drho_dt += density_diffusion_term(p, g, rho_i, rho_j);
+    float mu_abs;
+    f.acc += momentum_term(p, g, v_ij, rho_i, p_over_rho2_i, rho_j, tait_pressure(p, rho_j),
+                           &mu_abs);
+    f.mu_max = mu_abs > f.mu_max ? mu_abs : f.mu_max;
+    if (rebuild && !fluid_j && r2 < conn_r2) {
+      if (n_found < kMaxBoundaryConnections) {
+        found[n_found] = s.id[j];
+        found_r[n_found] = g.r;
+      }
+      ++n_found;
+    }
+  });
+
+  float rho_next = rho_i + f.drho_dt * dt;
+  if (!fluid_i) {
+    s.vstar[i] = Vec4{0.0f, 0.0f, 0.0f, clamp_boundary_density(p, rho_next)};
+    s.dt_bound[i] = 1e30f;
+    return;
+  }
+  // v*_i = v_i + (a_i + g) dt                                               (seed Eq. 5)
+  const Vec3 vstar = v_i + (f.acc + p.gravity) * dt;
+  s.vstar[i] = make_vec4(vstar, rho_next);
+  s.dt_bound[i] = particle_time_step(p, f.acc, f.mu_max);
+
+  // Stick: when more boundary particles are in reach than at the last rebuild, connect
+  // to them at their current distance (the paper: "updated to the point where the fluid
+  // has the highest number of boundary neighbour particles").
+  if (rebuild) {
+    const uint32_t id_i = s.id[i];
+    if (n_found > s.bconn.best[id_i]) {
+      const uint32_t n = n_found < kMaxBoundaryConnections ? n_found : kMaxBoundaryConnections;
+      for (uint32_t c = 0; c < n; ++c) {
+        s.bconn.partner[id_i * kMaxBoundaryConnections + c] = found[c];
+        s.bconn.rest[id_i * kMaxBoundaryConnections + c] = found_r[c];
+      }
+      s.bconn.count[id_i] = static_cast<uint8_t>(n);
+      s.bconn.best[id_i] = static_cast<uint16_t>(n_found > 65535u ? 65535u : n_found);
+    }
+  }
+}
+
+// Stage 4 + 5: XSPH from v* (seed Eq. 6), the connection correction from predicted
+// positions p = x + dt v* (seed Eqs. 9, 10), then v_i = v_xsph + dv_i and x_i += v_i dt
+// (seed Eqs. 7, 8).
+VESPH_HD VESPH_INLINE void correct_particle(uint32_t i, const SphParams& p, const WendlandC2& k,
+                                            const GridView& grid, const StepViews& s,
+                                            float dt) {
+  const Vec4 pos_i = s.pos[i];
+  const Vec4 vs_i = s.vstar[i];
+  if (i >= s.n_active || !is_fluid(pos_i)) {  // walls stay put, removed particles frozen
+    s.pos_out[i] = pos_i;
+    s.velrho_out[i] = vs_i;
+    return;
+  }
+  const Vec3 x_i = xyz(pos_i);
+  const Vec3 vstar_i = xyz(vs_i);
+  const Material mat_i = p.materials[material_of(pos_i)];
+
+  Vec3 xsph{0.0f, 0.0f, 0.0f};
+  if (mat_i.xsph_eps > 0.0f) {
+    grid.for_each_neighbor(i, x_i, s.pos, k.support2,
+                           [&](uint32_t j, const Vec4& pos_j, const Vec3& /*x_ij*/, float r2) {
+                             if (!is_fluid(pos_j)) return;
+                             const Vec4 vs_j = s.vstar[j];
+                             xsph += xsph_term(p, k, sqrtf(r2), vstar_i - xyz(vs_j), vs_j.w);
+                           });
+  }
+  Vec3 v = xsph_apply(mat_i.xsph_eps, vstar_i, xsph);
+
+  // Connection correction.
+  const uint32_t id_i = s.id[i];
+  const float inv_dt = 1.0f / dt;
+  const Vec3 pred_i = x_i + dt * vstar_i;
+  const float c_i = effective_correction(p, mat_i.correction, dt);
+  const float half_mass = fluid_mass_factor(p.mass, p.mass);
+  Vec3 dv{0.0f, 0.0f, 0.0f};
+  const uint32_t n_conn = s.conn.count ? s.conn.count[id_i] : 0u;
+  for (uint32_t c = 0; c < n_conn; ++c) {
+    const int32_t j = s.index_of_id[s.conn.partner[id_i * s.conn.stride + c]];
+    if (j < 0 || static_cast<uint32_t>(j) >= s.n_active) continue;  // partner removed
+    const Vec4 pos_j = s.pos[j];
+    const int mat_j = material_of(pos_j);
+    const float c_j = mat_j == material_of(pos_i)
+                          ? c_i
+                          : effective_correction(p, p.materials[mat_j].correction, dt);
+    const Vec3 pred_j = xyz(pos_j) + dt * xyz(s.vstar[j]);
+    dv += connection_correction(pred_i - pred_j, s.conn.rest[id_i * s.conn.stride + c],
+                                0.5f * (c_i + c_j) * half_mass, inv_dt);
+  }
+  if (p.stick) {
+    const uint32_t n_b = s.bconn.count[id_i];
+    for (uint32_t c = 0; c < n_b; ++c) {
+      const uint32_t slot = id_i * kMaxBoundaryConnections + c;
+      const Vec3 x_k = xyz(s.pos[s.index_of_id[s.bconn.partner[slot]]]);
+      // A wall has infinite mass (factor 1) and takes the fluid's coefficient: c_k = c_i.
+      dv += connection_correction(pred_i - x_k, s.bconn.rest[slot], c_i, inv_dt);
+    }
+  }
+  v += dv;
+  s.velrho_out[i] = make_vec4(v, vs_i.w);
+  s.pos_out[i] = make_vec4(x_i + dt * v, pos_i.w);
+}
+
+}  // namespace vesph

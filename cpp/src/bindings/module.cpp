@@ -1,0 +1,225 @@
+// Python bindings (nanobind): vesph._core. The Python package builds the initial state
+// (scene, lattice, walls); this module turns it into a backend and exposes the run.
+#include <nanobind/nanobind.h>
+#include <nanobind/ndarray.h>
+#include <nanobind/stl/string.h>
+#include <nanobind/stl/tuple.h>
+#include <nanobind/stl/vector.h>
+
+#include <algorithm>
+#include <cstring>
+#include <memory>
+#include <string>
+#include <vector>
+
+#ifdef _OPENMP
+#include <omp.h>
+#endif
+
+#include "vesph/physics/eos_tait.h"
+#include "vesph/sim/backend.h"
+#include "vesph/sim/setup.h"
+
+namespace nb = nanobind;
+using namespace nb::literals;
+
+namespace vesph {
+namespace {
+
+using Points = nb::ndarray<const float, nb::shape<-1, 3>, nb::c_contig, nb::device::cpu>;
+using Scalars = nb::ndarray<const float, nb::shape<-1>, nb::c_contig, nb::device::cpu>;
+using Indices = nb::ndarray<const int32_t, nb::shape<-1>, nb::c_contig, nb::device::cpu>;
+
+template <class T>
+nb::ndarray<nb::numpy, T> to_numpy(std::vector<T>&& data, std::initializer_list<size_t> shape) {
+  auto* heap = new std::vector<T>(std::move(data));
+  nb::capsule owner(heap, [](void* p) noexcept { delete static_cast<std::vector<T>*>(p); });
+  return nb::ndarray<nb::numpy, T>(heap->data(), shape, owner);
+}
+
+Vec3 vec3_of(const std::vector<float>& v, const char* what) {
+  if (v.size() != 3) throw InputError(std::string(what) + " must have 3 components");
+  return Vec3{v[0], v[1], v[2]};
+}
+
+class Solver {
+ public:
+  Solver(Points fluid_pos, Points fluid_vel, Scalars fluid_rho, Indices fluid_material,
+         Points boundary_pos, std::vector<std::tuple<float, float>> materials, float dp, float h,
+         float rho0, float c0, std::vector<float> gravity, float alpha, float delta,
+         float connection_radius, float dt_ref, bool stick, std::vector<float> box_min,
+         std::vector<float> box_max, double dt_fixed, double cfl, const std::string& backend,
+         int threads, int device) {
+    const size_t nf = fluid_pos.shape(0), nb_ = boundary_pos.shape(0);
+    if (fluid_vel.shape(0) != nf || fluid_rho.shape(0) != nf || fluid_material.shape(0) != nf)
+      throw InputError("fluid arrays must all have the same length");
+    if (nf + nb_ >= (1ull << 31)) throw InputError("at most 2^31 particles");
+    if (materials.empty() || materials.size() > kMaxMaterials)
+      throw InputError("between 1 and " + std::to_string(kMaxMaterials) + " materials");
+    if (!(dp > 0) || !(h > 0) || !(rho0 > 0) || !(c0 > 0) || !(cfl > 0))
+      throw InputError("dp, h, rho0, c0 and cfl must be > 0");
+    if (connection_radius > 2.0f * h)
+      throw InputError("fluid.connection_radius must be at most 2h (the kernel support)");
+
+    InitialState& s = init_;
+    SphParams& p = s.params;
+    p = SphParams{};
+    p.dp = dp;
+    p.h = h;
+    p.mass = rho0 * dp * dp * dp;
+    p.rho0 = rho0;
+    p.c0 = c0;
+    p.B = c0 * c0 * rho0 / 7.0f;
+    p.gravity = vec3_of(gravity, "gravity");
+    p.alpha = alpha;
+    p.delta = delta;
+    p.connection_radius = connection_radius > 0 ? connection_radius : h;
+    p.dt_ref = dt_ref;
+    p.stick = stick ? 1 : 0;
+    p.n_materials = static_cast<int>(materials.size());
+    for (size_t m = 0; m < materials.size(); ++m)
+      p.materials[m] = Material{std::get<0>(materials[m]), std::get<1>(materials[m])};
+    p.n_fluid = static_cast<uint32_t>(nf);
+    p.box_min = vec3_of(box_min, "box_min");
+    p.box_max = vec3_of(box_max, "box_max");
+    s.time_step = TimeStepRule{dt_fixed, cfl};
+
+    s.pos.resize(nf + nb_);
+    s.velrho.resize(nf + nb_);
+    for (size_t i = 0; i < nf; ++i) {
+      const int32_t m = fluid_material(i);
+      if (m < 0 || m >= p.n_materials) throw InputError("fluid material index out of range");
+      s.pos[i] = Vec4{fluid_pos(i, 0), fluid_pos(i, 1), fluid_pos(i, 2), float(m)};
+      s.velrho[i] = Vec4{fluid_vel(i, 0), fluid_vel(i, 1), fluid_vel(i, 2), fluid_rho(i)};
+    }
+    for (size_t b = 0; b < nb_; ++b) {
+      s.pos[nf + b] = Vec4{boundary_pos(b, 0), boundary_pos(b, 1), boundary_pos(b, 2), -1.0f};
+      s.velrho[nf + b] = Vec4{0.0f, 0.0f, 0.0f, rho0};
+    }
+    // The grid covers the box and every boundary particle.
+    Vec3 lo = p.box_min, hi = p.box_max;
+    for (size_t b = 0; b < nb_; ++b) {
+      const Vec4& x = s.pos[nf + b];
+      lo = Vec3{std::min(lo.x, x.x), std::min(lo.y, x.y), std::min(lo.z, x.z)};
+      hi = Vec3{std::max(hi.x, x.x), std::max(hi.y, x.y), std::max(hi.z, x.z)};
+    }
+    s.grid = make_grid(lo, hi, 2.0f * h);
+    build_connections(s, p.connection_radius);
+
+    if (backend == "cpu") {
+      backend_ = make_cpu_backend(s, threads);
+    } else if (backend == "cuda") {
+      backend_ = make_cuda_backend(s, device);
+    } else {
+      throw InputError("backend must be 'cpu' or 'cuda', got '" + backend + "'");
+    }
+  }
+
+  void advance(double t_stop, int64_t max_steps) {
+    nb::gil_scoped_release release;
+    backend_->advance(t_stop, max_steps);
+  }
+
+  nb::dict state() {
+    const StepState st = backend_->state();
+    nb::dict d;
+    d["time"] = st.time;
+    d["dt"] = st.dt;
+    d["step"] = st.step;
+    d["n_active"] = st.n_active;
+    return d;
+  }
+
+  // Arrays of every particle by id: position, velocity, density, pressure, active flag.
+  nb::dict snapshot() {
+    Snapshot snap = backend_->snapshot();
+    const size_t n = snap.pos.size();
+    std::vector<float> x(3 * n), v(3 * n), rho(n), press(n);
+    std::vector<uint8_t> active(std::move(snap.active));
+    for (size_t i = 0; i < n; ++i) {
+      const Vec4& a = snap.pos[i];
+      const Vec4& b = snap.velrho[i];
+      x[3 * i] = a.x, x[3 * i + 1] = a.y, x[3 * i + 2] = a.z;
+      v[3 * i] = b.x, v[3 * i + 1] = b.y, v[3 * i + 2] = b.z;
+      rho[i] = b.w;
+      press[i] = tait_pressure(init_.params, b.w);
+    }
+    nb::dict d;
+    d["position"] = to_numpy(std::move(x), {n, 3});
+    d["velocity"] = to_numpy(std::move(v), {n, 3});
+    d["density"] = to_numpy(std::move(rho), {n});
+    d["pressure"] = to_numpy(std::move(press), {n});
+    d["active"] = to_numpy(std::move(active), {n});
+    return d;
+  }
+
+  nb::dict connection_stats() {
+    const ConnectionStats c = backend_->connection_stats();
+    nb::dict d;
+    d["fluid_connections"] = c.fluid_connections;
+    d["boundary_connections"] = c.boundary_connections;
+    d["stuck_particles"] = c.stuck_particles;
+    d["connections_per_particle"] = init_.conn_stride;
+    return d;
+  }
+
+  std::string backend_name() const { return backend_->name(); }
+  std::string device() const { return backend_->device(); }
+  size_t bytes_allocated() const { return backend_->bytes_allocated(); }
+  uint32_t n_fluid() const { return init_.params.n_fluid; }
+  uint32_t n_boundary() const { return init_.n_total() - init_.params.n_fluid; }
+  float c0() const { return init_.params.c0; }
+
+ private:
+  InitialState init_;
+  std::unique_ptr<Backend> backend_;
+};
+
+int openmp_threads() {
+#ifdef _OPENMP
+  return omp_get_max_threads();
+#else
+  return 1;
+#endif
+}
+
+}  // namespace
+}  // namespace vesph
+
+NB_MODULE(_core, m) {
+  using namespace vesph;
+  m.doc() = "vesph core: viscoelastic SPH solver backends";
+  nb::register_exception_translator([](const std::exception_ptr& p, void*) {
+    try {
+      std::rethrow_exception(p);
+    } catch (const InputError& e) {
+      PyErr_SetString(PyExc_ValueError, e.what());
+    } catch (const BackendError& e) {
+      PyErr_SetString(PyExc_RuntimeError, e.what());
+    }
+  });
+  nb::class_<Solver>(m, "Solver")
+      .def(nb::init<Points, Points, Scalars, Indices, Points, std::vector<std::tuple<float, float>>,
+                    float, float, float, float, std::vector<float>, float, float, float, float,
+                    bool, std::vector<float>, std::vector<float>, double, double,
+                    const std::string&, int, int>(),
+           "fluid_pos"_a, "fluid_vel"_a, "fluid_rho"_a, "fluid_material"_a, "boundary_pos"_a,
+           "materials"_a, "dp"_a, "h"_a, "rho0"_a, "c0"_a, "gravity"_a, "alpha"_a, "delta"_a,
+           "connection_radius"_a, "dt_ref"_a, "stick"_a, "box_min"_a, "box_max"_a, "dt_fixed"_a,
+           "cfl"_a, "backend"_a = "cpu", "threads"_a = 0, "device"_a = 0)
+      .def("advance", &Solver::advance, "t_stop"_a, "max_steps"_a,
+           "Step while time < t_stop, at most max_steps steps (releases the GIL).")
+      .def("state", &Solver::state)
+      .def("snapshot", &Solver::snapshot)
+      .def("connection_stats", &Solver::connection_stats)
+      .def_prop_ro("backend", &Solver::backend_name)
+      .def_prop_ro("device", &Solver::device)
+      .def_prop_ro("bytes_allocated", &Solver::bytes_allocated)
+      .def_prop_ro("n_fluid", &Solver::n_fluid)
+      .def_prop_ro("n_boundary", &Solver::n_boundary)
+      .def_prop_ro("c0", &Solver::c0);
+  m.def("cuda_compiled", &cuda_compiled);
+  m.def("cuda_device_count", &cuda_device_count);
+  m.def("cuda_device_name", &cuda_device_name, "device"_a = 0);
+  m.def("openmp_threads", &openmp_threads);
+}

@@ -1,0 +1,97 @@
+// Parts of a run shared by every backend: grid geometry, initial connections, time step.
+#include <algorithm>
+#include <cmath>
+#include <string>
+
+#include "cpu/counting_sort.h"
+#include "vesph/physics/connections_takahashi2016.h"
+#include "vesph/sim/backend.h"
+#include "vesph/sim/particle_views.h"
+#include "vesph/sim/setup.h"
+
+namespace vesph {
+
+GridGeometry make_grid(const Vec3& box_min, const Vec3& box_max, float cell) {
+  if (!(cell > 0.0f)) throw InputError("grid cell size must be > 0");
+  GridGeometry g;
+  g.cell = cell;
+  g.inv_cell = 1.0f / cell;
+  // One cell of margin on every side keeps clamped boundary particles in real cells.
+  g.origin = Vec3{box_min.x - cell, box_min.y - cell, box_min.z - cell};
+  auto cells = [&](float lo, float hi) {
+    return static_cast<int>(std::ceil((hi - lo) / cell)) + 2;
+  };
+  g.nx = cells(box_min.x, box_max.x);
+  g.ny = cells(box_min.y, box_max.y);
+  g.nz = cells(box_min.z, box_max.z);
+  const double n = double(g.nx) * g.ny * g.nz;
+  if (n > 2.0e9) throw InputError("the neighbour grid would have " + std::to_string(n) +
+                                  " cells: the domain is too large for this particle spacing");
+  return g;
+}
+
+void build_connections(InitialState& init, float radius) {
+  const SphParams& p = init.params;
+  bool any = false;
+  for (int m = 0; m < p.n_materials; ++m) any = any || p.materials[m].correction > 0.0f;
+  const uint32_t n_fluid = p.n_fluid;
+  init.conn_stride = 0;
+  init.conn_partner.clear();
+  init.conn_rest.clear();
+  init.conn_count.assign(any ? n_fluid : 0, 0);
+  if (!any || n_fluid == 0) return;
+
+  // Bin the fluid by cells `radius` wide and gather the 27-cell neighbourhood.
+  const GridGeometry geo = make_grid(p.box_min, p.box_max, radius);
+  std::vector<uint32_t> keys(n_fluid), perm, start;
+  std::vector<Vec4> sorted(n_fluid);
+  for (uint32_t i = 0; i < n_fluid; ++i) {
+    int cx, cy, cz;
+    geo.cell_of(xyz(init.pos[i]), &cx, &cy, &cz);
+    keys[i] = geo.index(cx, cy, cz);
+  }
+  CountingSort().sort(keys, geo.n_cells(), perm, start);
+  for (uint32_t s = 0; s < n_fluid; ++s) sorted[s] = init.pos[perm[s]];
+  const GridView grid{geo, start.data()};
+  const float r2max = radius * radius;
+
+  std::vector<std::vector<uint32_t>> partners(n_fluid);
+#pragma omp parallel for schedule(dynamic, 1024)
+  for (int64_t s = 0; s < static_cast<int64_t>(n_fluid); ++s) {
+    const uint32_t id = perm[s];
+    auto& list = partners[id];
+    grid.for_each_neighbor(static_cast<uint32_t>(s), xyz(sorted[s]), sorted.data(), r2max,
+                           [&](uint32_t j, const Vec4&, const Vec3&, float) {
+                             list.push_back(perm[j]);
+                           });
+    std::sort(list.begin(), list.end());
+  }
+  size_t stride = 0;
+  for (const auto& l : partners) stride = std::max(stride, l.size());
+  if (stride > 255)
+    throw InputError("fluid.connection_radius gives " + std::to_string(stride) +
+                     " connections per particle (at most 255)");
+  init.conn_stride = static_cast<uint32_t>(stride);
+  init.conn_partner.assign(size_t(n_fluid) * stride, 0u);
+  init.conn_rest.assign(size_t(n_fluid) * stride, 0.0f);
+  for (uint32_t id = 0; id < n_fluid; ++id) {
+    const auto& l = partners[id];
+    init.conn_count[id] = static_cast<uint8_t>(l.size());
+    for (size_t c = 0; c < l.size(); ++c) {
+      init.conn_partner[id * stride + c] = l[c];
+      init.conn_rest[id * stride + c] = norm(xyz(init.pos[id]) - xyz(init.pos[l[c]]));
+    }
+  }
+}
+
+std::size_t bytes_per_particle(const InitialState& init) {
+  // Double-buffered pos, velrho, id; v*, dt bound, index_of_id, key, permutation.
+  std::size_t b = 2 * (16 + 16 + 4) + 16 + 4 + 4 + 4 + 4;
+  const double fluid_share =
+      init.n_total() ? double(init.params.n_fluid) / double(init.n_total()) : 1.0;
+  std::size_t conn = init.conn_stride * (4 + 4) + 1;
+  if (init.params.stick) conn += kMaxBoundaryConnections * (4 + 4) + 1 + 2;
+  return b + static_cast<std::size_t>(std::ceil(conn * fluid_share));
+}
+
+}  // namespace vesph

@@ -1,0 +1,192 @@
+// CPU backend: an OpenMP executor of the shared stages (sim/stages.h). Every sweep writes
+// only particle i, and the sort is a stable counting sort, so results do not depend on
+// the number of threads.
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <string>
+#include <vector>
+
+#ifdef _OPENMP
+#include <omp.h>
+#endif
+
+#include "cpu/counting_sort.h"
+#include "vesph/sim/backend.h"
+#include "vesph/sim/stages.h"
+
+namespace vesph {
+namespace {
+
+template <class Fn>
+void parallel_for(uint32_t n, Fn&& fn) {
+#pragma omp parallel for schedule(dynamic, 512)
+  for (int64_t i = 0; i < static_cast<int64_t>(n); ++i) fn(static_cast<uint32_t>(i));
+}
+
+class CpuBackend final : public Backend {
+ public:
+  CpuBackend(const InitialState& init, int threads) : init_(init) {
+#ifdef _OPENMP
+    if (threads > 0) omp_set_num_threads(threads);
+    threads_ = omp_get_max_threads();
+#else
+    (void)threads;
+    threads_ = 1;
+#endif
+    const uint32_t n = init.n_total();
+    state_pos_ = init.pos;
+    state_velrho_ = init.velrho;
+    ids_.resize(n);
+    for (uint32_t i = 0; i < n; ++i) ids_[i] = i;
+    pos_.resize(n);
+    velrho_.resize(n);
+    ids_tmp_.resize(n);
+    vstar_.resize(n);
+    dt_bound_.resize(n);
+    keys_.resize(n);
+    index_of_id_.assign(n, -1);
+    const uint32_t n_fluid = init.params.n_fluid;
+    if (init.params.stick) {
+      bpartner_.assign(size_t(n_fluid) * kMaxBoundaryConnections, 0u);
+      brest_.assign(size_t(n_fluid) * kMaxBoundaryConnections, 0.0f);
+      bcount_.assign(n_fluid, 0);
+      bbest_.assign(n_fluid, 0);
+    }
+    kernel_ = WendlandC2::make(init.params.h);
+    st_.dt = initial_time_step(init.params, init.time_step);
+    st_.n_active = n;
+  }
+
+  std::string name() const override { return "cpu"; }
+  std::string device() const override {
+    return std::to_string(threads_) + " OpenMP thread" + (threads_ == 1 ? "" : "s");
+  }
+
+  void advance(double t_stop, int64_t max_steps) override {
+    for (int64_t s = 0; s < max_steps && st_.time < t_stop; ++s) step();
+  }
+
+  StepState state() override { return st_; }
+
+  Snapshot snapshot() override {
+    const uint32_t n = init_.n_total();
+    Snapshot out;
+    out.pos.resize(n);
+    out.velrho.resize(n);
+    out.active.assign(n, 0);
+    // The state lives in state_* in the order of ids_ (the last step's sort).
+    for (uint32_t i = 0; i < n; ++i) {
+      const uint32_t id = ids_[i];
+      out.pos[id] = state_pos_[i];
+      out.velrho[id] = state_velrho_[i];
+      out.active[id] = i < st_.n_active ? 1 : 0;
+    }
+    return out;
+  }
+
+  ConnectionStats connection_stats() override {
+    ConnectionStats c;
+    const uint32_t n = init_.n_total();
+    std::vector<int32_t> where(n, -1);
+    for (uint32_t i = 0; i < n; ++i) where[ids_[i]] = static_cast<int32_t>(i);
+    auto active = [&](uint32_t id) { return static_cast<uint32_t>(where[id]) < st_.n_active; };
+    for (uint32_t id = 0; id < init_.conn_count.size(); ++id) {
+      if (!active(id)) continue;
+      for (uint32_t k = 0; k < init_.conn_count[id]; ++k)
+        c.fluid_connections += active(init_.conn_partner[id * init_.conn_stride + k]) ? 1 : 0;
+    }
+    for (uint32_t id = 0; id < bcount_.size(); ++id) {
+      c.boundary_connections += bcount_[id];
+      c.stuck_particles += bcount_[id] > 0 ? 1 : 0;
+    }
+    return c;
+  }
+
+  std::size_t bytes_allocated() const override {
+    auto b = [](const auto& v) { return v.capacity() * sizeof(v[0]); };
+    return b(state_pos_) + b(state_velrho_) + b(ids_) + b(pos_) + b(velrho_) + b(ids_tmp_) +
+           b(vstar_) + b(dt_bound_) + b(keys_) + b(index_of_id_) + b(perm_) + b(cell_start_) +
+           b(init_.conn_partner) + b(init_.conn_rest) + b(init_.conn_count) + b(bpartner_) +
+           b(brest_) + b(bcount_) + b(bbest_);
+  }
+
+ private:
+  void step() {
+    const SphParams& p = init_.params;
+    const GridGeometry& geo = init_.grid;
+    const uint32_t n = init_.n_total();
+    const float dt = static_cast<float>(st_.dt);
+
+    // 1. Bin by cell and reorder every array by cell.
+    parallel_for(n, [&](uint32_t i) { keys_[i] = cell_key(p, geo, state_pos_[i]); });
+    sorter_.sort(keys_, geo.n_cells(), perm_, cell_start_);
+    parallel_for(n, [&](uint32_t i) {
+      const uint32_t from = perm_[i];
+      pos_[i] = state_pos_[from];
+      velrho_[i] = state_velrho_[from];
+      ids_tmp_[i] = ids_[from];
+      index_of_id_[ids_[from]] = static_cast<int32_t>(i);
+    });
+    ids_.swap(ids_tmp_);
+    st_.n_active = cell_start_[geo.n_cells()];
+
+    StepViews v;
+    v.n_total = n;
+    v.n_active = st_.n_active;
+    v.pos = pos_.data();
+    v.velrho = velrho_.data();
+    v.id = ids_.data();
+    v.index_of_id = index_of_id_.data();
+    v.vstar = vstar_.data();
+    v.dt_bound = dt_bound_.data();
+    v.pos_out = state_pos_.data();
+    v.velrho_out = state_velrho_.data();
+    v.conn = ConnectionView{init_.conn_partner.data(), init_.conn_rest.data(),
+                            init_.conn_count.empty() ? nullptr : init_.conn_count.data(),
+                            init_.conn_stride};
+    v.bconn = BoundaryConnectionView{bpartner_.data(), brest_.data(), bcount_.data(),
+                                     bbest_.data()};
+    const GridView grid{geo, cell_start_.data()};
+
+    // 2-3. Density, forces, v*, and the particles' step bounds.
+    parallel_for(n, [&](uint32_t i) { interact_particle(i, p, kernel_, grid, v, dt); });
+    float min_bound = std::numeric_limits<float>::max();
+#pragma omp parallel for reduction(min : min_bound) schedule(static)
+    for (int64_t i = 0; i < static_cast<int64_t>(st_.n_active); ++i)
+      min_bound = std::min(min_bound, dt_bound_[i]);
+    // 4-5. XSPH, connection correction, position update.
+    parallel_for(n, [&](uint32_t i) { correct_particle(i, p, kernel_, grid, v, dt); });
+
+    st_.time += st_.dt;
+    st_.step += 1;
+    st_.dt = next_time_step(init_.params, init_.time_step, min_bound);
+  }
+
+  InitialState init_;
+  int threads_ = 1;
+  WendlandC2 kernel_{};
+  StepState st_;
+  CountingSort sorter_;
+  // State after a step, in the order of ids_.
+  std::vector<Vec4> state_pos_, state_velrho_;
+  std::vector<uint32_t> ids_;
+  // This step's sorted copies and temporaries.
+  std::vector<Vec4> pos_, velrho_, vstar_;
+  std::vector<uint32_t> ids_tmp_, keys_, perm_, cell_start_;
+  std::vector<float> dt_bound_;
+  std::vector<int32_t> index_of_id_;
+  // Boundary connections by fluid id (stick).
+  std::vector<uint32_t> bpartner_;
+  std::vector<float> brest_;
+  std::vector<uint8_t> bcount_;
+  std::vector<uint16_t> bbest_;
+};
+
+}  // namespace
+
+std::unique_ptr<Backend> make_cpu_backend(const InitialState& init, int threads) {
+  return std::make_unique<CpuBackend>(init, threads);
+}
+
+}  // namespace vesph

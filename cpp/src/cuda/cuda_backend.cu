@@ -1,0 +1,429 @@
+// CUDA backend: the shared stages (sim/stages.h) run by one generic kernel per stage, the
+// grid built with CUB's stable radix sort (so the permutation equals the CPU counting
+// sort's), all state resident on the GPU. The time, step and dt live on the device: a step
+// needs no host copy or sync; the host reads the control block once per batch of steps.
+#include <cuda_runtime.h>
+
+#include <algorithm>
+#include <cstdio>
+#include <cub/device/device_radix_sort.cuh>
+#include <cub/device/device_reduce.cuh>
+#include <string>
+#include <vector>
+
+#include "cuda/device_buffer.cuh"
+#include "vesph/sim/backend.h"
+#include "vesph/sim/stages.h"
+
+namespace vesph {
+namespace {
+
+constexpr int kBlock = 128;
+constexpr int64_t kMaxBatch = 16;  // steps enqueued between two reads of the control block
+
+// The run's clock, on the device.
+struct DeviceControl {
+  double time;
+  double dt;
+  long long step;
+  double t_stop;      // steps are no-ops once time >= t_stop
+  float min_bound;    // smallest per-particle dt bound of the current step
+  uint32_t n_active;  // particles in the grid after the last sort
+};
+
+__device__ __forceinline__ bool running(const DeviceControl* c) { return c->time < c->t_stop; }
+
+// The generic stage kernel: f(i) for i < n, skipped once the run reached t_stop.
+template <class F>
+__global__ void __launch_bounds__(kBlock) stage_kernel(uint32_t n, const DeviceControl* ctrl,
+                                                       F f) {
+  if (!running(ctrl)) return;
+  const uint32_t i = blockIdx.x * blockDim.x + threadIdx.x;
+  if (i < n) f(i);
+}
+
+__global__ void finish_step_kernel(DeviceControl* ctrl, SphParams p, TimeStepRule rule,
+                                   const float* min_bound, const uint32_t* n_active) {
+  if (!running(ctrl)) return;
+  ctrl->time += ctrl->dt;
+  ctrl->step += 1;
+  ctrl->min_bound = *min_bound;
+  ctrl->n_active = *n_active;
+  ctrl->dt = next_time_step(p, rule, *min_bound);
+}
+
+__global__ void set_stop_kernel(DeviceControl* ctrl, double t_stop) { ctrl->t_stop = t_stop; }
+
+unsigned grid_blocks(uint32_t n) { return (n + kBlock - 1) / kBlock; }
+
+int key_bits(uint32_t max_key) {
+  int b = 1;
+  while (b < 32 && (uint64_t(1) << b) <= max_key) ++b;
+  return b;
+}
+
+class CudaBackend final : public Backend {
+ public:
+  CudaBackend(const InitialState& init, int device) : init_(init), device_(device) {
+    int count = 0;
+    VESPH_CUDA_CHECK(cudaGetDeviceCount(&count));
+    if (device < 0 || device >= count)
+      throw BackendError("CUDA device " + std::to_string(device) + " not found (" +
+                         std::to_string(count) + " present)");
+    VESPH_CUDA_CHECK(cudaSetDevice(device));
+    cudaDeviceProp prop{};
+    VESPH_CUDA_CHECK(cudaGetDeviceProperties(&prop, device));
+    device_name_ = prop.name;
+    check_memory();
+    VESPH_CUDA_CHECK(cudaStreamCreateWithFlags(&stream_, cudaStreamNonBlocking));
+    VESPH_CUDA_CHECK(cudaStreamCreateWithFlags(&copy_stream_, cudaStreamNonBlocking));
+    VESPH_CUDA_CHECK(cudaEventCreateWithFlags(&state_ready_, cudaEventDisableTiming));
+    VESPH_CUDA_CHECK(cudaEventCreateWithFlags(&copy_done_, cudaEventDisableTiming));
+    VESPH_CUDA_CHECK(cudaEventRecord(copy_done_, copy_stream_));
+    allocate_and_upload();
+  }
+
+  ~CudaBackend() override {
+    if (stream_) cudaStreamSynchronize(stream_);
+    if (state_ready_) cudaEventDestroy(state_ready_);
+    if (copy_done_) cudaEventDestroy(copy_done_);
+    if (copy_stream_) cudaStreamDestroy(copy_stream_);
+    if (stream_) cudaStreamDestroy(stream_);
+  }
+
+  std::string name() const override { return "cuda"; }
+  std::string device() const override { return device_name_; }
+
+  void advance(double t_stop, int64_t max_steps) override {
+    VESPH_CUDA_CHECK(cudaSetDevice(device_));
+    set_stop_kernel<<<1, 1, 0, stream_>>>(ctrl_.data(), t_stop);
+    VESPH_CUDA_CHECK(cudaGetLastError());
+    int64_t remaining = max_steps;
+    while (remaining > 0 && host_ctrl_[0].time < t_stop) {
+      // Enqueue about as many steps as the remaining time needs (dt read last batch), so
+      // few no-op steps run past t_stop.
+      int64_t k = kMaxBatch;
+      const double left = (t_stop - host_ctrl_[0].time) / host_ctrl_[0].dt;
+      if (left < double(kMaxBatch)) k = std::max<int64_t>(1, static_cast<int64_t>(left * 0.9));
+      k = std::min(k, remaining);
+      for (int64_t s = 0; s < k; ++s) enqueue_step();
+      read_control();
+      remaining -= k;
+    }
+  }
+
+  StepState state() override {
+    StepState s;
+    s.time = host_ctrl_[0].time;
+    s.dt = host_ctrl_[0].dt;
+    s.step = host_ctrl_[0].step;
+    s.n_active = host_ctrl_[0].n_active;
+    return s;
+  }
+
+  // Copies the state out on the copy stream into pinned staging buffers.
+  Snapshot snapshot() override {
+    const uint32_t n = init_.n_total();
+    VESPH_CUDA_CHECK(cudaEventRecord(state_ready_, stream_));
+    VESPH_CUDA_CHECK(cudaStreamWaitEvent(copy_stream_, state_ready_, 0));
+    copy_out(stage_pos_.data(), state_pos_.data(), n);
+    copy_out(stage_velrho_.data(), state_velrho_.data(), n);
+    copy_out(stage_ids_.data(), ids_.data(), n);
+    VESPH_CUDA_CHECK(cudaEventRecord(copy_done_, copy_stream_));
+    VESPH_CUDA_CHECK(cudaStreamSynchronize(copy_stream_));
+    Snapshot out;
+    out.pos.resize(n);
+    out.velrho.resize(n);
+    out.active.assign(n, 0);
+    const uint32_t n_active = host_ctrl_[0].n_active;
+    for (uint32_t i = 0; i < n; ++i) {
+      const uint32_t id = stage_ids_[i];
+      out.pos[id] = stage_pos_[i];
+      out.velrho[id] = stage_velrho_[i];
+      out.active[id] = i < n_active ? 1 : 0;
+    }
+    return out;
+  }
+
+  ConnectionStats connection_stats() override {
+    const uint32_t n = init_.n_total();
+    const uint32_t nf = init_.params.n_fluid;
+    std::vector<int32_t> where(n);
+    std::vector<uint8_t> bcount(init_.params.stick ? nf : 0);
+    VESPH_CUDA_CHECK(cudaStreamSynchronize(stream_));
+    VESPH_CUDA_CHECK(
+        cudaMemcpy(where.data(), index_of_id_.data(), n * 4, cudaMemcpyDeviceToHost));
+    if (!bcount.empty())
+      VESPH_CUDA_CHECK(cudaMemcpy(bcount.data(), bcount_.data(), nf, cudaMemcpyDeviceToHost));
+    const uint32_t n_active = host_ctrl_[0].n_active;
+    auto active = [&](uint32_t id) { return static_cast<uint32_t>(where[id]) < n_active; };
+    ConnectionStats c;
+    for (uint32_t id = 0; id < init_.conn_count.size(); ++id) {
+      if (!active(id)) continue;
+      for (uint32_t k = 0; k < init_.conn_count[id]; ++k)
+        c.fluid_connections += active(init_.conn_partner[id * init_.conn_stride + k]) ? 1 : 0;
+    }
+    for (uint8_t b : bcount) {
+      c.boundary_connections += b;
+      c.stuck_particles += b > 0 ? 1 : 0;
+    }
+    return c;
+  }
+
+  std::size_t bytes_allocated() const override { return allocated_; }
+
+  // Public only because nvcc's extended lambdas need a public enclosing function.
+  void enqueue_step() {
+    const uint32_t n = init_.n_total();
+    const SphParams p = init_.params;
+    const GridGeometry geo = init_.grid;
+    const WendlandC2 k = WendlandC2::make(p.h);
+    const DeviceControl* ctrl = ctrl_.data();
+    const uint32_t n_cells = n_cells_;
+
+    // 1. Cell keys, stable radix sort, reorder and cell offsets.
+    {
+      const Vec4* state_pos = state_pos_.data();
+      uint32_t* keys = keys_.data();
+      stage_kernel<<<grid_blocks(n), kBlock, 0, stream_>>>(
+          n, ctrl, [=] __device__(uint32_t i) { keys[i] = cell_key(p, geo, state_pos[i]); });
+      VESPH_CUDA_CHECK(cudaGetLastError());
+      size_t tb = temp_bytes_;
+      VESPH_CUDA_CHECK(cub::DeviceRadixSort::SortPairs(temp_.data(), tb, keys_.data(),
+                                                       keys_sorted_.data(), iota_.data(),
+                                                       perm_.data(), n, 0, key_bits(n_cells),
+                                                       stream_));
+    }
+    {
+      const uint32_t* perm = perm_.data();
+      const uint32_t* sk = keys_sorted_.data();
+      const Vec4* state_pos = state_pos_.data();
+      const Vec4* state_velrho = state_velrho_.data();
+      const uint32_t* ids = ids_.data();
+      Vec4* pos = pos_.data();
+      Vec4* velrho = velrho_.data();
+      uint32_t* ids_sorted = ids_sorted_.data();
+      int32_t* index_of_id = index_of_id_.data();
+      uint32_t* cell_start = cell_start_.data();
+      stage_kernel<<<grid_blocks(n), kBlock, 0, stream_>>>(n, ctrl, [=] __device__(uint32_t i) {
+        const uint32_t from = perm[i];
+        pos[i] = state_pos[from];
+        velrho[i] = state_velrho[from];
+        const uint32_t id = ids[from];
+        ids_sorted[i] = id;
+        index_of_id[id] = static_cast<int32_t>(i);
+        // cell_start[c] = first sorted index with key >= c, for c in [0, n_cells + 1].
+        const uint32_t key = sk[i];
+        const uint32_t first = i == 0 ? 0u : sk[i - 1] + 1u;
+        for (uint32_t c = first; c <= key; ++c) cell_start[c] = i;
+        if (i == n - 1)
+          for (uint32_t c = key + 1; c <= n_cells + 1; ++c) cell_start[c] = n;
+      });
+      VESPH_CUDA_CHECK(cudaGetLastError());
+    }
+
+    StepViews v{};
+    v.n_total = n;
+    v.pos = pos_.data();
+    v.velrho = velrho_.data();
+    v.id = ids_sorted_.data();
+    v.index_of_id = index_of_id_.data();
+    v.vstar = vstar_.data();
+    v.dt_bound = dt_bound_.data();
+    v.pos_out = state_pos_.data();
+    v.velrho_out = state_velrho_.data();
+    v.conn = ConnectionView{conn_partner_.data(), conn_rest_.data(),
+                            init_.conn_count.empty() ? nullptr : conn_count_.data(),
+                            init_.conn_stride};
+    v.bconn = BoundaryConnectionView{bpartner_.data(), brest_.data(), bcount_.data(),
+                                     bbest_.data()};
+    const GridView grid{geo, cell_start_.data()};
+    const uint32_t* n_active_ptr = cell_start_.data() + n_cells;
+
+    // 2-3. Density, forces, v*, per-particle dt bounds (and stick rebuilds).
+    stage_kernel<<<grid_blocks(n), kBlock, 0, stream_>>>(n, ctrl, [=] __device__(uint32_t i) {
+      StepViews s = v;
+      s.n_active = *n_active_ptr;
+      interact_particle(i, p, k, grid, s, static_cast<float>(ctrl->dt));
+    });
+    VESPH_CUDA_CHECK(cudaGetLastError());
+    size_t tb = temp_bytes_;
+    VESPH_CUDA_CHECK(cub::DeviceReduce::Min(temp_.data(), tb, dt_bound_.data(),
+                                            min_bound_.data(), n, stream_));
+    // Frames read state_* on the copy stream: don't overwrite them before that copy ends.
+    VESPH_CUDA_CHECK(cudaStreamWaitEvent(stream_, copy_done_, 0));
+    // 4-5. XSPH, connections, position update; the ids follow into the state order.
+    {
+      uint32_t* ids = ids_.data();
+      const uint32_t* ids_sorted = ids_sorted_.data();
+      stage_kernel<<<grid_blocks(n), kBlock, 0, stream_>>>(n, ctrl, [=] __device__(uint32_t i) {
+        StepViews s = v;
+        s.n_active = *n_active_ptr;
+        correct_particle(i, p, k, grid, s, static_cast<float>(ctrl->dt));
+        ids[i] = ids_sorted[i];
+      });
+      VESPH_CUDA_CHECK(cudaGetLastError());
+    }
+    finish_step_kernel<<<1, 1, 0, stream_>>>(ctrl_.data(), p, init_.time_step, min_bound_.data(),
+                                              n_active_ptr);
+    VESPH_CUDA_CHECK(cudaGetLastError());
+  }
+
+
+ private:
+  template <class T>
+  void copy_out(T* host, const T* dev, uint32_t n) {
+    VESPH_CUDA_CHECK(
+        cudaMemcpyAsync(host, dev, size_t(n) * sizeof(T), cudaMemcpyDeviceToHost, copy_stream_));
+  }
+
+  std::size_t cub_temp_bytes(uint32_t n) const {
+    size_t sort_bytes = 0, reduce_bytes = 0;
+    VESPH_CUDA_CHECK(cub::DeviceRadixSort::SortPairs(
+        nullptr, sort_bytes, static_cast<const uint32_t*>(nullptr), static_cast<uint32_t*>(nullptr),
+        static_cast<const uint32_t*>(nullptr), static_cast<uint32_t*>(nullptr), n, 0, 32));
+    VESPH_CUDA_CHECK(cub::DeviceReduce::Min(nullptr, reduce_bytes,
+                                            static_cast<const float*>(nullptr),
+                                            static_cast<float*>(nullptr), n));
+    return std::max(sort_bytes, reduce_bytes);
+  }
+
+  // Refuses, before allocating, a run that cannot fit in the GPU's free memory.
+  void check_memory() {
+    const uint32_t n = init_.n_total();
+    const size_t need = bytes_per_particle(init_) * size_t(n) +
+                        size_t(init_.grid.n_cells() + 2) * 4 + cub_temp_bytes(n) + (64u << 20);
+    size_t free_b = 0, total_b = 0;
+    VESPH_CUDA_CHECK(cudaMemGetInfo(&free_b, &total_b));
+    if (need > free_b) {
+      char msg[256];
+      std::snprintf(msg, sizeof msg,
+                    "the run needs %.2f GiB of GPU memory for %u particles; %s has %.2f GiB "
+                    "free of %.2f GiB",
+                    need / 1073741824.0, n, device_name_.c_str(), free_b / 1073741824.0,
+                    total_b / 1073741824.0);
+      throw BackendError(msg);
+    }
+  }
+
+  template <class T>
+  void alloc(DeviceBuffer<T>& b, size_t n) {
+    b.resize(n);
+    allocated_ += b.bytes();
+  }
+
+  void allocate_and_upload() {
+    const uint32_t n = init_.n_total();
+    const uint32_t nf = init_.params.n_fluid;
+    n_cells_ = init_.grid.n_cells();
+    alloc(state_pos_, n);
+    alloc(state_velrho_, n);
+    alloc(ids_, n);
+    alloc(pos_, n);
+    alloc(velrho_, n);
+    alloc(ids_sorted_, n);
+    alloc(vstar_, n);
+    alloc(dt_bound_, n);
+    alloc(keys_, n);
+    alloc(keys_sorted_, n);
+    alloc(iota_, n);
+    alloc(perm_, n);
+    alloc(index_of_id_, n);
+    alloc(cell_start_, size_t(n_cells_) + 2);
+    alloc(min_bound_, 1);
+    alloc(ctrl_, 1);
+    alloc(conn_partner_, init_.conn_partner.size());
+    alloc(conn_rest_, init_.conn_rest.size());
+    alloc(conn_count_, init_.conn_count.size());
+    if (init_.params.stick) {
+      alloc(bpartner_, size_t(nf) * kMaxBoundaryConnections);
+      alloc(brest_, size_t(nf) * kMaxBoundaryConnections);
+      alloc(bcount_, nf);
+      alloc(bbest_, nf);
+    }
+    temp_bytes_ = cub_temp_bytes(n);
+    alloc(temp_, temp_bytes_);
+    stage_pos_.resize(n);
+    stage_velrho_.resize(n);
+    stage_ids_.resize(n);
+    host_ctrl_.resize(1);
+
+    state_pos_.upload(init_.pos.data(), n, stream_);
+    state_velrho_.upload(init_.velrho.data(), n, stream_);
+    std::vector<uint32_t> iota(n);
+    for (uint32_t i = 0; i < n; ++i) iota[i] = i;
+    ids_.upload(iota.data(), n, stream_);
+    iota_.upload(iota.data(), n, stream_);
+    index_of_id_.upload(reinterpret_cast<const int32_t*>(iota.data()), n, stream_);
+    if (!init_.conn_partner.empty()) {
+      conn_partner_.upload(init_.conn_partner.data(), init_.conn_partner.size(), stream_);
+      conn_rest_.upload(init_.conn_rest.data(), init_.conn_rest.size(), stream_);
+    }
+    if (!init_.conn_count.empty())
+      conn_count_.upload(init_.conn_count.data(), init_.conn_count.size(), stream_);
+    if (init_.params.stick) {
+      VESPH_CUDA_CHECK(cudaMemsetAsync(bcount_.data(), 0, bcount_.bytes(), stream_));
+      VESPH_CUDA_CHECK(cudaMemsetAsync(bbest_.data(), 0, bbest_.bytes(), stream_));
+    }
+    host_ctrl_[0] = DeviceControl{0.0, initial_time_step(init_.params, init_.time_step), 0, 0.0,
+                                  0.0f, n};
+    ctrl_.upload(host_ctrl_.data(), 1, stream_);
+    VESPH_CUDA_CHECK(cudaStreamSynchronize(stream_));
+  }
+
+  void read_control() {
+    VESPH_CUDA_CHECK(cudaMemcpyAsync(host_ctrl_.data(), ctrl_.data(), sizeof(DeviceControl),
+                                     cudaMemcpyDeviceToHost, stream_));
+    VESPH_CUDA_CHECK(cudaStreamSynchronize(stream_));
+  }
+
+  InitialState init_;
+  int device_ = 0;
+  std::string device_name_;
+  cudaStream_t stream_ = nullptr, copy_stream_ = nullptr;
+  cudaEvent_t state_ready_ = nullptr, copy_done_ = nullptr;
+  uint32_t n_cells_ = 0;
+  size_t temp_bytes_ = 0;
+  size_t allocated_ = 0;
+  DeviceBuffer<Vec4> state_pos_, state_velrho_, pos_, velrho_, vstar_;
+  DeviceBuffer<uint32_t> ids_, ids_sorted_, keys_, keys_sorted_, iota_, perm_, cell_start_;
+  DeviceBuffer<int32_t> index_of_id_;
+  DeviceBuffer<float> dt_bound_, min_bound_;
+  DeviceBuffer<DeviceControl> ctrl_;
+  DeviceBuffer<uint32_t> conn_partner_;
+  DeviceBuffer<float> conn_rest_;
+  DeviceBuffer<uint8_t> conn_count_;
+  DeviceBuffer<uint32_t> bpartner_;
+  DeviceBuffer<float> brest_;
+  DeviceBuffer<uint8_t> bcount_;
+  DeviceBuffer<uint16_t> bbest_;
+  DeviceBuffer<unsigned char> temp_;
+  PinnedBuffer<Vec4> stage_pos_, stage_velrho_;
+  PinnedBuffer<uint32_t> stage_ids_;
+  PinnedBuffer<DeviceControl> host_ctrl_;
+};
+
+}  // namespace
+
+bool cuda_compiled() { return true; }
+
+int cuda_device_count() {
+  int n = 0;
+  if (cudaGetDeviceCount(&n) != cudaSuccess) {
+    cudaGetLastError();  // clear the sticky "no driver" error
+    return 0;
+  }
+  return n;
+}
+
+std::string cuda_device_name(int device) {
+  cudaDeviceProp prop{};
+  if (cudaGetDeviceProperties(&prop, device) != cudaSuccess) return "";
+  return prop.name;
+}
+
+std::unique_ptr<Backend> make_cuda_backend(const InitialState& init, int device) {
+  return std::make_unique<CudaBackend>(init, device);
+}
+
+}  // namespace vesph

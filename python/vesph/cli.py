@@ -1,0 +1,119 @@
+"""The `vesph` command: run, bench, render, info. Bad input ends in one line and exit 2."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from vesph.errors import VesphError
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from vesph.run import run_scene
+    from vesph.scene import builtin_scene_path, load_scene, parse_override
+
+    overrides = dict(parse_override(s) for s in args.set)
+    path = args.scene if args.scene is not None else builtin_scene_path("sphere")
+    scene = load_scene(path, overrides=overrides)
+    meta = run_scene(scene, out_dir=args.out, backend=args.backend, end_time=args.end_time,
+                     fmt=args.format, progress=not args.quiet, threads=args.threads)
+    print(f"{scene.name}: {meta['steps']} steps to t={meta['time']:.4f} s on {meta['backend']} "
+          f"({meta['device']}), {meta['ms_per_step']:.2f} ms/step, "
+          f"{len(meta['frames'])} frames, {meta['removed_count']} particles removed -> "
+          f"{meta['out_dir']}")
+    return 0
+
+
+def _cmd_info(args: argparse.Namespace) -> int:
+    from vesph import __version__, _core
+
+    gpus = [_core.cuda_device_name(i) for i in range(_core.cuda_device_count())]
+    info = {
+        "version": __version__,
+        "backends_compiled": ["cpu"] + (["cuda"] if _core.cuda_compiled() else []),
+        "gpus": gpus,
+        "cpu_threads": _core.openmp_threads(),
+        "python": sys.version.split()[0],
+    }
+    if args.json:
+        print(json.dumps(info, indent=2))
+    else:
+        print(f"vesph {info['version']}")
+        print(f"backends compiled in: {', '.join(info['backends_compiled'])}")
+        print(f"GPUs found: {', '.join(gpus) if gpus else 'none'}")
+        print(f"CPU threads (OpenMP): {info['cpu_threads']}")
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from vesph.bench import run_bench_cli
+
+    return run_bench_cli(args)
+
+
+def _cmd_render(args: argparse.Namespace) -> int:
+    from vesph.render import run_render_cli
+
+    return run_render_cli(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="vesph", description="Viscoelastic SPH fluids on CUDA GPUs and CPU cores.")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    run = sub.add_parser("run", help="simulate a scene (default: the built-in sphere drop)")
+    run.add_argument("scene", nargs="?", help="scene TOML file")
+    run.add_argument("--backend", default="auto", choices=["auto", "cpu", "cuda"])
+    run.add_argument("--out", help="output directory (default runs/<scene name>)")
+    run.add_argument("--end-time", type=float, help="simulated end time (s)")
+    run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                     help="override a scene key, e.g. fluid.correction=0.001 (repeatable)")
+    run.add_argument("--format", choices=["vtp", "ply"], help="frame format (default vtp)")
+    run.add_argument("--threads", type=int, help="CPU threads (default: all cores)")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.set_defaults(func=_cmd_run)
+
+    info = sub.add_parser("info", help="version, backends, GPUs, CPU threads")
+    info.add_argument("--json", action="store_true")
+    info.set_defaults(func=_cmd_info)
+
+    bench = sub.add_parser("bench", help="the paper's Table 1 benchmark")
+    try:
+        from vesph.bench import add_bench_arguments
+
+        add_bench_arguments(bench)
+    except ImportError:
+        pass
+    bench.set_defaults(func=_cmd_bench)
+
+    render = sub.add_parser("render", help="render a run's frames to PNG and MP4")
+    try:
+        from vesph.render import add_render_arguments
+
+        add_render_arguments(render)
+    except ImportError:
+        render.add_argument("run_dir")
+    render.set_defaults(func=_cmd_render)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except VesphError as exc:
+        print(f"vesph: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("vesph: interrupted", file=sys.stderr)
+        return 130
+    except ImportError as exc:
+        print(f"vesph: error: a required package is missing: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

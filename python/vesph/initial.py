@@ -1,0 +1,323 @@
+"""Initial particles and derived parameters of a scene (SPEC §1 and §3).
+
+Every particle sits on the lattice ``domain.min + (i + 1/2) dp`` (i an integer per
+axis, negative for walls below the minimum). Fluid: one particle at each lattice
+point strictly inside a shape; a later shape adds none where an earlier one put
+one. Walls: every lattice point of the domain box expanded by ``wall_layers * dp``
+on each walled face that is outside the domain box, so edges and corners between
+walled faces are filled and open faces stay open.
+
+Particle ids are row order: shapes in order, within a shape x fastest, then y,
+then z. Boundary rows: x fastest, then y, then z.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import SceneError
+from .scene import BoxShape, Scene, SphereShape, TetrahedronShape
+
+GAMMA = 7.0  # Tait exponent (seed Eq. 3)
+_CHUNK = 1 << 22  # lattice points tested per slab while filling a shape
+_FACE_TOL = 1e-7  # points within this fraction of dp of a shape's surface are outside
+_AXES = "xyz"
+
+
+@dataclass(frozen=True)
+class Material:
+    """Per-particle material parameters (one entry per distinct pair, by first appearance)."""
+
+    correction: float  # correction coefficient c of seed Eq. 9 (1)
+    xsph_eps: float  # XSPH epsilon of seed Eq. 6 (1)
+
+
+@dataclass
+class InitialState:
+    """Everything a backend needs to start a run. SI units; arrays by particle id."""
+
+    dp: float  # particle spacing (m)
+    h: float  # smoothing length h_factor * dp (m)
+    rho0: float  # rest density (kg/m^3)
+    gamma: float  # Tait exponent (1)
+    mass: float  # particle mass rho0 * dp^3 (kg)
+    gravity: np.ndarray  # (3,) float64 (m/s^2)
+    cfl: float  # CFL number of the adaptive step (1)
+    dt_fixed: float  # fixed time step (s); 0 = adaptive
+    end_time: float  # (s)
+    output_interval: float  # time between frames (s); 0 = none
+    c0: float  # speed of sound (m/s)
+    B: float  # Tait stiffness c0^2 rho0 / gamma (Pa)
+    connection_radius: float  # initial connection radius, 0 resolved to h (m)
+    artificial_viscosity: float  # Monaghan alpha (1)
+    density_diffusion: float  # delta-SPH coefficient (1)
+    correction_dt_ref: float  # reference step of c (s); 0 = c per step as is
+    stick: bool  # one-way solid-fluid coupling (seed Eq. 10)
+    domain_min: np.ndarray  # (3,) float64 (m)
+    domain_max: np.ndarray  # (3,) float64 (m)
+    walls: list[str]  # walled faces, e.g. ["z-", "x-"]
+    wall_layers: int  # boundary layers per walled face, ceil(2h/dp)
+    box_min: np.ndarray  # (3,) float64: domain expanded by the walls (m); fluid outside is removed
+    box_max: np.ndarray  # (3,) float64 (m)
+    fluid_positions: np.ndarray  # (N, 3) float32 (m)
+    fluid_velocities: np.ndarray  # (N, 3) float32 (m/s)
+    fluid_densities: np.ndarray  # (N,) float32 (kg/m^3)
+    fluid_material: np.ndarray  # (N,) int32, index into materials
+    materials: list[Material]
+    boundary_positions: np.ndarray  # (M, 3) float32 (m)
+
+    @property
+    def fluid_count(self) -> int:
+        """Number of fluid particles N."""
+        return len(self.fluid_positions)
+
+    @property
+    def boundary_count(self) -> int:
+        """Number of boundary particles M."""
+        return len(self.boundary_positions)
+
+
+def wall_layers(h_factor: float) -> int:
+    """Boundary layers for full kernel support at a wall: ceil(2h / dp)."""
+    return math.ceil(2.0 * h_factor - 1e-9)
+
+
+class _Lattice:
+    """Integer lattice of a scene: point i of an axis is at domain_min + (i + 1/2) dp."""
+
+    def __init__(self, scene: Scene):
+        self.dp = scene.simulation.dp
+        self.lo = np.array(scene.domain.min, dtype=np.float64)
+        self.hi = np.array(scene.domain.max, dtype=np.float64)
+        # n[a]: lattice points strictly inside the domain on axis a (indices 0 .. n-1).
+        self.n = np.ceil((self.hi - self.lo) / self.dp - 0.5 - _FACE_TOL).astype(np.int64)
+        self.n = np.maximum(self.n, 0)
+        layers = wall_layers(scene.simulation.h_factor)
+        walls = scene.domain.walls
+        # Index range (inclusive) of the domain expanded by the wall layers.
+        self.ext_lo = np.array([-layers if f"{a}-" in walls else 0 for a in _AXES])
+        self.ext_hi = np.array(
+            [n - 1 + (layers if f"{a}+" in walls else 0) for a, n in zip(_AXES, self.n)]
+        )
+
+    def coords(self, axis: int, first: int, last: int) -> np.ndarray:
+        """Coordinates (m, float64) of lattice indices first..last on one axis."""
+        return self.lo[axis] + (np.arange(first, last + 1) + 0.5) * self.dp
+
+    def index_range(self, lo: float, hi: float, axis: int) -> tuple[int, int]:
+        """Inclusive range of domain lattice indices whose coordinates lie in [lo, hi]."""
+        first = math.ceil((lo - self.lo[axis]) / self.dp - 0.5)
+        last = math.floor((hi - self.lo[axis]) / self.dp - 0.5)
+        return max(first, 0), min(last, int(self.n[axis]) - 1)
+
+    def positions(self, ijk: np.ndarray) -> np.ndarray:
+        """float32 positions (m) of integer lattice points (K, 3)."""
+        return (self.lo + (ijk + 0.5) * self.dp).astype(np.float32)
+
+
+def _inside(shape, x: np.ndarray, y: np.ndarray, z: np.ndarray, eps: float) -> np.ndarray:
+    """Mask (nz, ny, nx) of points strictly inside the shape (surface points within eps: out).
+
+    x, y, z are broadcastable coordinate arrays of shapes (1, 1, nx), (1, ny, 1), (nz, 1, 1).
+    """
+    if isinstance(shape, SphereShape):
+        cx, cy, cz = shape.center
+        r = shape.radius - eps
+        return (x - cx) ** 2 + (y - cy) ** 2 + (z - cz) ** 2 < r * r
+    if isinstance(shape, BoxShape):
+        (ax, ay, az), (bx, by, bz) = shape.min, shape.max
+        return (
+            ((x > ax + eps) & (x < bx - eps))
+            & ((y > ay + eps) & (y < by - eps))
+            & ((z > az + eps) & (z < bz - eps))
+        )
+    if isinstance(shape, TetrahedronShape):
+        # Barycentric coordinates l = T^-1 (p - v0), l0 = 1 - sum(l); inside if all > tol.
+        v = np.asarray(shape.vertices, dtype=np.float64)
+        t_inv = np.linalg.inv((v[1:] - v[0]).T)
+        d = (x - v[0, 0], y - v[0, 1], z - v[0, 2])
+        lam = [t_inv[m, 0] * d[0] + t_inv[m, 1] * d[1] + t_inv[m, 2] * d[2] for m in range(3)]
+        tol = 1e-9
+        mask = (lam[0] > tol) & (lam[1] > tol) & (lam[2] > tol)
+        return mask & (1.0 - lam[0] - lam[1] - lam[2] > tol)
+    raise TypeError(f"unknown shape {type(shape).__name__}")  # pragma: no cover
+
+
+def _fill_shape(shape, lattice: _Lattice) -> np.ndarray:
+    """Integer lattice points (K, 3) strictly inside a shape, x fastest, then y, then z."""
+    lo, hi = shape.bounds()
+    (i0, i1), (j0, j1), (k0, k1) = (lattice.index_range(lo[a], hi[a], a) for a in range(3))
+    if i1 < i0 or j1 < j0 or k1 < k0:
+        return np.zeros((0, 3), dtype=np.int64)
+    x = lattice.coords(0, i0, i1)[None, None, :]
+    y = lattice.coords(1, j0, j1)[None, :, None]
+    eps = _FACE_TOL * lattice.dp
+    slab = max(1, _CHUNK // (x.size * y.size))  # z layers per chunk, to bound memory
+    parts = []
+    for k_start in range(k0, k1 + 1, slab):
+        k_stop = min(k_start + slab - 1, k1)
+        z = lattice.coords(2, k_start, k_stop)[:, None, None]
+        kk, jj, ii = np.nonzero(_inside(shape, x, y, z, eps))
+        parts.append(np.stack([ii + i0, jj + j0, kk + k_start], axis=1))
+    return np.concatenate(parts).astype(np.int64)
+
+
+def _boundary_points(lattice: _Lattice) -> np.ndarray:
+    """Integer lattice points (M, 3) of the walls: expanded box minus the domain box."""
+    (i0, j0, k0), (i1, j1, k1), n = lattice.ext_lo, lattice.ext_hi, lattice.n
+    jj, ii = np.mgrid[j0 : j1 + 1, i0 : i1 + 1]
+    jj, ii = jj.ravel(), ii.ravel()
+    hole = (ii >= 0) & (ii < n[0]) & (jj >= 0) & (jj < n[1])
+    full = np.stack([ii, jj], axis=1)  # a z layer below or above the domain
+    frame = full[~hole]  # a z layer beside the domain: only its walls
+    layers = []
+    for ks, xy in ((range(k0, 0), full), (range(n[2]), frame), (range(n[2], k1 + 1), full)):
+        if len(ks) and len(xy):
+            k = np.repeat(np.asarray(ks, dtype=np.int64), len(xy))
+            layers.append(np.column_stack([np.tile(xy, (len(ks), 1)), k]))
+    return np.concatenate(layers) if layers else np.zeros((0, 3), dtype=np.int64)
+
+
+def _materials(scene: Scene) -> tuple[list[Material], list[int]]:
+    """Material table (distinct (c, eps) pairs by first appearance) and each shape's index."""
+    table: dict[Material, int] = {}
+    of_shape = []
+    for shape in scene.fluid.shapes:
+        c = scene.fluid.correction if shape.correction is None else shape.correction
+        eps = scene.fluid.xsph_eps if shape.xsph_eps is None else shape.xsph_eps
+        of_shape.append(table.setdefault(Material(float(c), float(eps)), len(table)))
+    return list(table), of_shape
+
+
+def _fluid_points(scene: Scene, lattice: _Lattice) -> list[np.ndarray]:
+    """Lattice points of each shape, without points an earlier shape already holds."""
+    nx, ny = int(lattice.n[0]), int(lattice.n[1])
+    keys_taken = np.zeros(0, dtype=np.int64)  # flat lattice index i + nx (j + ny k)
+    per_shape = []
+    for index, shape in enumerate(scene.fluid.shapes):
+        ijk = _fill_shape(shape, lattice)
+        where = f"{scene.source}: fluid.shapes.{index}"
+        if len(ijk) == 0:
+            raise SceneError(
+                f"{where}: the {shape.type} holds no lattice point at dp = {lattice.dp:g} m;"
+                " expected a shape larger than dp (enlarge it or lower simulation.dp)"
+            )
+        keys = ijk[:, 0] + nx * (ijk[:, 1] + ny * ijk[:, 2])
+        if index:
+            new = ~np.isin(keys, keys_taken, assume_unique=True)
+            if not new.any():
+                raise SceneError(
+                    f"{where}: the {shape.type} adds no particles, it lies inside earlier"
+                    " shapes (list it first to give it priority)"
+                )
+            ijk, keys = ijk[new], keys[new]
+        keys_taken = np.concatenate([keys_taken, keys])
+        per_shape.append(ijk)
+    return per_shape
+
+
+def sound_speed(scene: Scene, fluid_top: float) -> float:
+    """c0 (m/s): fluid.c0 if set, else coef_sound * max(sqrt(|g| H), fastest shape speed).
+
+    H = fluid_top - domain.min z is the largest fluid height or drop above the floor.
+    """
+    if scene.fluid.c0 > 0:
+        return scene.fluid.c0
+    g = float(np.linalg.norm(scene.simulation.gravity))
+    height = max(fluid_top - scene.domain.min[2], 0.0)
+    v_max = max(float(np.linalg.norm(s.velocity)) for s in scene.fluid.shapes)
+    c0 = scene.fluid.coef_sound * max(math.sqrt(g * height), v_max)
+    if c0 <= 0:
+        raise SceneError(
+            f"{scene.source}: fluid.c0: expected a speed of sound > 0 (m/s) for a scene without"
+            " gravity whose fluid starts at rest, got 0"
+        )
+    return c0
+
+
+def build_initial_state(scene: Scene) -> InitialState:
+    """Fill the shapes and walls of a validated scene and derive c0, B, mass and the box."""
+    sim, fluid, domain = scene.simulation, scene.fluid, scene.domain
+    lattice = _Lattice(scene)
+    dp, h = sim.dp, sim.h_factor * sim.dp
+    materials, material_of_shape = _materials(scene)
+
+    per_shape = _fluid_points(scene, lattice)
+    counts = [len(p) for p in per_shape]
+    positions = lattice.positions(np.concatenate(per_shape))
+    velocities = np.repeat(np.array([s.velocity for s in fluid.shapes], np.float32), counts, 0)
+    material = np.repeat(np.array(material_of_shape, np.int32), counts)
+
+    # Top of the fluid (m): highest particle centre + dp/2 = domain_min z + (k_max + 1) dp.
+    fluid_top = float(lattice.lo[2] + (max(p[:, 2].max() for p in per_shape) + 1) * dp)
+    c0 = sound_speed(scene, fluid_top)
+    B = c0 * c0 * fluid.rho0 / GAMMA
+    gravity = np.array(sim.gravity, dtype=np.float64)
+    densities = np.full(len(positions), fluid.rho0, dtype=np.float64)
+    if fluid.hydrostatic_init:
+        # rho(z) = rho0 (1 + rho0 |g| (H_top - z) / B)^(1/gamma): P(z) = rho0 |g| (H_top - z).
+        depth = np.maximum(fluid_top - positions[:, 2].astype(np.float64), 0.0)
+        g = float(np.linalg.norm(gravity))
+        densities = fluid.rho0 * (1.0 + fluid.rho0 * g * depth / B) ** (1.0 / GAMMA)
+
+    layers = wall_layers(sim.h_factor)
+    walled = [[f"{a}-" in domain.walls for a in _AXES], [f"{a}+" in domain.walls for a in _AXES]]
+    return InitialState(
+        dp=dp,
+        h=h,
+        rho0=fluid.rho0,
+        gamma=GAMMA,
+        mass=fluid.rho0 * dp**3,
+        gravity=gravity,
+        cfl=sim.cfl,
+        dt_fixed=sim.dt,
+        end_time=sim.end_time,
+        output_interval=sim.output_interval,
+        c0=c0,
+        B=B,
+        connection_radius=fluid.connection_radius or h,
+        artificial_viscosity=fluid.artificial_viscosity,
+        density_diffusion=fluid.density_diffusion,
+        correction_dt_ref=fluid.correction_dt_ref,
+        stick=domain.stick,
+        domain_min=lattice.lo.copy(),
+        domain_max=lattice.hi.copy(),
+        walls=list(domain.walls),
+        wall_layers=layers,
+        box_min=lattice.lo - layers * dp * np.array(walled[0], dtype=np.float64),
+        box_max=lattice.hi + layers * dp * np.array(walled[1], dtype=np.float64),
+        fluid_positions=positions,
+        fluid_velocities=velocities,
+        fluid_densities=densities.astype(np.float32),
+        fluid_material=material,
+        materials=materials,
+        boundary_positions=lattice.positions(_boundary_points(lattice)),
+    )
+
+
+def estimate_counts(scene: Scene) -> tuple[int, int]:
+    """(fluid, boundary) particle counts without allocating particles.
+
+    The boundary count is exact; the fluid count is exact for boxes and the shape volume
+    over dp^3 for spheres and tetrahedra (overlaps between shapes are not subtracted).
+    """
+    lattice = _Lattice(scene)
+    dp, eps = lattice.dp, _FACE_TOL * lattice.dp
+    n_fluid = 0.0
+    for shape in scene.fluid.shapes:
+        if isinstance(shape, BoxShape):
+            count = 1
+            for a in range(3):
+                first, last = lattice.index_range(shape.min[a], shape.max[a], a)
+                x = lattice.coords(a, first, last)
+                count *= int(np.count_nonzero((x > shape.min[a] + eps) & (x < shape.max[a] - eps)))
+            n_fluid += count
+        elif isinstance(shape, SphereShape):
+            n_fluid += 4.0 / 3.0 * math.pi * shape.radius**3 / dp**3
+        else:
+            v = np.asarray(shape.vertices, dtype=np.float64)
+            n_fluid += abs(np.linalg.det(v[1:] - v[0])) / 6.0 / dp**3
+    extent = lattice.ext_hi - lattice.ext_lo + 1
+    n_boundary = int(np.prod(extent)) - int(np.prod(lattice.n))
+    return round(n_fluid), n_boundary

@@ -1,0 +1,306 @@
+"""Screen-space fluid rendering (van der Laan, Green and Sainz 2009), one frame at a time.
+
+Passes, each a shader in shaders/:
+  1. scene      sky gradient (sky_fs) then the floor and walls of the domain box (box_*),
+                colour + linear depth;
+  2. depth      sphere impostors (sphere_vs + depth_fs): nearest fluid surface per pixel,
+                linear eye depth and the exact gl_FragDepth of the ray-sphere hit;
+  3. thickness  the same impostors, additively blended chord lengths (thickness_fs);
+  4. smoothing  separable bilateral filter (bilateral_fs) or curvature flow
+                (curvature_flow_fs) of the depth;
+  5. composite  normals from the smoothed depth, Fresnel, Beer-Lambert, specular
+                (composite_fs), over the scene.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from vesph.errors import VesphError
+from vesph.render.camera import Camera
+from vesph.render.context import create_context, import_moderngl, program
+from vesph.render.settings import RenderSettings
+
+# Inward normal of each face of the domain box, named as the scene's walls are.
+FACES = {
+    "x-": (0, +1.0), "x+": (0, -1.0), "y-": (1, +1.0),
+    "y+": (1, -1.0), "z-": (2, +1.0), "z+": (2, -1.0),
+}
+
+
+@dataclass
+class RenderResult:
+    """One rendered frame; the buffers (rows top-down, internal resolution) on request."""
+
+    image: np.ndarray  # (H, W, 3) uint8
+    depth: np.ndarray | None = None  # raw linear eye depth of the fluid, 0 = no fluid
+    smoothed_depth: np.ndarray | None = None  # the same after smoothing
+    thickness: np.ndarray | None = None  # fluid thickness along each ray, world units
+    frag_depth: np.ndarray | None = None  # window-space depth buffer of the depth pass, [0, 1]
+
+
+def nice_step(length: float) -> float:
+    """A round length (1, 2 or 5 times a power of ten) near ``length``."""
+    if not length > 0.0:
+        return 1.0
+    k = math.floor(math.log10(length))
+    return min((m * 10.0**k for m in (1, 2, 5, 10)), key=lambda s: abs(math.log(s / length)))
+
+
+class Renderer:
+    """GL resources for rendering frames of one size; reuse it for every frame of a run."""
+
+    def __init__(self, settings: RenderSettings | None = None, ctx=None):
+        self.mgl = import_moderngl()
+        self.settings = s = settings or RenderSettings()
+        self.ctx = ctx or create_context()
+        self.size = (s.width * s.supersample, s.height * s.supersample)
+        self._programs()
+        self._targets()
+        self._box: tuple[np.ndarray, np.ndarray, list[str]] | None = None
+        self._particles = None
+        self._particle_vaos: tuple = ()
+
+    # ---------------------------------------------------------------- setup
+
+    def _programs(self) -> None:
+        ctx = self.ctx
+        self.p_sky = program(ctx, "fullscreen_vs.glsl", "sky_fs.glsl")
+        self.p_box = program(ctx, "box_vs.glsl", "box_fs.glsl")
+        self.p_depth = program(ctx, "sphere_vs.glsl", "depth_fs.glsl")
+        self.p_thick = program(ctx, "sphere_vs.glsl", "thickness_fs.glsl")
+        self.p_bilateral = program(ctx, "fullscreen_vs.glsl", "bilateral_fs.glsl")
+        self.p_curvature = program(ctx, "fullscreen_vs.glsl", "curvature_flow_fs.glsl")
+        self.p_composite = program(ctx, "fullscreen_vs.glsl", "composite_fs.glsl")
+        self.fullscreen = {
+            p: ctx.vertex_array(p, [])
+            for p in (self.p_sky, self.p_bilateral, self.p_curvature, self.p_composite)
+        }
+
+    def _targets(self) -> None:
+        ctx, (w, h) = self.ctx, self.size
+        k = self.settings.thickness_downsample
+
+        def tex(size, comps=1, dtype="f4", linear=False):
+            t = ctx.texture(size, comps, dtype=dtype)
+            t.filter = (self.mgl.LINEAR, self.mgl.LINEAR) if linear else (self.mgl.NEAREST,) * 2
+            t.repeat_x = t.repeat_y = False
+            return t
+
+        self.scene_color = tex((w, h), 4, "f1", linear=True)
+        self.scene_depth = tex((w, h))
+        self.scene_fbo = ctx.framebuffer([self.scene_color, self.scene_depth],
+                                         ctx.depth_texture((w, h)))
+        self.fluid_depth = tex((w, h))
+        self.fluid_zbuf = ctx.depth_texture((w, h))
+        self.depth_fbo = ctx.framebuffer([self.fluid_depth], self.fluid_zbuf)
+        self.ping = [tex((w, h)), tex((w, h))]
+        self.ping_fbo = [ctx.framebuffer([t]) for t in self.ping]
+        self.thickness = tex((max(w // k, 1), max(h // k, 1)), linear=True)
+        self.thick_fbo = ctx.framebuffer([self.thickness])
+        self.final = tex((w, h), 4, "f1")
+        self.final_fbo = ctx.framebuffer([self.final])
+
+    def set_box(self, lo, hi, walls=("z-",)) -> None:
+        """The domain box [lo, hi] and which of its faces are drawn ('x-', ..., 'z+')."""
+        unknown = [w for w in walls if w not in FACES]
+        if unknown:
+            raise VesphError(f"unknown wall names {unknown} (expected {sorted(FACES)})")
+        self._box = (np.asarray(lo, np.float64), np.asarray(hi, np.float64), list(walls))
+
+    def _box_vao(self, camera: Camera):
+        """Triangles of the walls whose inside faces the camera (the far ones)."""
+        if self._box is None:
+            return None
+        lo, hi, walls = self._box
+        rows = []
+        for wall in walls:
+            axis, sign = FACES[wall]
+            plane = lo[axis] if sign > 0 else hi[axis]
+            if sign * (camera.position[axis] - plane) <= 0.0:
+                continue  # a near wall: the camera sees its outside, it would hide the fluid
+            a, b = [i for i in range(3) if i != axis]
+            normal = np.zeros(3)
+            normal[axis] = sign
+            kind = 0.0 if wall == "z-" else 1.0
+            corners = []
+            for ua, ub in ((0, 0), (1, 0), (1, 1), (0, 0), (1, 1), (0, 1)):
+                p = np.empty(3)
+                p[axis], p[a], p[b] = plane, (lo[a], hi[a])[ua], (lo[b], hi[b])[ub]
+                corners.append(np.concatenate([p, normal, [kind]]))
+            rows.extend(corners)
+        if not rows:
+            return None
+        buf = self.ctx.buffer(np.asarray(rows, dtype="f4").tobytes())
+        return self.ctx.vertex_array(
+            self.p_box, [(buf, "3f 3f 1f", "in_position", "in_normal", "in_kind")]
+        )
+
+    def _upload(self, positions: np.ndarray) -> int:
+        """Copy finite particle positions to the GPU; returns how many."""
+        pos = np.ascontiguousarray(positions, dtype="f4").reshape(-1, 3)
+        pos = pos[np.isfinite(pos).all(axis=1)] if not np.isfinite(pos).all() else pos
+        nbytes = max(pos.nbytes, 12)
+        if self._particles is None or self._particles.size < nbytes:
+            if self._particles is not None:
+                for vao in self._particle_vaos:
+                    vao.release()
+                self._particles.release()
+            self._particles = self.ctx.buffer(reserve=max(nbytes, 12 * 1024))
+            self._particle_vaos = tuple(
+                self.ctx.vertex_array(p, [(self._particles, "3f/i", "in_center")])
+                for p in (self.p_depth, self.p_thick)
+            )
+        if pos.size:
+            self._particles.write(pos.tobytes())
+        return pos.shape[0]
+
+    # ---------------------------------------------------------------- frame
+
+    def render(self, positions, camera: Camera, radius: float, spacing: float | None = None,
+               buffers: bool = False) -> RenderResult:
+        """Render particles (N, 3) as spheres of ``radius`` seen by ``camera``.
+
+        spacing: the particle spacing dp, which turns summed chords into fluid thickness
+        (default radius / radius_factor). buffers: also read back depth/thickness maps.
+        """
+        s, ctx, mgl = self.settings, self.ctx, self.mgl
+        if not radius > 0.0:
+            raise VesphError(f"particle radius must be positive, got {radius}")
+        spacing = spacing or radius / s.radius_factor
+        w, h = self.size
+        view, proj = camera.view(), camera.projection(w / h)
+        view_to_world = camera.view_to_world()
+        focal = (proj[0, 0], proj[1, 1])
+        proj_scale = 0.5 * h * proj[1, 1]
+        n = self._upload(positions)
+        uniforms = {
+            "view": view, "proj": proj, "view_to_world": view_to_world, "radius": radius,
+            "tan_half_fov": (1.0 / focal[0], 1.0 / focal[1]), "focal": focal,
+            "volume_scale": spacing**3 / (4.0 / 3.0 * math.pi * radius**3),
+            "light_dir": s.light_dir, "ambient": s.ambient,
+            "sky_top": s.sky_top, "sky_horizon": s.sky_horizon, "ground": s.ground,
+            "floor_a": s.floor_a, "floor_b": s.floor_b, "wall_color": s.wall_color,
+            "checker_size": s.checker_size or self._checker_size(),
+            "fluid_color": s.fluid_color, "absorption": s.absorption,
+            "fresnel_f0": s.fresnel_f0, "refraction": s.refraction,
+            "refraction_depth": s.refraction_depth, "specular": s.specular,
+            "shininess": s.shininess, "proj_scale": proj_scale,
+            "world_radius": s.filter_radius * radius, "depth_sigma": s.depth_sigma * radius,
+            "max_radius_px": s.max_filter_px, "max_jump": s.curvature_max_jump * radius,
+        }
+        for p in (self.p_sky, self.p_box, self.p_depth, self.p_thick, self.p_bilateral,
+                  self.p_curvature, self.p_composite):
+            _set_uniforms(p, uniforms)
+
+        # 1. scene: sky at infinity, then the far walls and the floor.
+        self.scene_fbo.use()
+        self.scene_fbo.clear(depth=1.0)
+        ctx.disable(mgl.DEPTH_TEST | mgl.BLEND | mgl.CULL_FACE)
+        self.fullscreen[self.p_sky].render(mgl.TRIANGLES, vertices=3)
+        box = self._box_vao(camera)
+        if box is not None:
+            ctx.enable(mgl.DEPTH_TEST)
+            box.render(mgl.TRIANGLES)
+            box.release()
+
+        # 2. depth: nearest sphere surface per pixel.
+        self.depth_fbo.use()
+        self.depth_fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        ctx.enable(mgl.DEPTH_TEST)
+        if n:
+            self._particle_vaos[0].render(mgl.TRIANGLE_STRIP, vertices=4, instances=n)
+
+        # 3. thickness: every sphere's chord, summed.
+        self.thick_fbo.use()
+        self.thick_fbo.clear(0.0, 0.0, 0.0, 0.0)
+        ctx.disable(mgl.DEPTH_TEST)
+        ctx.enable(mgl.BLEND)
+        ctx.blend_func = mgl.ONE, mgl.ONE
+        if n:
+            self._particle_vaos[1].render(mgl.TRIANGLE_STRIP, vertices=4, instances=n)
+        ctx.disable(mgl.BLEND)
+
+        # 4. smoothing of the depth.
+        smoothed = self._smooth(radius, spacing)
+
+        # 5. composite.
+        self.final_fbo.use()
+        for unit, tex in enumerate((self.scene_color, self.scene_depth, smoothed, self.thickness)):
+            tex.use(unit)
+        _set_uniforms(self.p_composite, {"scene_color": 0, "scene_depth": 1, "fluid_depth": 2,
+                                         "thickness_tex": 3})
+        self.fullscreen[self.p_composite].render(mgl.TRIANGLES, vertices=3)
+
+        image = np.frombuffer(self.final_fbo.read(components=3), np.uint8).reshape(h, w, 3)[::-1]
+        k = s.supersample
+        if k > 1:
+            image = image.reshape(h // k, k, w // k, k, 3).mean(axis=(1, 3)).round()
+        result = RenderResult(np.ascontiguousarray(image, dtype=np.uint8))
+        if buffers:
+            result.depth = _read_f4(self.fluid_depth)
+            result.smoothed_depth = _read_f4(smoothed)
+            result.thickness = _read_f4(self.thickness)
+            result.frag_depth = _read_f4(self.fluid_zbuf)
+        return result
+
+    def _smooth(self, radius: float, spacing: float):
+        """Run the smoothing passes; returns the texture holding the smoothed depth."""
+        s, mgl = self.settings, self.mgl
+        iterations = {"bilateral": s.smoothing_iterations, "curvature_flow": s.curvature_iterations}
+        steps = iterations.get(s.smoothing, 0)
+        if steps <= 0:
+            return self.fluid_depth
+        src = self.fluid_depth
+        for i in range(steps):
+            if s.smoothing == "bilateral":
+                passes = [(self.p_bilateral, {"direction": d}) for d in ((1, 0), (0, 1))]
+            else:
+                passes = [(self.p_curvature, {"dt": s.curvature_dt})]
+            for prog, extra in passes:
+                dst = 1 if src is self.ping[0] else 0
+                self.ping_fbo[dst].use()
+                src.use(0)
+                _set_uniforms(prog, {"depth_tex": 0, **extra})
+                self.fullscreen[prog].render(mgl.TRIANGLES, vertices=3)
+                src = self.ping[dst]
+        return src
+
+    def _checker_size(self) -> float:
+        if self._box is None:
+            return 0.1
+        lo, hi, _ = self._box
+        return nice_step(float(np.max(hi - lo)) / 12.0)
+
+    def release(self) -> None:
+        """Free the GL objects (the context too)."""
+        self.ctx.release()
+
+    def __enter__(self) -> "Renderer":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
+def _read_f4(tex) -> np.ndarray:
+    w, h = tex.size
+    return np.frombuffer(tex.read(), np.float32).reshape(h, w)[::-1].copy()
+
+
+def _set_uniforms(prog, values: dict) -> None:
+    """Set the uniforms that ``prog`` uses (the linker drops unused ones)."""
+    for name, value in values.items():
+        uniform = prog.get(name, None)
+        if uniform is None:
+            continue
+        arr = np.asarray(value)
+        if arr.ndim == 2:  # matrices: row-major numpy -> column-major GL
+            uniform.write(arr.T.astype("f4").tobytes())
+        elif arr.dtype.kind in "iub":
+            uniform.value = tuple(int(v) for v in arr) if arr.ndim else int(arr)
+        else:
+            uniform.value = tuple(float(v) for v in arr) if arr.ndim else float(arr)

@@ -1,0 +1,77 @@
+#version 330 core
+// Composite: fluid surface over the scene (seed Eq. 11, van der Laan et al. 2009):
+//   colour = (1 - F) a + F b + k_s (n.h)^alpha
+// a = refracted scene colour attenuated by the thickness (Beer-Lambert) over the fluid colour,
+// b = reflected environment colour, F = Schlick's Fresnel term.
+#include "common.glsl"
+in vec2 v_uv;
+uniform sampler2D scene_color;   // sky, floor and walls
+uniform sampler2D scene_depth;   // their linear eye depth
+uniform sampler2D fluid_depth;   // smoothed linear eye depth of the fluid, 0 = none
+uniform sampler2D thickness_tex; // fluid thickness along each ray, world units
+uniform vec2 focal;              // (P00, P11) of the projection
+uniform mat3 view_to_world;      // camera rotation
+uniform vec3 light_dir;          // world-space direction towards the light
+uniform vec3 fluid_color;        // colour of thick fluid (scattered light)
+uniform vec3 absorption;         // Beer-Lambert coefficients, 1 / world unit, per channel
+uniform float fresnel_f0;        // reflectance at normal incidence
+uniform float refraction;        // screen-space shift of the background, fraction of the view
+uniform float refraction_depth;  // thickness at which the shift is full, world units
+uniform float specular;          // k_s
+uniform float shininess;         // alpha
+uniform float ambient;
+out vec4 out_color;
+
+// Eye-space point seen through pixel px at linear depth d.
+vec3 eye_point(ivec2 px, float d, vec2 size) {
+    vec2 ndc = (vec2(px) + 0.5) / size * 2.0 - 1.0;
+    return vec3(ndc / focal * d, -d);
+}
+
+// One-sided difference towards the neighbour with the smaller depth jump, so normals
+// at silhouettes come from the surface itself, not from the step to what lies behind.
+vec3 tangent(ivec2 px, ivec2 step, vec3 p, vec2 size) {
+    float df = texelFetch(fluid_depth, px + step, 0).r;
+    float db = texelFetch(fluid_depth, px - step, 0).r;
+    vec3 fwd = df > 0.0 ? eye_point(px + step, df, size) - p : vec3(0.0);
+    vec3 bwd = db > 0.0 ? p - eye_point(px - step, db, size) : vec3(0.0);
+    if (df <= 0.0) return bwd;
+    if (db <= 0.0) return fwd;
+    return abs(fwd.z) < abs(bwd.z) ? fwd : bwd;
+}
+
+void main() {
+    ivec2 px = ivec2(gl_FragCoord.xy);
+    vec2 size = vec2(textureSize(fluid_depth, 0));
+    vec3 background = texelFetch(scene_color, px, 0).rgb;
+    float d = texelFetch(fluid_depth, px, 0).r;
+    if (d <= 0.0 || d >= texelFetch(scene_depth, px, 0).r) {
+        out_color = vec4(background, 1.0);
+        return;
+    }
+    vec3 p = eye_point(px, d, size);
+    vec3 tx = tangent(px, ivec2(1, 0), p, size);
+    vec3 ty = tangent(px, ivec2(0, 1), p, size);
+    vec3 n = cross(tx, ty);
+    n = dot(n, n) > 0.0 ? normalize(n) : vec3(0.0, 0.0, 1.0);
+    vec3 v = normalize(-p);
+    if (dot(n, v) < 0.0) n = -n;
+    vec3 n_world = view_to_world * n;
+    vec3 l = normalize(light_dir);
+
+    float thickness = texture(thickness_tex, v_uv).r;
+    // Beer-Lambert: the fraction of background light that crosses the fluid.
+    vec3 transmitted = exp(-absorption * thickness);
+    // Refraction: the background seen through the fluid, shifted along the normal.
+    vec2 shift = n.xy * refraction * min(thickness / refraction_depth, 1.0);
+    vec3 behind = texture(scene_color, v_uv - shift).rgb;
+    // Light scattered by the fluid body (half-Lambert, like the floor).
+    vec3 body = fluid_color * (ambient + (1.0 - ambient) * (0.5 + 0.5 * dot(n_world, l)));
+    vec3 a = mix(body, behind, transmitted);
+    vec3 b = environment(reflect(-(view_to_world * v), n_world));
+    // Schlick: F = F0 + (1 - F0) (1 - n.v)^5.
+    float F = fresnel_f0 + (1.0 - fresnel_f0) * pow(1.0 - clamp(dot(n, v), 0.0, 1.0), 5.0);
+    vec3 h = normalize(l + view_to_world * v);
+    float spec = specular * pow(max(dot(n_world, h), 0.0), shininess);
+    out_color = vec4((1.0 - F) * a + F * b + vec3(spec), 1.0);
+}

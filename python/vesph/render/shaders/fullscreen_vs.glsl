@@ -1,0 +1,9 @@
+#version 330 core
+// One triangle covering the screen; v_uv runs 0..1 over the viewport.
+out vec2 v_uv;
+
+void main() {
+    vec2 p = vec2((gl_VertexID << 1) & 2, gl_VertexID & 2);
+    v_uv = p;
+    gl_Position = vec4(p * 2.0 - 1.0, 0.0, 1.0);
+}

@@ -1,0 +1,476 @@
+"""Scene files: TOML in, a validated :class:`Scene` out (SPEC §3).
+
+A scene is TOML with the tables ``[simulation]``, ``[fluid]`` (with one or more
+``[[fluid.shapes]]``), ``[domain]`` and ``[output]``. Every key has a default except
+the shapes. Unknown keys, wrong types and out-of-range values raise
+:class:`~vesph.errors.SceneError` with one line naming the file, the dotted key, the
+bad value and what was expected. Units are SI (m, s, kg); z is up.
+
+Overrides (``--set KEY=VALUE`` on the command line, ``overrides=`` in Python) use
+dotted keys such as ``fluid.correction`` or ``fluid.shapes.0.velocity`` and are
+applied to the raw TOML data before validation.
+"""
+
+import copy
+import math
+import numbers
+import sys
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    Strict,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
+from pydantic_core import PydanticCustomError
+
+from .errors import SceneError, show_value, validation_message
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    try:
+        import tomli as tomllib
+    except ImportError:
+        tomllib = None
+
+# ----------------------------------------------------------------------------- value types
+
+
+def _number(value: Any) -> float:
+    """Accept an int or float (not a bool, not a string) that is finite."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise PydanticCustomError("vesph_type", "expected a number")
+    if not math.isfinite(float(value)):
+        raise PydanticCustomError("vesph_type", "expected a finite number")
+    return float(value)
+
+
+def _range_text(gt=None, ge=None, le=None, lt=None) -> str:
+    lo = f"({gt:g}" if gt is not None else (f"[{ge:g}" if ge is not None else None)
+    hi = f"{lt:g})" if lt is not None else (f"{le:g}]" if le is not None else None)
+    if lo and hi:
+        return f"in {lo}, {hi}"
+    if lo:
+        return ("> " if gt is not None else ">= ") + lo[1:]
+    return ("< " if lt is not None else "<= ") + hi[:-1]
+
+
+def number(*, gt=None, ge=None, le=None, lt=None):
+    """A finite float type restricted to a range (the range also goes into the JSON schema)."""
+    text = _range_text(gt, ge, le, lt)
+
+    def check(v: float) -> float:
+        if (
+            (gt is not None and not v > gt)
+            or (ge is not None and not v >= ge)
+            or (le is not None and not v <= le)
+            or (lt is not None and not v < lt)
+        ):
+            raise PydanticCustomError("vesph_range", f"expected a number {text}")
+        return v
+
+    return Annotated[
+        float,
+        BeforeValidator(_number),
+        AfterValidator(check),
+        Field(json_schema_extra={"range": text}),
+    ]
+
+
+def _vec3(value: Any) -> tuple[float, float, float]:
+    ok = isinstance(value, (list, tuple)) or type(value).__name__ == "ndarray"
+    if not ok or len(value) != 3:
+        raise PydanticCustomError("vesph_type", "expected a list of 3 numbers [x, y, z]")
+    try:
+        return tuple(_number(x) for x in value)
+    except PydanticCustomError:
+        raise PydanticCustomError("vesph_type", "expected a list of 3 finite numbers") from None
+
+
+def _points4(value: Any) -> Any:
+    if not isinstance(value, (list, tuple)) or len(value) != 4:
+        raise PydanticCustomError("vesph_type", "expected a list of 4 points [x, y, z]")
+    return value
+
+
+def _unique(faces: list[str]) -> list[str]:
+    if len(set(faces)) != len(faces):
+        raise PydanticCustomError("vesph_value", "expected each face at most once")
+    return faces
+
+
+Positive = number(gt=0)
+NonNegative = number(ge=0)
+Fraction = number(ge=0, le=1)
+Vec3 = Annotated[tuple[float, float, float], BeforeValidator(_vec3)]
+Face = Literal["x-", "x+", "y-", "y+", "z-", "z+"]
+StrictBool = Annotated[bool, Strict()]
+
+
+def _f(default: Any = ..., text: str = "") -> Any:
+    return Field(default, description=text)
+
+
+def _check_min_max(lo, hi) -> None:
+    if lo is not None and not all(a < b for a, b in zip(lo, hi)):
+        lo_text = ", ".join(f"{x:g}" for x in lo)
+        raise PydanticCustomError(
+            "vesph_value", f"expected max > min in every component (min = [{lo_text}])"
+        )
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+# ----------------------------------------------------------------------------- the schema
+
+
+class SimulationConfig(_Model):
+    """Resolution, time span and integration settings (``[simulation]``)."""
+
+    dp: Positive = _f(0.01, "Particle spacing (m): the lattice step of fluid and walls.")
+    h_factor: number(gt=0, le=4) = _f(1.5, "Smoothing length h = h_factor * dp; support 2h.")
+    end_time: Positive = _f(2.0, "Simulated time at which the run stops (s).")
+    output_interval: NonNegative = _f(0.02, "Simulated time between frames (s); 0 = no frames.")
+    dt: NonNegative = _f(0.0, "Fixed time step (s); 0 = adaptive step from the CFL condition.")
+    cfl: number(gt=0, le=1) = _f(0.2, "CFL number of the adaptive time step.")
+    gravity: Vec3 = _f((0.0, 0.0, -9.81), "Gravitational acceleration (m/s^2), z is up.")
+
+
+class _ShapeBase(_Model):
+    type: str  # the discriminator, narrowed to a Literal by each shape
+    velocity: Vec3 = _f((0.0, 0.0, 0.0), "Initial velocity of the shape's particles (m/s).")
+    correction: Fraction | None = _f(
+        None, "Per-shape correction coefficient c (1); unset = fluid.correction."
+    )
+    xsph_eps: Fraction | None = _f(None, "Per-shape XSPH epsilon (1); unset = fluid.xsph_eps.")
+
+
+class SphereShape(_ShapeBase):
+    """A ball of fluid: every lattice point strictly inside it gets a particle."""
+
+    type: Literal["sphere"] = "sphere"
+    center: Vec3 = _f(..., "Centre of the sphere (m).")
+    radius: Positive = _f(..., "Radius of the sphere (m).")
+
+    def bounds(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """Axis-aligned bounding box (m)."""
+        r = self.radius
+        return tuple(c - r for c in self.center), tuple(c + r for c in self.center)
+
+
+class BoxShape(_ShapeBase):
+    """An axis-aligned box of fluid."""
+
+    type: Literal["box"] = "box"
+    min: Vec3 = _f(..., "Lower corner (m).")
+    max: Vec3 = _f(..., "Upper corner (m); greater than min in every component.")
+
+    @field_validator("max")
+    @classmethod
+    def _max_above_min(cls, v, info):
+        _check_min_max(info.data.get("min"), v)
+        return v
+
+    def bounds(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """Axis-aligned bounding box (m)."""
+        return self.min, self.max
+
+
+class TetrahedronShape(_ShapeBase):
+    """A tetrahedron of fluid given by its 4 corner points (the paper's pyramid)."""
+
+    type: Literal["tetrahedron"] = "tetrahedron"
+    vertices: Annotated[tuple[Vec3, Vec3, Vec3, Vec3], BeforeValidator(_points4)] = _f(
+        ..., "The 4 corner points (m); they must span a non-zero volume."
+    )
+
+    @field_validator("vertices")
+    @classmethod
+    def _non_degenerate(cls, v):
+        a, b, c, d = v
+        e = [[q[k] - a[k] for k in range(3)] for q in (b, c, d)]
+        det = (
+            e[0][0] * (e[1][1] * e[2][2] - e[1][2] * e[2][1])
+            - e[0][1] * (e[1][0] * e[2][2] - e[1][2] * e[2][0])
+            + e[0][2] * (e[1][0] * e[2][1] - e[1][1] * e[2][0])
+        )
+        scale = max(math.dist(p, q) for p in v for q in v)
+        if abs(det) <= 1e-9 * scale**3:
+            raise PydanticCustomError("vesph_value", "expected 4 points spanning a volume")
+        return v
+
+    def bounds(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """Axis-aligned bounding box (m)."""
+        return tuple(map(min, zip(*self.vertices))), tuple(map(max, zip(*self.vertices)))
+
+
+Shape = Annotated[SphereShape | BoxShape | TetrahedronShape, Field(discriminator="type")]
+_SHAPE_MODELS = {"sphere": SphereShape, "box": BoxShape, "tetrahedron": TetrahedronShape}
+
+
+class FluidConfig(_Model):
+    """Material of the fluid (``[fluid]``) and the shapes it fills (``[[fluid.shapes]]``)."""
+
+    rho0: Positive = _f(1000.0, "Rest density rho0 (kg/m^3).")
+    c0: NonNegative = _f(0.0, "Speed of sound (m/s); 0 = coef_sound * max(sqrt(g H), v_max).")
+    coef_sound: Positive = _f(10.0, "Factor on sqrt(g H) (and the fastest shape) for c0 (1).")
+    xsph_eps: Fraction = _f(0.5, "XSPH smoothing epsilon (1), seed Eq. 6.")
+    correction: Fraction = _f(
+        0.01,
+        "Correction coefficient c (1), seed Eq. 9: fraction of a connection's stretch removed "
+        "per step; 0 = Newtonian fluid. Its effect depends on dt (see correction_dt_ref).",
+    )
+    correction_dt_ref: NonNegative = _f(
+        0.0,
+        "Reference time step (s) at which c is defined; 0 = c is applied per step as is; > 0: "
+        "the solver uses c_eff = 1 - (1 - c)^(dt / dt_ref), so the look survives a change of "
+        "dp or CFL.",
+    )
+    connection_radius: NonNegative = _f(0.0, "Radius of the initial connections (m); 0 = h.")
+    artificial_viscosity: NonNegative = _f(0.0, "Monaghan artificial viscosity alpha (1); 0=off.")
+    density_diffusion: Fraction = _f(
+        0.0, "Delta-SPH (Molteni-Colagrossi) density diffusion coefficient delta (1); 0 = off."
+    )
+    hydrostatic_init: StrictBool = _f(False, "Start with the hydrostatic density profile.")
+    shapes: list[Shape] = Field(
+        ..., min_length=1, description="The fluid bodies, filled in order (at least one)."
+    )
+
+
+class DomainConfig(_Model):
+    """The fluid's free space (``[domain]``) and the walls that line it."""
+
+    min: Vec3 = _f((0.0, 0.0, 0.0), "Lower corner of the domain box (m).")
+    max: Vec3 = _f((0.6, 0.6, 0.6), "Upper corner of the domain box (m).")
+    walls: Annotated[list[Face], AfterValidator(_unique)] = _f(
+        ["z-", "x-", "x+", "y-", "y+"],
+        "Faces lined with boundary particles, of 'x-' 'x+' 'y-' 'y+' 'z-' 'z+'; [] = none.",
+    )
+    stick: StrictBool = _f(False, "One-way solid-fluid coupling, seed Eq. 10: fluid sticks.")
+
+    @field_validator("max")
+    @classmethod
+    def _max_above_min(cls, v, info):
+        _check_min_max(info.data.get("min"), v)
+        return v
+
+
+class OutputConfig(_Model):
+    """What the frames look like (``[output]``)."""
+
+    format: Literal["vtp", "ply"] = _f("vtp", "Frame format: 'vtp' (ParaView) or 'ply'.")
+    boundary: StrictBool = _f(True, "Write the boundary particles once, beside the frames.")
+
+
+class Scene(_Model):
+    """A validated scene. ``source`` is the file it came from; ``to_dict()`` is JSON-able."""
+
+    name: Annotated[str, Strict()] = _f("scene", "Scene name (default: the file name).")
+    simulation: SimulationConfig = Field(default_factory=SimulationConfig)
+    fluid: FluidConfig
+    domain: DomainConfig = Field(default_factory=DomainConfig)
+    output: OutputConfig = Field(default_factory=OutputConfig)
+    _source: str = PrivateAttr(default="<dict>")
+
+    @model_validator(mode="after")
+    def _shapes_inside_domain(self):
+        lo, hi = self.domain.min, self.domain.max
+        tol = 1e-9 * max(b - a for a, b in zip(lo, hi))
+        for i, shape in enumerate(self.fluid.shapes):
+            s_lo, s_hi = shape.bounds()
+            if any(s < d - tol for s, d in zip(s_lo, lo)) or any(
+                s > d + tol for s, d in zip(s_hi, hi)
+            ):
+                detail = (
+                    f"expected the {shape.type} inside the domain box {show_value(lo)}..{show_value(hi)},"
+                    f" got bounds {show_value(s_lo)}..{show_value(s_hi)}"
+                )
+                key = f"fluid.shapes.{i}"
+                raise PydanticCustomError("vesph_at", "{detail}", {"key": key, "detail": detail})
+        return self
+
+    @property
+    def source(self) -> str:
+        """The file (or ``"<dict>"``) this scene was read from."""
+        return self._source
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-able data of the scene; ``scene_from_dict`` turns it back into a Scene."""
+        return self.model_dump(mode="json")
+
+    def with_overrides(self, overrides: dict[str, Any]) -> "Scene":
+        """A new, re-validated scene with dotted-key overrides applied."""
+        return scene_from_dict(self.to_dict(), source=self.source, overrides=overrides)
+
+
+def _scene_error(source: str, exc: ValidationError) -> SceneError:
+    return SceneError(validation_message(source, exc.errors(include_url=False), _SHAPE_MODELS))
+
+
+# ----------------------------------------------------------------------------- overrides
+
+
+def parse_override_value(text: str) -> Any:
+    """A ``--set`` value: parsed as a TOML value (number, bool, list...), else the raw string."""
+    try:
+        parsed = tomllib.loads("v = " + text)
+    except tomllib.TOMLDecodeError:
+        return text
+    return parsed["v"] if list(parsed) == ["v"] else text
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """Split a ``KEY=VALUE`` command-line override into ``(key, value)``."""
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip():
+        raise SceneError(f"--set {text!r}: expected KEY=VALUE, e.g. fluid.correction=0.001")
+    return key.strip(), parse_override_value(value.strip())
+
+
+def _apply_override(data: dict, key: str, value: Any, source: str) -> None:
+    """Set one dotted key in the raw scene data, checking the key against the schema."""
+    where = f"{source}: override '{key}'"
+    unknown = SceneError(f"{source}: unknown key '{key}' (override)")
+    parts = key.split(".")
+    node: Any = data
+    model: type[BaseModel] | None = Scene
+    for pos, part in enumerate(parts):
+        last = pos == len(parts) - 1
+        if isinstance(node, list):  # fluid.shapes.<index>
+            if not part.isdigit():
+                raise SceneError(f"{where}: expected a shape index after 'fluid.shapes'")
+            index = int(part)
+            if index >= len(node):
+                raise SceneError(f"{where}: no shape {index} (the scene has {len(node)})")
+            if last:
+                node[index] = value
+                return
+            node = node[index]
+            if not isinstance(node, dict):
+                raise SceneError(f"{where}: fluid.shapes.{index} is not a table")
+            model = _SHAPE_MODELS.get(node.get("type"))
+            fields = _fields(model) if model else set().union(*map(_fields, _SHAPES))
+            if parts[pos + 1] not in fields:
+                raise unknown
+            model = None  # shapes hold only values: no deeper tables
+            continue
+        if model is not None and part not in model.model_fields:
+            raise unknown
+        if last:
+            node[part] = value
+            return
+        if model is FluidConfig and part == "shapes":
+            node = node.get("shapes", [])
+            if not isinstance(node, list):
+                raise SceneError(f"{where}: fluid.shapes is not a list of tables")
+            continue
+        model = _submodel(model, part) if model is not None else None
+        if model is None:
+            raise unknown
+        child = node.setdefault(part, {})
+        if not isinstance(child, dict):
+            raise SceneError(f"{where}: '{'.'.join(parts[: pos + 1])}' is not a table")
+        node = child
+
+
+_SHAPES = tuple(_SHAPE_MODELS.values())
+
+
+def _fields(model: type[BaseModel]) -> set[str]:
+    return set(model.model_fields)
+
+
+def _submodel(model: type[BaseModel], name: str) -> type[BaseModel] | None:
+    annotation = model.model_fields[name].annotation
+    return (
+        annotation if isinstance(annotation, type) and issubclass(annotation, BaseModel) else None
+    )
+
+
+# ----------------------------------------------------------------------------- loading
+
+
+def scene_from_dict(
+    data: dict[str, Any], source: str = "<dict>", overrides: dict[str, Any] | None = None
+) -> Scene:
+    """Validate scene data (as read from TOML), after applying dotted-key ``overrides``."""
+    if not isinstance(data, dict):
+        raise SceneError(f"{source}: expected a table of scene keys, got {show_value(data)}")
+    data = copy.deepcopy(data)
+    data.setdefault("fluid", {})
+    for key, value in (overrides or {}).items():
+        if not isinstance(key, str) or not key:
+            raise SceneError(f"{source}: override key {key!r}: expected a dotted key string")
+        _apply_override(
+            data, key, parse_override_value(value) if isinstance(value, str) else value, source
+        )
+    try:
+        scene = Scene.model_validate(data)
+    except ValidationError as exc:
+        raise _scene_error(source, exc) from None
+    scene._source = source
+    return scene
+
+
+def load_scene(path: str | Path, overrides: dict[str, Any] | None = None) -> Scene:
+    """Read and validate a TOML scene file; ``overrides`` maps dotted keys to values."""
+    source = str(path)
+    if tomllib is None:  # pragma: no cover - Python 3.10 without tomli
+        raise SceneError(f"{source}: reading TOML needs Python >= 3.11 or the 'tomli' package")
+    try:
+        with open(path, "rb") as f:
+            data = tomllib.load(f)
+    except FileNotFoundError:
+        raise SceneError(f"{source}: file not found") from None
+    except IsADirectoryError:
+        raise SceneError(f"{source}: is a directory, expected a .toml file") from None
+    except OSError as exc:
+        raise SceneError(f"{source}: cannot read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise SceneError(f"{source}: invalid TOML: the file is not UTF-8 text") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SceneError(f"{source}: invalid TOML: {exc}") from None
+    data.setdefault("name", Path(path).stem)
+    return scene_from_dict(data, source=source, overrides=overrides)
+
+
+def _builtin_dirs() -> list[Any]:
+    dirs = []
+    try:
+        dirs.append(resources.files(__package__ or "vesph") / "scenes")
+    except (ModuleNotFoundError, TypeError):
+        pass
+    dirs.append(Path(__file__).resolve().parents[2] / "scenes")
+    return [d for d in dirs if d.is_dir()]
+
+
+def list_builtin_scenes() -> list[str]:
+    """Names of the scenes shipped with vesph (``sphere``, ``dam_break``, ...)."""
+    for d in _builtin_dirs():
+        names = sorted(p.name[:-5] for p in d.iterdir() if p.name.endswith(".toml"))
+        if names:
+            return names
+    return []
+
+
+def builtin_scene_path(name: str = "sphere") -> Path:
+    """Path of a shipped scene file, from the installed package or the source tree."""
+    stem = name.removesuffix(".toml")
+    for d in _builtin_dirs():
+        candidate = d / f"{stem}.toml"
+        if candidate.is_file():
+            return Path(str(candidate))
+    available = ", ".join(list_builtin_scenes()) or "none found"
+    raise SceneError(f"unknown built-in scene '{name}' (available: {available})")

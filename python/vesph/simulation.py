@@ -1,0 +1,226 @@
+"""The Simulation facade: a scene's initial state on a backend, stepped from Python.
+
+Arrays returned by the accessors are float32 numpy arrays of the fluid particles still in
+the run, ordered by particle id (stable across steps and backends); `ids()` gives the ids
+(equal to the row index until a particle leaves the domain and is removed).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from vesph.errors import BackendError, VesphError
+from vesph.initial import InitialState, build_initial_state
+from vesph.scene import Scene, load_scene
+
+BACKENDS = ("auto", "cpu", "cuda")
+
+
+def _core():
+    try:
+        from vesph import _core as core
+    except ImportError as exc:  # pragma: no cover - only on a broken install
+        raise BackendError(f"the vesph extension module is not built: {exc}") from exc
+    return core
+
+
+def available_backends() -> list[str]:
+    """Backends that can run here: "cpu" always, "cuda" when compiled in and a GPU is found."""
+    core = _core()
+    out = ["cpu"]
+    if core.cuda_compiled() and core.cuda_device_count() > 0:
+        out.append("cuda")
+    return out
+
+
+def resolve_backend(backend: str) -> str:
+    """ "auto" picks CUDA when a GPU is usable, else the CPU; explicit names are checked."""
+    if backend not in BACKENDS:
+        raise BackendError(f"unknown backend '{backend}' (expected one of {', '.join(BACKENDS)})")
+    avail = available_backends()
+    if backend == "auto":
+        return "cuda" if "cuda" in avail else "cpu"
+    if backend == "cuda" and "cuda" not in avail:
+        core = _core()
+        why = "no CUDA GPU was found" if core.cuda_compiled() else "vesph was built without CUDA"
+        raise BackendError(f"backend 'cuda' is not available: {why}")
+    return backend
+
+
+class Simulation:
+    """A running simulation of one scene.
+
+    Parameters
+    ----------
+    scene: a `Scene` (from `load_scene`) or a path to a scene file.
+    backend: "auto" (CUDA when a GPU is found, else CPU), "cpu" or "cuda".
+    threads: CPU threads (default: OMP_NUM_THREADS or all cores).
+    device: CUDA device index.
+    """
+
+    def __init__(
+        self,
+        scene: Scene | str | os.PathLike,
+        backend: str = "auto",
+        threads: int | None = None,
+        device: int = 0,
+    ):
+        if isinstance(scene, (str, os.PathLike)):
+            scene = load_scene(Path(scene))
+        self.scene: Scene = scene
+        self.initial: InitialState = build_initial_state(scene)
+        name = resolve_backend(backend)
+        init = self.initial
+        try:
+            self._solver = _core().Solver(
+                fluid_pos=np.ascontiguousarray(init.fluid_positions, dtype=np.float32),
+                fluid_vel=np.ascontiguousarray(init.fluid_velocities, dtype=np.float32),
+                fluid_rho=np.ascontiguousarray(init.fluid_densities, dtype=np.float32),
+                fluid_material=np.ascontiguousarray(init.fluid_material, dtype=np.int32),
+                boundary_pos=np.ascontiguousarray(
+                    init.boundary_positions, dtype=np.float32
+                ).reshape(-1, 3),
+                materials=[(float(m.correction), float(m.xsph_eps)) for m in init.materials],
+                dp=init.dp,
+                h=init.h,
+                rho0=init.rho0,
+                c0=init.c0,
+                gravity=[float(g) for g in init.gravity],
+                alpha=init.artificial_viscosity,
+                delta=init.density_diffusion,
+                connection_radius=init.connection_radius,
+                dt_ref=init.correction_dt_ref,
+                stick=bool(init.stick),
+                box_min=[float(v) for v in init.box_min],
+                box_max=[float(v) for v in init.box_max],
+                dt_fixed=init.dt_fixed,
+                cfl=init.cfl,
+                backend=name,
+                threads=int(threads or 0),
+                device=int(device),
+            )
+        except ValueError as exc:
+            raise VesphError(f"{scene.source}: {exc}") from exc
+        except RuntimeError as exc:
+            raise BackendError(str(exc)) from exc
+        self._snap = None
+        self._snap_step = -1
+
+    # --- stepping -----------------------------------------------------------------------
+    def step(self, n: int = 1) -> None:
+        """Advance exactly n steps."""
+        if n < 0:
+            raise VesphError(f"step count must be >= 0, got {n}")
+        self._run(float("inf"), int(n))
+
+    def advance_to(self, t: float, max_steps: int = 2**62) -> None:
+        """Step until the simulated time reaches t (the last step ends at or just past t)."""
+        self._run(float(t), int(max_steps))
+
+    def _run(self, t_stop: float, max_steps: int) -> None:
+        try:
+            self._solver.advance(t_stop, max_steps)
+        except RuntimeError as exc:
+            raise BackendError(str(exc)) from exc
+
+    # --- state --------------------------------------------------------------------------
+    @property
+    def time(self) -> float:
+        """Simulated time (s)."""
+        return float(self._solver.state()["time"])
+
+    @property
+    def dt(self) -> float:
+        """The time step the next step will take (s)."""
+        return float(self._solver.state()["dt"])
+
+    @property
+    def step_count(self) -> int:
+        return int(self._solver.state()["step"])
+
+    @property
+    def backend(self) -> str:
+        """ "cpu" or "cuda"."""
+        return self._solver.backend
+
+    @property
+    def device(self) -> str:
+        return self._solver.device
+
+    @property
+    def fluid_count(self) -> int:
+        """Fluid particles still in the run."""
+        return int(self._snapshot()["fluid_active"].sum())
+
+    @property
+    def initial_fluid_count(self) -> int:
+        return int(self._solver.n_fluid)
+
+    @property
+    def removed_count(self) -> int:
+        """Fluid particles that left the domain and were taken out of the run."""
+        return self.initial_fluid_count - self.fluid_count
+
+    @property
+    def boundary_count(self) -> int:
+        return int(self._solver.n_boundary)
+
+    @property
+    def bytes_allocated(self) -> int:
+        return int(self._solver.bytes_allocated)
+
+    def connection_stats(self) -> dict:
+        """Connections in use: fluid-fluid slots, fluid-boundary, stuck particles."""
+        return dict(self._solver.connection_stats())
+
+    def _snapshot(self) -> dict:
+        step = self.step_count
+        if self._snap is None or self._snap_step != step:
+            snap = self._solver.snapshot()
+            nf = self.initial_fluid_count
+            active = snap["active"][:nf].astype(bool)
+            self._snap = {
+                "fluid_active": active,
+                "ids": np.nonzero(active)[0].astype(np.int32),
+                **{k: snap[k] for k in ("position", "velocity", "density", "pressure")},
+            }
+            self._snap_step = step
+        return self._snap
+
+    def _fluid(self, key: str) -> np.ndarray:
+        s = self._snapshot()
+        nf = self.initial_fluid_count
+        return np.ascontiguousarray(s[key][:nf][s["fluid_active"]])
+
+    def positions(self) -> np.ndarray:
+        """Fluid positions (N, 3) float32 (m), by particle id."""
+        return self._fluid("position")
+
+    def velocities(self) -> np.ndarray:
+        """Fluid velocities (N, 3) float32 (m/s), by particle id."""
+        return self._fluid("velocity")
+
+    def densities(self) -> np.ndarray:
+        """Fluid densities (N,) float32 (kg/m^3), by particle id."""
+        return self._fluid("density")
+
+    def pressures(self) -> np.ndarray:
+        """Fluid pressures (N,) float32 (Pa), from the Tait equation, by particle id."""
+        return self._fluid("pressure")
+
+    def ids(self) -> np.ndarray:
+        """Ids (N,) int32 of the fluid particles the other accessors return."""
+        return self._snapshot()["ids"].copy()
+
+    def boundary_positions(self) -> np.ndarray:
+        """Boundary particle positions (M, 3) float32 (m); they never move."""
+        return np.ascontiguousarray(self.initial.boundary_positions, dtype=np.float32)
+
+    def __repr__(self) -> str:
+        return (
+            f"Simulation({self.scene.name!r}, backend={self.backend!r}, "
+            f"fluid={self.fluid_count}, boundary={self.boundary_count}, t={self.time:.4g})"
+        )

@@ -1,0 +1,272 @@
+"""Initial particles: lattice fill of shapes, wall layers, densities, c0 and the material table."""
+
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vesph.errors import SceneError
+from vesph.initial import InitialState, Material, build_initial_state, estimate_counts
+from vesph.scene import load_scene, scene_from_dict
+
+SCENES = Path(__file__).resolve().parents[1] / "scenes"
+G = 9.81
+
+
+def make(shapes, dp=0.01, lo=(0, 0, 0), hi=(0.6, 0.6, 0.6), walls=None, h_factor=1.5, **fluid):
+    domain = {"min": list(lo), "max": list(hi)}
+    if walls is not None:
+        domain["walls"] = walls
+    data = {
+        "simulation": {"dp": dp, "h_factor": h_factor},
+        "fluid": {"shapes": shapes, **fluid},
+        "domain": domain,
+    }
+    return scene_from_dict(data, source="t.toml")
+
+
+def box(lo, hi, **extra):
+    return {"type": "box", "min": list(lo), "max": list(hi), **extra}
+
+
+def sphere(center, radius, **extra):
+    return {"type": "sphere", "center": list(center), "radius": radius, **extra}
+
+
+def lattice_index(state: InitialState, x: np.ndarray) -> np.ndarray:
+    """Integer lattice indices of positions, checking they sit on the lattice."""
+    f = (x.astype(np.float64) - state.domain_min) / state.dp - 0.5
+    idx = np.rint(f).astype(np.int64)
+    assert np.abs(f - idx).max() < 1e-3
+    return idx
+
+
+def test_box_fill_exact_lattice():
+    n, dp = 7, 0.01
+    state = build_initial_state(make([box((0.1, 0.2, 0.3), (0.1 + n * dp, 0.2 + n * dp, 0.37))]))
+    assert state.fluid_count == n**3
+    z, y, x = np.meshgrid(*[np.arange(n)] * 3, indexing="ij")  # x fastest, then y, then z
+    expected = np.stack([0.105 + x.ravel() * dp, 0.205 + y.ravel() * dp, 0.305 + z.ravel() * dp], 1)
+    np.testing.assert_allclose(state.fluid_positions, expected, atol=1e-6)
+    assert state.fluid_positions.dtype == np.float32 and state.fluid_positions.shape == (n**3, 3)
+    assert state.fluid_velocities.dtype == np.float32 and state.fluid_densities.dtype == np.float32
+    assert state.fluid_material.dtype == np.int32
+    assert estimate_counts(make([box((0.1, 0.2, 0.3), (0.17, 0.27, 0.37))]))[0] == n**3
+
+
+def test_points_on_a_box_face_are_outside():
+    # Faces on lattice planes (0.105 and 0.155): the points on them are not inside.
+    state = build_initial_state(make([box((0.105, 0.105, 0.105), (0.155, 0.155, 0.155))]))
+    assert state.fluid_count == 4**3
+
+
+@pytest.mark.parametrize("radius, dp", [(0.2, 0.01), (0.2, 0.02), (0.15, 0.007)])
+def test_sphere_count_and_inside(radius, dp):
+    center = (0.3, 0.3, 0.3)
+    scene = make([sphere(center, radius)], dp=dp)
+    state = build_initial_state(scene)
+    nominal = 4 / 3 * math.pi * radius**3 / dp**3
+    assert abs(state.fluid_count / nominal - 1) < 0.02
+    assert abs(estimate_counts(scene)[0] - nominal) <= 1
+    r = np.linalg.norm(state.fluid_positions - np.array(center, np.float32), axis=1)
+    assert r.max() < radius
+    # Every lattice point strictly inside is there (brute force over the domain).
+    grid = (np.arange(round(0.6 / dp)) + 0.5) * dp
+    p = np.stack(np.meshgrid(grid, grid, grid, indexing="ij"), -1).reshape(-1, 3)
+    assert state.fluid_count == np.count_nonzero(np.linalg.norm(p - center, axis=1) < radius)
+
+
+def test_tetrahedron_fill():
+    scene = load_scene(SCENES / "pyramid.toml")
+    state = build_initial_state(scene)
+    v = np.array(scene.fluid.shapes[0].vertices)
+    lam = np.linalg.solve((v[1:] - v[0]).T, (state.fluid_positions - v[0]).T).T
+    bary = np.column_stack([1 - lam.sum(1), lam])
+    assert bary.min() > 0
+    assert abs(state.fluid_count / (4.0 / 0.05**3) - 1) < 0.02
+    np.testing.assert_array_equal(
+        state.fluid_velocities, np.tile([10, 0, 0], (state.fluid_count, 1))
+    )
+
+
+def test_tetrahedron_exact_count_with_faces_on_lattice_points():
+    # Corner at lattice point (0.105,)*3, legs of 40 dp: lattice offsets a, b, c >= 1 with
+    # a + b + c < 40 are strictly inside; points on the faces (a = 0, a + b + c = 40) are not.
+    o, leg = 0.105, 0.4
+    verts = [[o, o, o], [o + leg, o, o], [o, o + leg, o], [o, o, o + leg]]
+    state = build_initial_state(make([{"type": "tetrahedron", "vertices": verts}]))
+    assert state.fluid_count == math.comb(39, 3)
+    assert state.fluid_positions.min() > o + 0.005
+    assert (state.fluid_positions.astype(np.float64) - o).sum(1).max() < leg - 0.005
+
+
+def test_particle_order_is_shape_then_z_y_x():
+    shapes = [sphere((0.2, 0.2, 0.2), 0.1), box((0.35, 0.35, 0.35), (0.5, 0.5, 0.5))]
+    state = build_initial_state(make(shapes))
+    n0 = build_initial_state(make(shapes[:1])).fluid_count
+    for part in state.fluid_positions[:n0], state.fluid_positions[n0:]:
+        idx = lattice_index(state, part)
+        order = np.lexsort((idx[:, 0], idx[:, 1], idx[:, 2]))
+        np.testing.assert_array_equal(order, np.arange(len(idx)))
+
+
+def test_overlapping_shapes_do_not_duplicate():
+    first = box((0.1, 0.1, 0.1), (0.3, 0.3, 0.3), correction=0.5)
+    second = box((0.2, 0.2, 0.2), (0.4, 0.4, 0.4), correction=0.1)
+    state = build_initial_state(make([first, second]))
+    assert state.fluid_count == 2 * 20**3 - 10**3
+    idx = lattice_index(state, state.fluid_positions)
+    assert len(np.unique(idx, axis=0)) == state.fluid_count
+    # The overlap belongs to the first shape.
+    overlap = np.all((state.fluid_positions > 0.2) & (state.fluid_positions < 0.3), axis=1)
+    assert np.all(state.fluid_material[overlap] == 0)
+    assert state.materials == [Material(0.5, 0.5), Material(0.1, 0.5)]
+
+
+def test_shape_inside_earlier_shape_is_an_error():
+    shapes = [box((0.1, 0.1, 0.1), (0.3, 0.3, 0.3)), box((0.15, 0.15, 0.15), (0.2, 0.2, 0.2))]
+    with pytest.raises(SceneError, match=r"t\.toml: fluid\.shapes\.1: .*inside earlier shapes"):
+        build_initial_state(make(shapes))
+
+
+def test_shape_smaller_than_dp_is_an_error():
+    shapes = [box((0.1, 0.1, 0.1), (0.3, 0.3, 0.3)), sphere((0.5, 0.5, 0.5), 0.004)]
+    with pytest.raises(SceneError, match=r"t\.toml: fluid\.shapes\.1: the sphere holds no"):
+        build_initial_state(make(shapes))
+
+
+@pytest.mark.parametrize("h_factor, layers", [(1.5, 3), (1.0, 2), (2.0, 4), (1.2, 3)])
+def test_wall_layers(h_factor, layers):
+    state = build_initial_state(make([sphere((0.3, 0.3, 0.3), 0.1)], h_factor=h_factor))
+    assert state.wall_layers == layers
+    assert state.h == pytest.approx(h_factor * 0.01)
+
+
+@pytest.mark.parametrize(
+    "walls, grow",
+    [
+        (["x-", "x+", "y-", "y+", "z-", "z+"], (2, 2, 2)),
+        (["z-", "x-", "x+", "y-", "y+"], (2, 2, 1)),
+        (["z-"], (0, 0, 1)),
+        (["x+", "y-"], (1, 1, 0)),
+        ([], (0, 0, 0)),
+    ],
+)
+def test_boundary_count_and_box(walls, grow):
+    dp, n = 0.02, np.array([10, 15, 20])
+    scene = make([sphere((0.1, 0.15, 0.2), 0.08)], dp=dp, hi=tuple(n * dp), walls=walls)
+    state = build_initial_state(scene)
+    L = state.wall_layers
+    expected = int(np.prod(n + L * np.array(grow)) - np.prod(n))
+    assert state.boundary_count == expected == estimate_counts(scene)[1]
+    for a, axis in enumerate("xyz"):
+        assert state.box_min[a] == pytest.approx(-L * dp if f"{axis}-" in walls else 0)
+        assert state.box_max[a] == pytest.approx(n[a] * dp + (L * dp if f"{axis}+" in walls else 0))
+    b = state.boundary_positions
+    if len(b):
+        assert np.all(b >= state.box_min - 1e-6) and np.all(b <= state.box_max + 1e-6)
+        inside = np.all((b > state.domain_min) & (b < state.domain_max), axis=1)
+        assert not inside.any()
+
+
+def test_no_boundary_in_domain_and_no_coincident_particles():
+    state = build_initial_state(load_scene(SCENES / "sphere.toml"))
+    b = state.boundary_positions
+    inside = np.all((b > state.domain_min) & (b < state.domain_max), axis=1)
+    assert not inside.any()
+    idx = lattice_index(state, np.concatenate([state.fluid_positions, b]))
+    assert len(np.unique(idx, axis=0)) == len(idx)
+    # Boundary order: x fastest, then y, then z.
+    bi = lattice_index(state, b)
+    np.testing.assert_array_equal(np.lexsort((bi[:, 0], bi[:, 1], bi[:, 2])), np.arange(len(bi)))
+    # Open top: nothing above the domain; the floor has exactly wall_layers layers.
+    assert b[:, 2].max() < state.domain_max[2]
+    assert len(np.unique(bi[:, 2][bi[:, 2] < 0])) == state.wall_layers == 3
+
+
+def test_derived_parameters():
+    state = build_initial_state(load_scene(SCENES / "sphere.toml"))
+    assert state.mass == pytest.approx(1000 * 0.01**3) and state.gamma == 7
+    assert state.B == pytest.approx(state.c0**2 * 1000 / 7)
+    assert state.connection_radius == pytest.approx(state.h)
+    assert state.gravity.dtype == np.float64 and state.gravity.shape == (3,)
+    assert state.domain_min.shape == state.box_max.shape == (3,)
+    assert state.walls == ["z-", "x-", "x+", "y-", "y+"] and state.stick is False
+    assert (state.dt_fixed, state.cfl, state.end_time, state.output_interval) == (0, 0.2, 2, 0.02)
+    explicit = make([sphere((0.3, 0.3, 0.3), 0.1)], connection_radius=0.02)
+    assert build_initial_state(explicit).connection_radius == 0.02
+    np.testing.assert_array_equal(state.fluid_densities, np.float32(1000))
+
+
+def test_c0_from_gravity():
+    state = build_initial_state(load_scene(SCENES / "sphere.toml"))
+    top = state.fluid_positions[:, 2].max() + 0.005
+    assert top == pytest.approx(0.5, abs=0.011)
+    assert state.c0 == pytest.approx(10 * math.sqrt(G * top), rel=1e-5)
+    doubled = make([sphere((0.3, 0.3, 0.3), 0.2)], coef_sound=20)
+    assert build_initial_state(doubled).c0 == pytest.approx(2 * state.c0)
+
+
+def test_c0_from_throw_speed_and_explicit():
+    thrown = make([sphere((0.3, 0.3, 0.3), 0.1, velocity=[30, 0, 40])])  # |v| = 50 m/s
+    assert build_initial_state(thrown).c0 == pytest.approx(500)
+    assert build_initial_state(load_scene(SCENES / "pyramid.toml")).c0 == pytest.approx(100)
+    explicit = make([sphere((0.3, 0.3, 0.3), 0.1, velocity=[30, 0, 0])], c0=7.5)
+    assert build_initial_state(explicit).c0 == 7.5
+
+
+def test_c0_zero_is_an_error():
+    data = make([sphere((0.3, 0.3, 0.3), 0.1)]).to_dict()
+    data["simulation"]["gravity"] = [0, 0, 0]
+    with pytest.raises(SceneError, match=r"t\.toml: fluid\.c0: "):
+        build_initial_state(scene_from_dict(data, source="t.toml"))
+
+
+def test_hydrostatic_densities():
+    scene = load_scene(SCENES / "still_water.toml")
+    state = build_initial_state(scene)
+    z = state.fluid_positions[:, 2].astype(np.float64)
+    assert z.max() + 0.005 == pytest.approx(0.2)
+    rho = 1000 * (1 + 1000 * G * (0.2 - z) / state.B) ** (1 / 7)
+    np.testing.assert_allclose(state.fluid_densities, rho, rtol=1e-6)
+    # Tait pressure of the initial densities is hydrostatic: P = rho0 g (H - z).
+    pressure = state.B * ((state.fluid_densities / 1000.0) ** 7 - 1)
+    np.testing.assert_allclose(pressure, 1000 * G * (0.2 - z), rtol=1e-3, atol=1.0)
+    assert state.fluid_densities.max() > state.fluid_densities.min() > 1000
+
+
+def test_material_table_with_shape_overrides():
+    shapes = [
+        sphere((0.15, 0.15, 0.15), 0.1),
+        sphere((0.45, 0.15, 0.15), 0.1, correction=0.001),
+        sphere((0.15, 0.45, 0.15), 0.1, correction=0.01, xsph_eps=0.5),  # = the [fluid] values
+        sphere((0.45, 0.45, 0.15), 0.1, xsph_eps=0.2),
+        sphere((0.3, 0.3, 0.45), 0.1, correction=0.001),
+    ]
+    state = build_initial_state(make(shapes, correction=0.01, xsph_eps=0.5))
+    assert state.materials == [Material(0.01, 0.5), Material(0.001, 0.5), Material(0.01, 0.2)]
+    per_shape = [state.fluid_material[state.fluid_material == m].size for m in range(3)]
+    assert sum(per_shape) == state.fluid_count
+    n = state.fluid_count // 5  # equal spheres on the same lattice offsets
+    expected = np.repeat([0, 1, 0, 2, 1], n)
+    np.testing.assert_array_equal(state.fluid_material, expected)
+
+
+def test_every_scene_builds():
+    for path in sorted(SCENES.glob("*.toml")):
+        state = build_initial_state(load_scene(path))
+        assert state.fluid_count > 0 and state.boundary_count > 0
+        assert np.all(state.fluid_positions > state.domain_min)
+        assert np.all(state.fluid_positions < state.domain_max)
+
+
+@pytest.mark.slow
+def test_million_particles_fast():
+    scene = load_scene(SCENES / "sphere.toml", overrides={"simulation.dp": 0.003224})
+    start = time.perf_counter()
+    state = build_initial_state(scene)
+    elapsed = time.perf_counter() - start
+    assert abs(state.fluid_count / 1_000_000 - 1) < 0.01
+    assert elapsed < 5.0, f"building 1M particles took {elapsed:.1f} s"

@@ -1,0 +1,304 @@
+"""Scene files: loading, defaults, overrides, and one-line errors for every kind of bad input."""
+
+import copy
+import json
+from pathlib import Path
+
+import pytest
+
+from vesph.errors import SceneError, VesphError
+from vesph.scene import (
+    BoxShape,
+    Scene,
+    SphereShape,
+    TetrahedronShape,
+    builtin_scene_path,
+    list_builtin_scenes,
+    load_scene,
+    parse_override,
+    parse_override_value,
+    scene_from_dict,
+)
+
+SCENES = Path(__file__).resolve().parents[1] / "scenes"
+SCENE_FILES = sorted(SCENES.glob("*.toml"))
+EXPECTED_SCENES = {
+    "sphere",
+    "sphere_c0.001",
+    "sphere_c0.0005",
+    "sphere_stick",
+    "cube",
+    "pyramid",
+    "dam_break",
+    "still_water",
+}
+
+MINIMAL = """
+[[fluid.shapes]]
+type = "sphere"
+center = [0.3, 0.3, 0.3]
+radius = 0.2
+"""
+
+
+def write(tmp_path: Path, text: str, name: str = "x.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def scene_error(fn, *args, **kwargs) -> str:
+    """Run fn, expect a SceneError, check it is one line, return the message."""
+    with pytest.raises(SceneError) as info:
+        fn(*args, **kwargs)
+    message = str(info.value)
+    assert "\n" not in message and message.strip() == message
+    assert "Traceback" not in message and "pydantic" not in message
+    return message
+
+
+def test_shipped_scenes_present():
+    assert {p.stem for p in SCENE_FILES} >= EXPECTED_SCENES
+
+
+@pytest.mark.parametrize("path", SCENE_FILES, ids=lambda p: p.stem)
+def test_every_scene_loads(path):
+    scene = load_scene(path)
+    assert isinstance(scene, Scene)
+    assert scene.source == str(path)
+    assert scene.name == path.stem
+    assert path.read_text().startswith("#"), "each scene opens with a comment header"
+    json.dumps(scene.to_dict())  # JSON-able
+
+
+def test_paper_parameters():
+    sphere = load_scene(SCENES / "sphere.toml")
+    assert sphere.fluid.shapes[0] == SphereShape(center=(0.3, 0.3, 0.3), radius=0.2)
+    assert (sphere.simulation.dp, sphere.fluid.correction, sphere.domain.stick) == (
+        0.01,
+        0.01,
+        False,
+    )
+    assert load_scene(SCENES / "sphere_c0.001.toml").fluid.correction == 0.001
+    assert load_scene(SCENES / "sphere_c0.0005.toml").fluid.correction == 0.0005
+    assert load_scene(SCENES / "sphere_stick.toml").domain.stick is True
+    cube = load_scene(SCENES / "cube.toml")
+    assert cube.fluid.shapes[0] == BoxShape(min=(0.3, 0.3, 0.3), max=(0.6, 0.6, 0.6))
+    pyramid = load_scene(SCENES / "pyramid.toml")
+    shape = pyramid.fluid.shapes[0]
+    assert isinstance(shape, TetrahedronShape)
+    assert shape.vertices == ((1, 1, 2), (4, 1, 2), (1, 5, 2), (2, 2, 4))
+    assert shape.velocity == (10.0, 0.0, 0.0) and pyramid.domain.stick
+    assert pyramid.simulation.dp == 0.05 and pyramid.domain.max == (5, 6, 5)
+    for name in ("dam_break", "still_water"):
+        assert load_scene(SCENES / f"{name}.toml").fluid.correction == 0.0
+    assert load_scene(SCENES / "still_water.toml").fluid.hydrostatic_init is True
+
+
+def test_defaults(tmp_path):
+    scene = load_scene(write(tmp_path, MINIMAL, "mini.toml"))
+    assert scene.name == "mini"
+    sim, fluid, dom, out = scene.simulation, scene.fluid, scene.domain, scene.output
+    assert (sim.dp, sim.h_factor, sim.end_time, sim.output_interval) == (0.01, 1.5, 2.0, 0.02)
+    assert (sim.dt, sim.cfl, sim.gravity) == (0.0, 0.2, (0.0, 0.0, -9.81))
+    assert (fluid.rho0, fluid.c0, fluid.coef_sound, fluid.xsph_eps) == (1000.0, 0.0, 10.0, 0.5)
+    assert (fluid.correction, fluid.connection_radius, fluid.artificial_viscosity) == (0.01, 0, 0)
+    assert (fluid.correction_dt_ref, fluid.density_diffusion, fluid.hydrostatic_init) == (
+        0,
+        0,
+        False,
+    )
+    shape = fluid.shapes[0]
+    assert shape.velocity == (0.0, 0.0, 0.0) and shape.correction is None and shape.xsph_eps is None
+    assert dom.min == (0, 0, 0) and dom.max == (0.6, 0.6, 0.6) and dom.stick is False
+    assert dom.walls == ["z-", "x-", "x+", "y-", "y+"]
+    assert (out.format, out.boundary) == ("vtp", True)
+
+
+def test_to_dict_round_trip():
+    scene = load_scene(SCENES / "pyramid.toml")
+    again = scene_from_dict(json.loads(json.dumps(scene.to_dict())), source=scene.source)
+    assert again == scene
+
+
+def test_description_of_every_key():
+    schema = json.dumps(Scene.model_json_schema())
+    for key in ("correction_dt_ref", "density_diffusion", "xsph_eps", "boundary"):
+        assert key in schema
+    for model in (
+        Scene.model_fields["fluid"].annotation,
+        Scene.model_fields["simulation"].annotation,
+    ):
+        for name, field in model.model_fields.items():
+            assert field.description, f"{model.__name__}.{name} has no description"
+
+
+# ----------------------------------------------------------------------------- bad input
+
+BAD_FILES = [
+    ("typo = 1\n" + MINIMAL, "unknown key 'typo'"),
+    ("[simulation]\ndpp = 0.01\n" + MINIMAL, "unknown key 'simulation.dpp'"),
+    (MINIMAL + "colour = 'red'\n", "unknown key 'fluid.shapes.0.colour'"),
+    (MINIMAL + "min = [0, 0, 0]\n", "unknown key 'fluid.shapes.0.min'"),
+    ("[simulation]\ndp = 'fine'\n" + MINIMAL, "simulation.dp: expected a number"),
+    ("[simulation]\ndp = 0.0\n" + MINIMAL, "simulation.dp: expected a number > 0, got 0"),
+    ("[simulation]\ndp = -1\n" + MINIMAL, "simulation.dp: expected a number > 0, got -1"),
+    ("[simulation]\nh_factor = 5\n" + MINIMAL, "simulation.h_factor: expected a number in (0, 4]"),
+    ("[simulation]\ncfl = 0\n" + MINIMAL, "simulation.cfl"),
+    ("[simulation]\ngravity = [0, -9.81]\n" + MINIMAL, "simulation.gravity: expected a list of 3"),
+    ("[fluid]\ncorrection = -0.5\n" + MINIMAL, "fluid.correction: expected a number in [0, 1]"),
+    ("[fluid]\nxsph_eps = 2\n" + MINIMAL, "fluid.xsph_eps: expected a number in [0, 1], got 2"),
+    ("[fluid]\nhydrostatic_init = 1\n" + MINIMAL, "fluid.hydrostatic_init: expected true or false"),
+    ("[fluid]\nrho0 = 0\n" + MINIMAL, "fluid.rho0"),
+    (MINIMAL.replace("0.2", "0.4"), "fluid.shapes.0: expected the sphere inside the domain"),
+    (MINIMAL.replace("0.2", "-1"), "fluid.shapes.0.radius: expected a number > 0"),
+    (MINIMAL.replace('"sphere"', '"cone"'), "fluid.shapes.0.type: expected one of"),
+    (MINIMAL.replace('type = "sphere"', ""), "fluid.shapes.0: missing key 'type'"),
+    (MINIMAL.replace("radius = 0.2", ""), "fluid.shapes.0.radius: missing required key"),
+    ("[domain]\nwalls = ['floor']\n" + MINIMAL, "domain.walls.0: expected one of"),
+    ("[domain]\nwalls = ['z-', 'z-']\n" + MINIMAL, "domain.walls: expected each face at most once"),
+    ("[domain]\nmax = [0.6, 0, 0.6]\n" + MINIMAL, "domain.max: expected max > min"),
+    ("[output]\nformat = 'obj'\n" + MINIMAL, "output.format: expected one of 'vtp' or 'ply'"),
+    ("name = 'x'\n", "fluid.shapes: missing required key"),
+    ("[fluid]\nshapes = []\n", "fluid.shapes: expected at least 1"),
+    (
+        "[[fluid.shapes]]\ntype = 'box'\nmin = [0.1, 0.1, 0.1]\nmax = [0.2, 0.1, 0.2]\n",
+        "fluid.shapes.0.max: expected max > min",
+    ),
+    (
+        "[[fluid.shapes]]\ntype = 'tetrahedron'\nvertices = [[0,0,0], [1,0,0], [0,1,0]]\n",
+        "fluid.shapes.0.vertices: expected a list of 4 points",
+    ),
+    (
+        (
+            "[[fluid.shapes]]\ntype = 'tetrahedron'\n"
+            "vertices = [[0.1,0.1,0.1], [0.5,0.1,0.1], [0.1,0.5,0.1], [0.5,0.5,0.1]]\n"
+        ),
+        "fluid.shapes.0.vertices: expected 4 points spanning a volume",
+    ),
+]
+
+
+@pytest.mark.parametrize("text, fragment", BAD_FILES, ids=[f[1][:40] for f in BAD_FILES])
+def test_bad_file(tmp_path, text, fragment):
+    path = write(tmp_path, text)
+    message = scene_error(load_scene, path)
+    assert message.startswith(f"{path}: ")
+    assert fragment in message
+
+
+def test_several_errors_are_counted(tmp_path):
+    path = write(tmp_path, "[simulation]\ndp = -1\ncfl = 7\n" + MINIMAL)
+    assert "(and 1 more)" in scene_error(load_scene, path)
+
+
+def test_missing_file():
+    assert scene_error(load_scene, "missing.toml") == "missing.toml: file not found"
+
+
+def test_invalid_toml(tmp_path):
+    path = write(tmp_path, "[simulation\ndp = 0.01\n")
+    message = scene_error(load_scene, path)
+    assert message.startswith(f"{path}: invalid TOML: ") and "line 1" in message
+
+
+def test_errors_are_vesph_errors():
+    assert issubclass(SceneError, VesphError)
+    assert str(SceneError("a\nb")) == "a b"
+
+
+# ----------------------------------------------------------------------------- overrides
+
+
+def test_overrides_python_values():
+    scene = load_scene(
+        SCENES / "sphere.toml",
+        overrides={
+            "fluid.correction": 0.001,
+            "simulation.dp": 0.02,
+            "domain.stick": True,
+            "fluid.shapes.0.velocity": [1, 0, 0],
+            "fluid.shapes.0.correction": 0.5,
+        },
+    )
+    assert scene.fluid.correction == 0.001 and scene.simulation.dp == 0.02
+    assert scene.domain.stick is True
+    assert scene.fluid.shapes[0].velocity == (1.0, 0.0, 0.0)
+    assert scene.fluid.shapes[0].correction == 0.5
+
+
+def test_overrides_strings_and_absent_tables(tmp_path):
+    path = write(tmp_path, MINIMAL)  # no [simulation], [domain] or [output] table
+    sets = ["fluid.correction=0.001", "domain.stick=true", "fluid.shapes.0.velocity=[1,0,0]"]
+    sets += ["output.format=ply", "simulation.end_time = 0.5", "name=drop"]
+    overrides = dict(parse_override(text) for text in sets)
+    scene = load_scene(path, overrides=overrides)
+    assert scene.fluid.correction == 0.001 and scene.domain.stick is True
+    assert scene.fluid.shapes[0].velocity == (1.0, 0.0, 0.0)
+    assert scene.output.format == "ply" and scene.simulation.end_time == 0.5
+    assert scene.name == "drop"
+    # A dict of strings goes through parse_override_value too.
+    assert load_scene(path, {"simulation.dp": "0.02"}).simulation.dp == 0.02
+
+
+def test_parse_override():
+    assert parse_override("fluid.correction=0.001") == ("fluid.correction", 0.001)
+    assert parse_override("domain.stick=true") == ("domain.stick", True)
+    assert parse_override("fluid.shapes.0.velocity=[1,0,0]") == (
+        "fluid.shapes.0.velocity",
+        [1, 0, 0],
+    )
+    assert parse_override("output.format=ply") == ("output.format", "ply")
+    assert parse_override("name=a=b") == ("name", "a=b")
+    assert parse_override_value('"123"') == "123"
+    assert parse_override_value("1\nw = 2") == "1\nw = 2"
+    assert "expected KEY=VALUE" in scene_error(parse_override, "fluid.correction")
+
+
+@pytest.mark.parametrize(
+    "key, fragment",
+    [
+        ("fluid.corection", "unknown key 'fluid.corection'"),
+        ("simulation.dp.x", "unknown key 'simulation.dp.x'"),
+        ("fluid.shapes.0.min", "unknown key 'fluid.shapes.0.min'"),
+        ("fluid.shapes.1.radius", "no shape 1 (the scene has 1)"),
+        ("fluid.shapes.first", "expected a shape index"),
+        ("colour", "unknown key 'colour'"),
+    ],
+)
+def test_bad_override_key(key, fragment):
+    path = SCENES / "sphere.toml"
+    message = scene_error(load_scene, path, overrides={key: 1.0})
+    assert message.startswith(f"{path}: ") and fragment in message
+
+
+def test_bad_override_value_names_key():
+    path = SCENES / "sphere.toml"
+    message = scene_error(load_scene, path, overrides={"fluid.correction": -0.5})
+    assert message == f"{path}: fluid.correction: expected a number in [0, 1], got -0.5"
+
+
+def test_overrides_do_not_touch_input():
+    data = load_scene(SCENES / "sphere.toml").to_dict()
+    before = copy.deepcopy(data)
+    scene_from_dict(data, overrides={"simulation.dp": 0.02, "output.format": "ply"})
+    assert data == before
+
+
+def test_with_overrides():
+    scene = load_scene(SCENES / "cube.toml")
+    finer = scene.with_overrides({"simulation.dp": 0.005})
+    assert finer.simulation.dp == 0.005 and scene.simulation.dp == 0.01
+    assert finer.source == scene.source
+
+
+# ----------------------------------------------------------------------------- built-ins
+
+
+def test_builtin_scenes():
+    names = list_builtin_scenes()
+    assert set(names) >= EXPECTED_SCENES
+    path = builtin_scene_path()
+    assert path.name == "sphere.toml" and path.is_file()
+    assert builtin_scene_path("cube.toml").name == "cube.toml"
+    assert "unknown built-in scene 'nope'" in scene_error(builtin_scene_path, "nope")
