@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from vesph.errors import SceneError
 from vesph.initial import InitialState, Material, build_initial_state, estimate_counts
@@ -54,6 +56,28 @@ def test_box_fill_exact_lattice():
     assert state.fluid_velocities.dtype == np.float32 and state.fluid_densities.dtype == np.float32
     assert state.fluid_material.dtype == np.int32
     assert estimate_counts(make([box((0.1, 0.2, 0.3), (0.17, 0.27, 0.37))]))[0] == n**3
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.lists(st.floats(0.0, 0.3), min_size=3, max_size=3),
+    st.lists(st.floats(0.015, 0.3), min_size=3, max_size=3),
+)
+def test_box_fill_matches_brute_force(lo, size):
+    dp = 0.02
+    hi = [a + b for a, b in zip(lo, size)]
+    scene = make([box(lo, hi)], dp=dp)
+    grid = (np.arange(30) + 0.5) * dp  # the 0.6 m domain lattice
+    tol = 1e-7 * dp  # points this close to a face count as on it, hence outside
+    per_axis = [np.count_nonzero((grid > a + tol) & (grid < b - tol)) for a, b in zip(lo, hi)]
+    if 0 in per_axis:
+        with pytest.raises(SceneError, match="holds no lattice point"):
+            build_initial_state(scene)
+        return
+    state = build_initial_state(scene)
+    assert state.fluid_count == np.prod(per_axis) == estimate_counts(scene)[0]
+    x = (lattice_index(state, state.fluid_positions) + 0.5) * dp  # float64 coordinates
+    assert np.all(x > np.array(lo)) and np.all(x < np.array(hi))
 
 
 def test_points_on_a_box_face_are_outside():

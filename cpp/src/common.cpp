@@ -11,12 +11,15 @@
 
 namespace vesph {
 
-GridGeometry make_grid(const Vec3& box_min, const Vec3& box_max, float cell) {
-  if (!(cell > 0.0f)) throw InputError("grid cell size must be > 0");
+GridGeometry make_grid(const Vec3& box_min, const Vec3& box_max, float radius, int reach) {
+  if (!(radius > 0.0f)) throw InputError("grid cell size must be > 0");
+  if (reach < 1 || reach > 3) throw InputError("grid reach must be 1, 2 or 3");
+  const float cell = radius / static_cast<float>(reach);
   GridGeometry g;
+  g.reach = reach;
   g.cell = cell;
   g.inv_cell = 1.0f / cell;
-  // One cell of margin on every side keeps clamped boundary particles in real cells.
+  // One cell of margin on every side keeps clamped particles in real cells.
   g.origin = Vec3{box_min.x - cell, box_min.y - cell, box_min.z - cell};
   auto cells = [&](float lo, float hi) {
     return static_cast<int>(std::ceil((hi - lo) / cell)) + 2;
@@ -81,6 +84,36 @@ void build_connections(InitialState& init, float radius) {
       init.conn_partner[id * stride + c] = l[c];
       init.conn_rest[id * stride + c] = norm(xyz(init.pos[id]) - xyz(init.pos[l[c]]));
     }
+  }
+}
+
+BoundaryLayout sort_boundary(const InitialState& init) {
+  const GridGeometry& geo = init.grid;
+  const uint32_t nf = init.params.n_fluid, nb = init.n_total() - nf;
+  std::vector<uint32_t> keys(nb), perm;
+  for (uint32_t b = 0; b < nb; ++b) {
+    int cx, cy, cz;
+    geo.cell_of(xyz(init.pos[nf + b]), &cx, &cy, &cz);
+    keys[b] = geo.index(cx, cy, cz);
+  }
+  BoundaryLayout out;
+  CountingSort().sort(keys, geo.n_cells(), perm, out.cell_start);
+  out.order.resize(nb);
+  for (uint32_t s = 0; s < nb; ++s) out.order[s] = nf + perm[s];
+  return out;
+}
+
+void initial_layout(const InitialState& init, const BoundaryLayout& layout,
+                    std::vector<uint32_t>& ids, std::vector<Vec4>& pos,
+                    std::vector<Vec4>& velrho) {
+  const uint32_t n = init.n_total(), nf = init.params.n_fluid, nb = n - nf;
+  ids.resize(n);
+  pos.resize(n);
+  velrho.resize(n);
+  for (uint32_t i = 0; i < n; ++i) {
+    ids[i] = i < nb ? layout.order[i] : i - nb;
+    pos[i] = init.pos[ids[i]];
+    velrho[i] = init.velrho[ids[i]];
   }
 }
 

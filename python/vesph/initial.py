@@ -33,7 +33,7 @@ class Material:
     xsph_eps: float  # XSPH epsilon of seed Eq. 6 (1)
 
 
-@dataclass
+@dataclass(eq=False)
 class InitialState:
     """Everything a backend needs to start a run. SI units; arrays by particle id."""
 
@@ -123,7 +123,7 @@ def _inside(shape, x: np.ndarray, y: np.ndarray, z: np.ndarray, eps: float) -> n
     """
     if isinstance(shape, SphereShape):
         cx, cy, cz = shape.center
-        r = shape.radius - eps
+        r = max(shape.radius - eps, 0.0)
         return (x - cx) ** 2 + (y - cy) ** 2 + (z - cz) ** 2 < r * r
     if isinstance(shape, BoxShape):
         (ax, ay, az), (bx, by, bz) = shape.min, shape.max

@@ -126,7 +126,7 @@ class RunInfo:
 
 
 @contextmanager
-def _atomic_open(path: Path) -> Iterator[Any]:
+def atomic_open(path: Path) -> Iterator[Any]:
     """Binary file handle on a temp file beside ``path``; renamed over it on success."""
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -157,7 +157,7 @@ def _json_default(obj: Any) -> Any:
 def write_json_atomic(path: str | os.PathLike, obj: Any) -> None:
     """Write ``obj`` as indented JSON, atomically (numpy scalars/arrays and Paths allowed)."""
     text = json.dumps(obj, indent=2, default=_json_default) + "\n"
-    with _atomic_open(Path(path)) as f:
+    with atomic_open(Path(path)) as f:
         f.write(text.encode("utf-8"))
 
 
@@ -202,7 +202,7 @@ def write_frame(
     if fmt not in FORMATS:
         raise FrameError(f"{path}: unknown frame format {fmt!r} (expected 'vtp' or 'ply')")
     pos, data = _check_arrays(path, positions, point_data)
-    with _atomic_open(path) as f:
+    with atomic_open(path) as f:
         (_write_vtp if fmt == "vtp" else _write_ply)(f, path, pos, data)
     return path
 

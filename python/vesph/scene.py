@@ -19,6 +19,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
+import numpy as np
 from pydantic import (
     AfterValidator,
     BaseModel,
@@ -55,27 +56,16 @@ def _number(value: Any) -> float:
     return float(value)
 
 
-def _range_text(gt=None, ge=None, le=None, lt=None) -> str:
-    lo = f"({gt:g}" if gt is not None else (f"[{ge:g}" if ge is not None else None)
-    hi = f"{lt:g})" if lt is not None else (f"{le:g}]" if le is not None else None)
-    if lo and hi:
-        return f"in {lo}, {hi}"
-    if lo:
-        return ("> " if gt is not None else ">= ") + lo[1:]
-    return ("< " if lt is not None else "<= ") + hi[:-1]
-
-
-def number(*, gt=None, ge=None, le=None, lt=None):
+def number(*, gt: float | None = None, ge: float | None = None, le: float | None = None):
     """A finite float type restricted to a range (the range also goes into the JSON schema)."""
-    text = _range_text(gt, ge, le, lt)
+    if le is not None:
+        text = f"in {'(' if gt is not None else '['}{gt if gt is not None else ge:g}, {le:g}]"
+    else:
+        text = f"> {gt:g}" if gt is not None else f">= {ge:g}"
 
     def check(v: float) -> float:
-        if (
-            (gt is not None and not v > gt)
-            or (ge is not None and not v >= ge)
-            or (le is not None and not v <= le)
-            or (lt is not None and not v < lt)
-        ):
+        low_ok = v > gt if gt is not None else v >= ge
+        if not low_ok or (le is not None and v > le):
             raise PydanticCustomError("vesph_range", f"expected a number {text}")
         return v
 
@@ -199,15 +189,10 @@ class TetrahedronShape(_ShapeBase):
     @field_validator("vertices")
     @classmethod
     def _non_degenerate(cls, v):
-        a, b, c, d = v
-        e = [[q[k] - a[k] for k in range(3)] for q in (b, c, d)]
-        det = (
-            e[0][0] * (e[1][1] * e[2][2] - e[1][2] * e[2][1])
-            - e[0][1] * (e[1][0] * e[2][2] - e[1][2] * e[2][0])
-            + e[0][2] * (e[1][0] * e[2][1] - e[1][1] * e[2][0])
-        )
-        scale = max(math.dist(p, q) for p in v for q in v)
-        if abs(det) <= 1e-9 * scale**3:
+        # 6 x volume = det(v1 - v0, v2 - v0, v3 - v0), compared with the largest edge cubed.
+        p = np.asarray(v, dtype=np.float64)
+        scale = max(math.dist(a, b) for a in v for b in v)
+        if abs(np.linalg.det(p[1:] - p[0])) <= 1e-9 * scale**3:
             raise PydanticCustomError("vesph_value", "expected 4 points spanning a volume")
         return v
 
@@ -218,6 +203,7 @@ class TetrahedronShape(_ShapeBase):
 
 Shape = Annotated[SphereShape | BoxShape | TetrahedronShape, Field(discriminator="type")]
 _SHAPE_MODELS = {"sphere": SphereShape, "box": BoxShape, "tetrahedron": TetrahedronShape}
+_ALL_SHAPE_KEYS = {key for model in _SHAPE_MODELS.values() for key in model.model_fields}
 
 
 class FluidConfig(_Model):
@@ -293,10 +279,11 @@ class Scene(_Model):
             if any(s < d - tol for s, d in zip(s_lo, lo)) or any(
                 s > d + tol for s, d in zip(s_hi, hi)
             ):
-                detail = (
-                    f"expected the {shape.type} inside the domain box {show_value(lo)}..{show_value(hi)},"
-                    f" got bounds {show_value(s_lo)}..{show_value(s_hi)}"
+                box, got = (
+                    f"{show_value(lo)}..{show_value(hi)}",
+                    f"{show_value(s_lo)}..{show_value(s_hi)}",
                 )
+                detail = f"expected the {shape.type} inside the domain box {box}, got bounds {got}"
                 key = f"fluid.shapes.{i}"
                 raise PydanticCustomError("vesph_at", "{detail}", {"key": key, "detail": detail})
         return self
@@ -313,10 +300,6 @@ class Scene(_Model):
     def with_overrides(self, overrides: dict[str, Any]) -> "Scene":
         """A new, re-validated scene with dotted-key overrides applied."""
         return scene_from_dict(self.to_dict(), source=self.source, overrides=overrides)
-
-
-def _scene_error(source: str, exc: ValidationError) -> SceneError:
-    return SceneError(validation_message(source, exc.errors(include_url=False), _SHAPE_MODELS))
 
 
 # ----------------------------------------------------------------------------- overrides
@@ -361,7 +344,7 @@ def _apply_override(data: dict, key: str, value: Any, source: str) -> None:
             if not isinstance(node, dict):
                 raise SceneError(f"{where}: fluid.shapes.{index} is not a table")
             model = _SHAPE_MODELS.get(node.get("type"))
-            fields = _fields(model) if model else set().union(*map(_fields, _SHAPES))
+            fields = model.model_fields if model else _ALL_SHAPE_KEYS
             if parts[pos + 1] not in fields:
                 raise unknown
             model = None  # shapes hold only values: no deeper tables
@@ -383,13 +366,6 @@ def _apply_override(data: dict, key: str, value: Any, source: str) -> None:
         if not isinstance(child, dict):
             raise SceneError(f"{where}: '{'.'.join(parts[: pos + 1])}' is not a table")
         node = child
-
-
-_SHAPES = tuple(_SHAPE_MODELS.values())
-
-
-def _fields(model: type[BaseModel]) -> set[str]:
-    return set(model.model_fields)
 
 
 def _submodel(model: type[BaseModel], name: str) -> type[BaseModel] | None:
@@ -419,7 +395,8 @@ def scene_from_dict(
     try:
         scene = Scene.model_validate(data)
     except ValidationError as exc:
-        raise _scene_error(source, exc) from None
+        errors = exc.errors(include_url=False)
+        raise SceneError(validation_message(source, errors, _SHAPE_MODELS)) from None
     scene._source = source
     return scene
 

@@ -49,10 +49,11 @@ class Solver {
          float rho0, float c0, std::vector<float> gravity, float alpha, float delta,
          float connection_radius, float dt_ref, bool stick, std::vector<float> box_min,
          std::vector<float> box_max, double dt_fixed, double cfl, const std::string& backend,
-         int threads, int device) {
+         int threads, int device, int grid_reach) {
     const size_t nf = fluid_pos.shape(0), nb_ = boundary_pos.shape(0);
     if (fluid_vel.shape(0) != nf || fluid_rho.shape(0) != nf || fluid_material.shape(0) != nf)
       throw InputError("fluid arrays must all have the same length");
+    if (nf == 0) throw InputError("the scene has no fluid particles");
     if (nf + nb_ >= (1ull << 31)) throw InputError("at most 2^31 particles");
     if (materials.empty() || materials.size() > kMaxMaterials)
       throw InputError("between 1 and " + std::to_string(kMaxMaterials) + " materials");
@@ -103,7 +104,7 @@ class Solver {
       lo = Vec3{std::min(lo.x, x.x), std::min(lo.y, x.y), std::min(lo.z, x.z)};
       hi = Vec3{std::max(hi.x, x.x), std::max(hi.y, x.y), std::max(hi.z, x.z)};
     }
-    s.grid = make_grid(lo, hi, 2.0f * h);
+    s.grid = make_grid(lo, hi, 2.0f * h, grid_reach);
     build_connections(s, p.connection_radius);
 
     if (backend == "cpu") {
@@ -202,11 +203,11 @@ NB_MODULE(_core, m) {
       .def(nb::init<Points, Points, Scalars, Indices, Points, std::vector<std::tuple<float, float>>,
                     float, float, float, float, std::vector<float>, float, float, float, float,
                     bool, std::vector<float>, std::vector<float>, double, double,
-                    const std::string&, int, int>(),
+                    const std::string&, int, int, int>(),
            "fluid_pos"_a, "fluid_vel"_a, "fluid_rho"_a, "fluid_material"_a, "boundary_pos"_a,
            "materials"_a, "dp"_a, "h"_a, "rho0"_a, "c0"_a, "gravity"_a, "alpha"_a, "delta"_a,
            "connection_radius"_a, "dt_ref"_a, "stick"_a, "box_min"_a, "box_max"_a, "dt_fixed"_a,
-           "cfl"_a, "backend"_a = "cpu", "threads"_a = 0, "device"_a = 0)
+           "cfl"_a, "backend"_a = "cpu", "threads"_a = 0, "device"_a = 0, "grid_reach"_a = 1)
       .def("advance", &Solver::advance, "t_stop"_a, "max_steps"_a,
            "Step while time < t_stop, at most max_steps steps (releases the GIL).")
       .def("state", &Solver::state)

@@ -13,6 +13,7 @@
 
 #include "cpu/counting_sort.h"
 #include "vesph/sim/backend.h"
+#include "vesph/sim/setup.h"
 #include "vesph/sim/stages.h"
 
 namespace vesph {
@@ -35,17 +36,18 @@ class CpuBackend final : public Backend {
     threads_ = 1;
 #endif
     const uint32_t n = init.n_total();
-    state_pos_ = init.pos;
-    state_velrho_ = init.velrho;
-    ids_.resize(n);
-    for (uint32_t i = 0; i < n; ++i) ids_[i] = i;
+    n_boundary_ = n - init.params.n_fluid;
+    BoundaryLayout layout = sort_boundary(init);
+    boundary_start_ = std::move(layout.cell_start);
+    initial_layout(init, layout, ids_, state_pos_, state_velrho_);
     pos_.resize(n);
     velrho_.resize(n);
     ids_tmp_.resize(n);
     vstar_.resize(n);
     dt_bound_.resize(n);
-    keys_.resize(n);
+    keys_.resize(init.params.n_fluid);
     index_of_id_.assign(n, -1);
+    for (uint32_t i = 0; i < n; ++i) index_of_id_[ids_[i]] = static_cast<int32_t>(i);
     const uint32_t n_fluid = init.params.n_fluid;
     if (init.params.stick) {
       bpartner_.assign(size_t(n_fluid) * kMaxBoundaryConnections, 0u);
@@ -88,9 +90,9 @@ class CpuBackend final : public Backend {
   ConnectionStats connection_stats() override {
     ConnectionStats c;
     const uint32_t n = init_.n_total();
-    std::vector<int32_t> where(n, -1);
-    for (uint32_t i = 0; i < n; ++i) where[ids_[i]] = static_cast<int32_t>(i);
-    auto active = [&](uint32_t id) { return static_cast<uint32_t>(where[id]) < st_.n_active; };
+    auto active = [&](uint32_t id) {
+      return static_cast<uint32_t>(index_of_id_[id]) < st_.n_active;
+    };
     for (uint32_t id = 0; id < init_.conn_count.size(); ++id) {
       if (!active(id)) continue;
       for (uint32_t k = 0; k < init_.conn_count[id]; ++k)
@@ -106,9 +108,9 @@ class CpuBackend final : public Backend {
   std::size_t bytes_allocated() const override {
     auto b = [](const auto& v) { return v.capacity() * sizeof(v[0]); };
     return b(state_pos_) + b(state_velrho_) + b(ids_) + b(pos_) + b(velrho_) + b(ids_tmp_) +
-           b(vstar_) + b(dt_bound_) + b(keys_) + b(index_of_id_) + b(perm_) + b(cell_start_) +
+           b(vstar_) + b(dt_bound_) + b(keys_) + b(index_of_id_) + b(perm_) + b(fluid_start_) +
            b(init_.conn_partner) + b(init_.conn_rest) + b(init_.conn_count) + b(bpartner_) +
-           b(brest_) + b(bcount_) + b(bbest_);
+           b(brest_) + b(bcount_) + b(bbest_) + b(boundary_start_);
   }
 
  private:
@@ -118,21 +120,24 @@ class CpuBackend final : public Backend {
     const uint32_t n = init_.n_total();
     const float dt = static_cast<float>(st_.dt);
 
-    // 1. Bin by cell and reorder every array by cell.
-    parallel_for(n, [&](uint32_t i) { keys_[i] = cell_key(p, geo, state_pos_[i]); });
-    sorter_.sort(keys_, geo.n_cells(), perm_, cell_start_);
+    // 1. Bin the fluid by cell and reorder every array: boundary first (fixed order).
+    const uint32_t nb = n_boundary_;
+    parallel_for(n - nb, [&](uint32_t f) { keys_[f] = cell_key(p, geo, state_pos_[nb + f]); });
+    sorter_.sort(keys_, geo.n_cells(), perm_, fluid_start_);
+    for (auto& c : fluid_start_) c += nb;
     parallel_for(n, [&](uint32_t i) {
-      const uint32_t from = perm_[i];
+      const uint32_t from = i < nb ? i : nb + perm_[i - nb];
       pos_[i] = state_pos_[from];
       velrho_[i] = state_velrho_[from];
       ids_tmp_[i] = ids_[from];
       index_of_id_[ids_[from]] = static_cast<int32_t>(i);
     });
     ids_.swap(ids_tmp_);
-    st_.n_active = cell_start_[geo.n_cells()];
+    st_.n_active = fluid_start_[geo.n_cells()];
 
     StepViews v;
     v.n_total = n;
+    v.n_boundary = nb;
     v.n_active = st_.n_active;
     v.pos = pos_.data();
     v.velrho = velrho_.data();
@@ -147,16 +152,17 @@ class CpuBackend final : public Backend {
                             init_.conn_stride};
     v.bconn = BoundaryConnectionView{bpartner_.data(), brest_.data(), bcount_.data(),
                                      bbest_.data()};
-    const GridView grid{geo, cell_start_.data()};
+    const StepGrids grids{GridView{geo, fluid_start_.data()},
+                          GridView{geo, boundary_start_.data()}};
 
     // 2-3. Density, forces, v*, and the particles' step bounds.
-    parallel_for(n, [&](uint32_t i) { interact_particle(i, p, kernel_, grid, v, dt); });
+    parallel_for(n, [&](uint32_t i) { interact_particle(i, p, kernel_, grids, v, dt); });
     float min_bound = std::numeric_limits<float>::max();
 #pragma omp parallel for reduction(min : min_bound) schedule(static)
     for (int64_t i = 0; i < static_cast<int64_t>(st_.n_active); ++i)
       min_bound = std::min(min_bound, dt_bound_[i]);
     // 4-5. XSPH, connection correction, position update.
-    parallel_for(n, [&](uint32_t i) { correct_particle(i, p, kernel_, grid, v, dt); });
+    parallel_for(n, [&](uint32_t i) { correct_particle(i, p, kernel_, grids, v, dt); });
 
     st_.time += st_.dt;
     st_.step += 1;
@@ -173,7 +179,8 @@ class CpuBackend final : public Backend {
   std::vector<uint32_t> ids_;
   // This step's sorted copies and temporaries.
   std::vector<Vec4> pos_, velrho_, vstar_;
-  std::vector<uint32_t> ids_tmp_, keys_, perm_, cell_start_;
+  std::vector<uint32_t> ids_tmp_, keys_, perm_, fluid_start_, boundary_start_;
+  uint32_t n_boundary_ = 0;
   std::vector<float> dt_bound_;
   std::vector<int32_t> index_of_id_;
   // Boundary connections by fluid id (stick).

@@ -13,6 +13,7 @@
 
 #include "cuda/device_buffer.cuh"
 #include "vesph/sim/backend.h"
+#include "vesph/sim/setup.h"
 #include "vesph/sim/stages.h"
 
 namespace vesph {
@@ -175,6 +176,8 @@ class CudaBackend final : public Backend {
   // Public only because nvcc's extended lambdas need a public enclosing function.
   void enqueue_step() {
     const uint32_t n = init_.n_total();
+    const uint32_t nb = n_boundary_;
+    const uint32_t nf = n - nb;
     const SphParams p = init_.params;
     const GridGeometry geo = init_.grid;
     const WendlandC2 k = WendlandC2::make(p.h);
@@ -185,13 +188,14 @@ class CudaBackend final : public Backend {
     {
       const Vec4* state_pos = state_pos_.data();
       uint32_t* keys = keys_.data();
-      stage_kernel<<<grid_blocks(n), kBlock, 0, stream_>>>(
-          n, ctrl, [=] __device__(uint32_t i) { keys[i] = cell_key(p, geo, state_pos[i]); });
+      stage_kernel<<<grid_blocks(nf), kBlock, 0, stream_>>>(
+          nf, ctrl,
+          [=] __device__(uint32_t f) { keys[f] = cell_key(p, geo, state_pos[nb + f]); });
       VESPH_CUDA_CHECK(cudaGetLastError());
       size_t tb = temp_bytes_;
       VESPH_CUDA_CHECK(cub::DeviceRadixSort::SortPairs(temp_.data(), tb, keys_.data(),
                                                        keys_sorted_.data(), iota_.data(),
-                                                       perm_.data(), n, 0, key_bits(n_cells),
+                                                       perm_.data(), nf, 0, key_bits(n_cells),
                                                        stream_));
     }
     {
@@ -206,17 +210,19 @@ class CudaBackend final : public Backend {
       int32_t* index_of_id = index_of_id_.data();
       uint32_t* cell_start = cell_start_.data();
       stage_kernel<<<grid_blocks(n), kBlock, 0, stream_>>>(n, ctrl, [=] __device__(uint32_t i) {
-        const uint32_t from = perm[i];
+        const uint32_t from = i < nb ? i : nb + perm[i - nb];
         pos[i] = state_pos[from];
         velrho[i] = state_velrho[from];
         const uint32_t id = ids[from];
         ids_sorted[i] = id;
         index_of_id[id] = static_cast<int32_t>(i);
-        // cell_start[c] = first sorted index with key >= c, for c in [0, n_cells + 1].
-        const uint32_t key = sk[i];
-        const uint32_t first = i == 0 ? 0u : sk[i - 1] + 1u;
+        if (i < nb) return;
+        // cell_start[c] = first fluid index with key >= c, for c in [0, n_cells + 1].
+        const uint32_t f = i - nb;
+        const uint32_t key = sk[f];
+        const uint32_t first = f == 0 ? 0u : sk[f - 1] + 1u;
         for (uint32_t c = first; c <= key; ++c) cell_start[c] = i;
-        if (i == n - 1)
+        if (f == nf - 1)
           for (uint32_t c = key + 1; c <= n_cells + 1; ++c) cell_start[c] = n;
       });
       VESPH_CUDA_CHECK(cudaGetLastError());
@@ -224,6 +230,7 @@ class CudaBackend final : public Backend {
 
     StepViews v{};
     v.n_total = n;
+    v.n_boundary = nb;
     v.pos = pos_.data();
     v.velrho = velrho_.data();
     v.id = ids_sorted_.data();
@@ -237,14 +244,15 @@ class CudaBackend final : public Backend {
                             init_.conn_stride};
     v.bconn = BoundaryConnectionView{bpartner_.data(), brest_.data(), bcount_.data(),
                                      bbest_.data()};
-    const GridView grid{geo, cell_start_.data()};
+    const StepGrids grids{GridView{geo, cell_start_.data()},
+                          GridView{geo, boundary_start_.data()}};
     const uint32_t* n_active_ptr = cell_start_.data() + n_cells;
 
     // 2-3. Density, forces, v*, per-particle dt bounds (and stick rebuilds).
     stage_kernel<<<grid_blocks(n), kBlock, 0, stream_>>>(n, ctrl, [=] __device__(uint32_t i) {
       StepViews s = v;
       s.n_active = *n_active_ptr;
-      interact_particle(i, p, k, grid, s, static_cast<float>(ctrl->dt));
+      interact_particle(i, p, k, grids, s, static_cast<float>(ctrl->dt));
     });
     VESPH_CUDA_CHECK(cudaGetLastError());
     size_t tb = temp_bytes_;
@@ -259,7 +267,7 @@ class CudaBackend final : public Backend {
       stage_kernel<<<grid_blocks(n), kBlock, 0, stream_>>>(n, ctrl, [=] __device__(uint32_t i) {
         StepViews s = v;
         s.n_active = *n_active_ptr;
-        correct_particle(i, p, k, grid, s, static_cast<float>(ctrl->dt));
+        correct_particle(i, p, k, grids, s, static_cast<float>(ctrl->dt));
         ids[i] = ids_sorted[i];
       });
       VESPH_CUDA_CHECK(cudaGetLastError());
@@ -315,6 +323,7 @@ class CudaBackend final : public Backend {
   void allocate_and_upload() {
     const uint32_t n = init_.n_total();
     const uint32_t nf = init_.params.n_fluid;
+    n_boundary_ = n - nf;
     n_cells_ = init_.grid.n_cells();
     alloc(state_pos_, n);
     alloc(state_velrho_, n);
@@ -324,12 +333,13 @@ class CudaBackend final : public Backend {
     alloc(ids_sorted_, n);
     alloc(vstar_, n);
     alloc(dt_bound_, n);
-    alloc(keys_, n);
-    alloc(keys_sorted_, n);
-    alloc(iota_, n);
-    alloc(perm_, n);
+    alloc(keys_, nf);
+    alloc(keys_sorted_, nf);
+    alloc(iota_, nf);
+    alloc(perm_, nf);
     alloc(index_of_id_, n);
     alloc(cell_start_, size_t(n_cells_) + 2);
+    alloc(boundary_start_, size_t(n_cells_) + 2);
     alloc(min_bound_, 1);
     alloc(ctrl_, 1);
     alloc(conn_partner_, init_.conn_partner.size());
@@ -348,13 +358,20 @@ class CudaBackend final : public Backend {
     stage_ids_.resize(n);
     host_ctrl_.resize(1);
 
-    state_pos_.upload(init_.pos.data(), n, stream_);
-    state_velrho_.upload(init_.velrho.data(), n, stream_);
-    std::vector<uint32_t> iota(n);
-    for (uint32_t i = 0; i < n; ++i) iota[i] = i;
-    ids_.upload(iota.data(), n, stream_);
-    iota_.upload(iota.data(), n, stream_);
-    index_of_id_.upload(reinterpret_cast<const int32_t*>(iota.data()), n, stream_);
+    const BoundaryLayout layout = sort_boundary(init_);
+    std::vector<uint32_t> ids;
+    std::vector<Vec4> pos, velrho;
+    initial_layout(init_, layout, ids, pos, velrho);
+    std::vector<int32_t> index_of_id(n);
+    for (uint32_t i = 0; i < n; ++i) index_of_id[ids[i]] = static_cast<int32_t>(i);
+    std::vector<uint32_t> iota(nf);
+    for (uint32_t f = 0; f < nf; ++f) iota[f] = f;
+    state_pos_.upload(pos.data(), n, stream_);
+    state_velrho_.upload(velrho.data(), n, stream_);
+    ids_.upload(ids.data(), n, stream_);
+    iota_.upload(iota.data(), nf, stream_);
+    index_of_id_.upload(index_of_id.data(), n, stream_);
+    boundary_start_.upload(layout.cell_start.data(), layout.cell_start.size(), stream_);
     if (!init_.conn_partner.empty()) {
       conn_partner_.upload(init_.conn_partner.data(), init_.conn_partner.size(), stream_);
       conn_rest_.upload(init_.conn_rest.data(), init_.conn_rest.size(), stream_);
@@ -386,7 +403,9 @@ class CudaBackend final : public Backend {
   size_t temp_bytes_ = 0;
   size_t allocated_ = 0;
   DeviceBuffer<Vec4> state_pos_, state_velrho_, pos_, velrho_, vstar_;
-  DeviceBuffer<uint32_t> ids_, ids_sorted_, keys_, keys_sorted_, iota_, perm_, cell_start_;
+  DeviceBuffer<uint32_t> ids_, ids_sorted_, keys_, keys_sorted_, iota_, perm_, cell_start_,
+      boundary_start_;
+  uint32_t n_boundary_ = 0;
   DeviceBuffer<int32_t> index_of_id_;
   DeviceBuffer<float> dt_bound_, min_bound_;
   DeviceBuffer<DeviceControl> ctrl_;

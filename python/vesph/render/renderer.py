@@ -15,6 +15,7 @@ Passes, each a shader in shaders/:
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,6 +41,7 @@ class RenderResult:
     smoothed_depth: np.ndarray | None = None  # the same after smoothing
     thickness: np.ndarray | None = None  # fluid thickness along each ray, world units
     frag_depth: np.ndarray | None = None  # window-space depth buffer of the depth pass, [0, 1]
+    timings: dict[str, float] | None = None  # seconds per pass (render(..., profile=True))
 
 
 def nice_step(length: float) -> float:
@@ -56,6 +58,7 @@ class Renderer:
     def __init__(self, settings: RenderSettings | None = None, ctx=None):
         self.mgl = import_moderngl()
         self.settings = s = settings or RenderSettings()
+        self._own_ctx = ctx is None
         self.ctx = ctx or create_context()
         self.size = (s.width * s.supersample, s.height * s.supersample)
         self._programs()
@@ -161,11 +164,12 @@ class Renderer:
     # ---------------------------------------------------------------- frame
 
     def render(self, positions, camera: Camera, radius: float, spacing: float | None = None,
-               buffers: bool = False) -> RenderResult:
+               buffers: bool = False, profile: bool = False) -> RenderResult:
         """Render particles (N, 3) as spheres of ``radius`` seen by ``camera``.
 
         spacing: the particle spacing dp, which turns summed chords into fluid thickness
         (default radius / radius_factor). buffers: also read back depth/thickness maps.
+        profile: wait for the GPU after each pass and record its time in result.timings.
         """
         s, ctx, mgl = self.settings, self.ctx, self.mgl
         if not radius > 0.0:
@@ -176,7 +180,9 @@ class Renderer:
         view_to_world = camera.view_to_world()
         focal = (proj[0, 0], proj[1, 1])
         proj_scale = 0.5 * h * proj[1, 1]
+        clock = _PassClock(ctx if profile else None)
         n = self._upload(positions)
+        clock.lap("upload")
         uniforms = {
             "view": view, "proj": proj, "view_to_world": view_to_world, "radius": radius,
             "tan_half_fov": (1.0 / focal[0], 1.0 / focal[1]), "focal": focal,
@@ -206,6 +212,7 @@ class Renderer:
             ctx.enable(mgl.DEPTH_TEST)
             box.render(mgl.TRIANGLES)
             box.release()
+        clock.lap("scene")
 
         # 2. depth: nearest sphere surface per pixel.
         self.depth_fbo.use()
@@ -213,6 +220,7 @@ class Renderer:
         ctx.enable(mgl.DEPTH_TEST)
         if n:
             self._particle_vaos[0].render(mgl.TRIANGLE_STRIP, vertices=4, instances=n)
+        clock.lap("depth")
 
         # 3. thickness: every sphere's chord, summed.
         self.thick_fbo.use()
@@ -223,9 +231,11 @@ class Renderer:
         if n:
             self._particle_vaos[1].render(mgl.TRIANGLE_STRIP, vertices=4, instances=n)
         ctx.disable(mgl.BLEND)
+        clock.lap("thickness")
 
         # 4. smoothing of the depth.
         smoothed = self._smooth(radius, spacing)
+        clock.lap("smoothing")
 
         # 5. composite.
         self.final_fbo.use()
@@ -234,12 +244,15 @@ class Renderer:
         _set_uniforms(self.p_composite, {"scene_color": 0, "scene_depth": 1, "fluid_depth": 2,
                                          "thickness_tex": 3})
         self.fullscreen[self.p_composite].render(mgl.TRIANGLES, vertices=3)
+        clock.lap("composite")
 
         image = np.frombuffer(self.final_fbo.read(components=3), np.uint8).reshape(h, w, 3)[::-1]
         k = s.supersample
         if k > 1:
             image = image.reshape(h // k, k, w // k, k, 3).mean(axis=(1, 3)).round()
         result = RenderResult(np.ascontiguousarray(image, dtype=np.uint8))
+        clock.lap("readback")
+        result.timings = clock.laps if profile else None
         if buffers:
             result.depth = _read_f4(self.fluid_depth)
             result.smoothed_depth = _read_f4(smoothed)
@@ -276,14 +289,36 @@ class Renderer:
         return nice_step(float(np.max(hi - lo)) / 12.0)
 
     def release(self) -> None:
-        """Free the GL objects (the context too)."""
-        self.ctx.release()
+        """Free the GL objects, and the context if this renderer made it."""
+        if self._own_ctx:
+            self.ctx.release()
+            return
+        for value in vars(self).values():
+            group = value.values() if isinstance(value, dict) else value
+            for obj in group if isinstance(group, (list, tuple, type({}.values()))) else [value]:
+                if obj is not self.ctx and hasattr(obj, "glo") and hasattr(obj, "release"):
+                    obj.release()
 
     def __enter__(self) -> "Renderer":
         return self
 
     def __exit__(self, *exc) -> None:
         self.release()
+
+
+class _PassClock:
+    """Wall time per pass, waiting for the GPU at each lap (only when given a context)."""
+
+    def __init__(self, ctx):
+        self.ctx, self.laps = ctx, {}
+        self.t = time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        if self.ctx is not None:
+            self.ctx.finish()
+            now = time.perf_counter()
+            self.laps[name] = now - self.t
+            self.t = now
 
 
 def _read_f4(tex) -> np.ndarray:

@@ -45,7 +45,7 @@ class RenderSettings:
     max_filter_px: int = 32  # cap on the bilateral radius in pixels (cost per pixel)
     curvature_iterations: int = 50  # curvature flow: explicit steps
     curvature_dt: float = 0.4  # curvature flow: step in pixel footprints (stable < 0.5)
-    curvature_max_jump: float = 2.0  # curvature flow: depth step treated as an edge, radii
+    curvature_max_jump: float = 6.0  # curvature flow: depth step treated as an edge, radii
 
     # --- thickness
     thickness_downsample: int = 1  # thickness pass at 1/k resolution (it is blurry anyway)

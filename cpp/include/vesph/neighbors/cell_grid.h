@@ -1,8 +1,10 @@
-// Uniform cell grid over the simulation box (cells 2h wide, the kernel support), in the
-// layout of the CUDA samples' "particles": particles sorted by cell, cell c holding the
-// sorted range [cell_start[c], cell_start[c + 1]). Cells are numbered x fastest, so the
-// three cells of a row around a particle are one contiguous range, and a 27-cell query
-// is 9 ranges. Key n_cells() marks a removed particle (it sorts after every cell).
+// Uniform cell grid over the simulation box, in the layout of the CUDA samples'
+// "particles": particles sorted by cell, cell c holding the sorted range
+// [cell_start[c], cell_start[c + 1]). Cells are 2h / reach wide (reach 1: cells of the
+// kernel support 2h, 27 cells a query; reach 2: cells of h, 125 cells but 42% fewer
+// candidates). Cells are numbered x fastest, so the cells of a row around a particle are
+// one contiguous range: a query is (2 reach + 1)^2 ranges. Key n_cells() marks a removed
+// particle (it sorts after every cell).
 #pragma once
 
 #include <cstdint>
@@ -16,6 +18,7 @@ struct GridGeometry {
   float cell;      // cell width (m)
   float inv_cell;
   int nx, ny, nz;
+  int reach;       // cells searched on each side of the particle's cell
 
   VESPH_HD VESPH_INLINE uint32_t n_cells() const {
     return static_cast<uint32_t>(nx) * static_cast<uint32_t>(ny) * static_cast<uint32_t>(nz);
@@ -52,27 +55,55 @@ struct GridView {
   const uint32_t* cell_start;
 
   // Calls fn(j, pos_j, x_ij, r2) for every sorted particle j != i with |x_i - x_j|^2 < radius2
-  // (radius at most one cell), visiting cells z, y, x ascending and particles in sorted
+  // (radius at most reach cells), visiting cells z, y, x ascending and particles in sorted
   // order: the same order on every backend.
   template <class Fn>
   VESPH_HD VESPH_INLINE void for_each_neighbor(uint32_t i, const Vec3& x_i, const Vec4* pos,
                                                float radius2, Fn&& fn) const {
     int cx, cy, cz;
     geo.cell_of(x_i, &cx, &cy, &cz);
-    const int x0 = cx > 0 ? cx - 1 : 0;
-    const int x1 = cx + 1 < geo.nx ? cx + 1 : geo.nx - 1;
-    for (int z = cz - 1; z <= cz + 1; ++z) {
-      if (z < 0 || z >= geo.nz) continue;
-      for (int y = cy - 1; y <= cy + 1; ++y) {
-        if (y < 0 || y >= geo.ny) continue;
+    const int R = geo.reach;
+    const int x0 = cx - R > 0 ? cx - R : 0;
+    const int x1 = cx + R < geo.nx ? cx + R : geo.nx - 1;
+    const int z0 = cz - R > 0 ? cz - R : 0, z1 = cz + R < geo.nz ? cz + R : geo.nz - 1;
+    const int y0 = cy - R > 0 ? cy - R : 0, y1 = cy + R < geo.ny ? cy + R : geo.ny - 1;
+    for (int z = z0; z <= z1; ++z) {
+      for (int y = y0; y <= y1; ++y) {
         const uint32_t begin = cell_start[geo.index(x0, y, z)];
         const uint32_t end = cell_start[geo.index(x1, y, z) + 1];
+#if defined(__CUDA_ARCH__)
         for (uint32_t j = begin; j < end; ++j) {
           const Vec4 pj = pos[j];
           const Vec3 x_ij = Vec3{x_i.x - pj.x, x_i.y - pj.y, x_i.z - pj.z};
           const float r2 = norm2(x_ij);
           if (r2 < radius2 && j != i) fn(j, pj, x_ij, r2);
         }
+#else
+        // CPU: distances of a chunk of candidates in a vectorisable loop, a branch-free
+        // compaction of the hits, then fn on the hits in candidate order (same order and
+        // same values as the scalar loop above).
+        constexpr uint32_t kChunk = 64;
+        for (uint32_t c0 = begin; c0 < end; c0 += kChunk) {
+          const uint32_t m = end - c0 < kChunk ? end - c0 : kChunk;
+          float r2s[kChunk];
+          for (uint32_t c = 0; c < m; ++c) {
+            const Vec4& pj = pos[c0 + c];
+            const float dx = x_i.x - pj.x, dy = x_i.y - pj.y, dz = x_i.z - pj.z;
+            r2s[c] = dx * dx + dy * dy + dz * dz;
+          }
+          uint32_t hits[kChunk];
+          uint32_t n_hits = 0;
+          for (uint32_t c = 0; c < m; ++c) {
+            hits[n_hits] = c;
+            n_hits += (r2s[c] < radius2) & (c0 + c != i);
+          }
+          for (uint32_t h = 0; h < n_hits; ++h) {
+            const uint32_t j = c0 + hits[h];
+            const Vec4 pj = pos[j];
+            fn(j, pj, Vec3{x_i.x - pj.x, x_i.y - pj.y, x_i.z - pj.z}, r2s[hits[h]]);
+          }
+        }
+#endif
       }
     }
   }

@@ -31,9 +31,13 @@ struct BoundaryConnectionView {
   uint16_t* best;      // [id]: boundary neighbours counted at the last rebuild
 };
 
+// Index layout of a step: [0, n_boundary) boundary particles, sorted by cell once (they
+// never move); [n_boundary, n_active) fluid sorted by cell this step; [n_active, n_total)
+// fluid removed from the run.
 struct StepViews {
-  uint32_t n_total;   // all particles (active first, removed at the tail)
-  uint32_t n_active;  // particles in the grid
+  uint32_t n_total;
+  uint32_t n_boundary;
+  uint32_t n_active;
   // This step's sorted state.
   const Vec4* pos;     // x, material
   const Vec4* velrho;  // v, rho

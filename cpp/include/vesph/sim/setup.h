@@ -9,12 +9,25 @@
 
 namespace vesph {
 
-// Grid of cells `cell` wide covering [box_min, box_max] (and every boundary particle).
-GridGeometry make_grid(const Vec3& box_min, const Vec3& box_max, float cell);
+// Grid covering [box_min, box_max] for queries of `radius`: cells radius / reach wide.
+GridGeometry make_grid(const Vec3& box_min, const Vec3& box_max, float radius, int reach = 1);
 
 // Fills init.conn_*: for every fluid particle, the fluid particles strictly within
 // `radius` (rest length = initial distance), sorted by partner id; skipped when every
 // material has c = 0.
 void build_connections(InitialState& init, float radius);
+
+// The boundary's place in every step's index layout: boundary particles first, sorted by
+// cell once (they never move), then the fluid.
+struct BoundaryLayout {
+  std::vector<uint32_t> order;       // boundary particle ids in sorted order
+  std::vector<uint32_t> cell_start;  // n_cells + 2 offsets into [0, n_boundary)
+};
+BoundaryLayout sort_boundary(const InitialState& init);
+
+// Initial state in the step layout: ids[i] is the id at index i (sorted boundary, then the
+// fluid by id), pos/velrho follow it.
+void initial_layout(const InitialState& init, const BoundaryLayout& layout,
+                    std::vector<uint32_t>& ids, std::vector<Vec4>& pos, std::vector<Vec4>& velrho);
 
 }  // namespace vesph

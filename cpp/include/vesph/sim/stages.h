@@ -17,22 +17,29 @@
 
 namespace vesph {
 
-// Stage 1 key: the particle's cell, or n_cells for fluid that left the box (or is not
+// Stage 1 key of a fluid particle: its cell, or n_cells when it left the box (or is not
 // finite), which sorts it behind every cell and out of the run.
 VESPH_HD VESPH_INLINE uint32_t cell_key(const SphParams& p, const GridGeometry& geo,
                                         const Vec4& pos) {
   const Vec3 x = xyz(pos);
-  if (is_fluid(pos) && !inside_box(x, p.box_min, p.box_max)) return geo.n_cells();
+  if (!inside_box(x, p.box_min, p.box_max)) return geo.n_cells();
   int cx, cy, cz;
   geo.cell_of(x, &cx, &cy, &cz);
   return geo.index(cx, cy, cz);
 }
 
+// The two grids of a step: fluid (rebuilt every step) and boundary (built once).
+struct StepGrids {
+  GridView fluid;
+  GridView boundary;
+};
+
 // Stage 2 + 3: continuity for every particle, momentum for fluid, then
 //   v*_i = v_i + a_i dt (seed Eq. 5), rho_i += drho_i/dt dt, boundary rho >= rho0,
 // the particle's CFL bound, and (stick on) the rebuild of its boundary connections.
+// Fluid sums visit fluid neighbours first, then boundary ones; walls see only fluid.
 VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, const WendlandC2& k,
-                                             const GridView& grid, const StepViews& s,
+                                             const StepGrids& grids, const StepViews& s,
                                              float dt) {
   if (i >= s.n_active) {  // removed particles keep their last state
     s.vstar[i] = s.velrho[i];
@@ -44,49 +51,58 @@ VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, con
   const Vec3 x_i = xyz(pos_i);
   const Vec3 v_i = xyz(vr_i);
   const float rho_i = vr_i.w;
-  const bool fluid_i = is_fluid(pos_i);
+
+  if (!is_fluid(pos_i)) {
+    // A wall particle: continuity from its fluid neighbours (v_j of walls is 0).
+    float drho_dt = 0.0f;
+    grids.fluid.for_each_neighbor(i, x_i, s.pos, k.support2,
+                                  [&](uint32_t j, const Vec4&, const Vec3& x_ij, float r2) {
+                                    const PairGeometry g = make_pair(k, x_ij, r2);
+                                    drho_dt += continuity_term(p, g, v_i - xyz(s.velrho[j]));
+                                  });
+    s.vstar[i] = Vec4{0.0f, 0.0f, 0.0f, clamp_boundary_density(p, rho_i + drho_dt * dt)};
+    s.dt_bound[i] = 1e30f;
+    return;
+  }
+
   const float p_over_rho2_i = tait_pressure(p, rho_i) / (rho_i * rho_i);
-  const bool rebuild = fluid_i && p.stick;
-  const float conn_r2 = p.connection_radius * p.connection_radius;
-
   ForceAccumulator f{0.0f, Vec3{0.0f, 0.0f, 0.0f}, 0.0f};
-  uint32_t found[kMaxBoundaryConnections];
-  float found_r[kMaxBoundaryConnections];
-  uint32_t n_found = 0;  // boundary particles within the connection radius
-
-  grid.for_each_neighbor(i, x_i, s.pos, k.support2, [&](uint32_t j, const Vec4& pos_j,
-                                                        const Vec3& x_ij, float r2) {
-    const bool fluid_j = is_fluid(pos_j);
-    if (!fluid_i && !fluid_j) return;  // two walls: v_ij = 0, nothing to add
+  auto pair = [&](uint32_t j, const Vec3& x_ij, float r2, bool fluid_j) {
     const Vec4 vr_j = s.velrho[j];
     const Vec3 v_ij = v_i - xyz(vr_j);
     const float rho_j = vr_j.w;
     const PairGeometry g = make_pair(k, x_ij, r2);
     f.drho_dt += continuity_term(p, g, v_ij);
-    if (!fluid_i) return;
     if (fluid_j && p.delta > 0.0f) f.drho_dt += density_diffusion_term(p, g, rho_i, rho_j);
     float mu_abs;
     f.acc += momentum_term(p, g, v_ij, rho_i, p_over_rho2_i, rho_j, tait_pressure(p, rho_j),
                            &mu_abs);
     f.mu_max = mu_abs > f.mu_max ? mu_abs : f.mu_max;
-    if (rebuild && !fluid_j && r2 < conn_r2) {
-      if (n_found < kMaxBoundaryConnections) {
-        found[n_found] = s.id[j];
-        found_r[n_found] = g.r;
-      }
-      ++n_found;
-    }
-  });
+  };
+  grids.fluid.for_each_neighbor(
+      i, x_i, s.pos, k.support2,
+      [&](uint32_t j, const Vec4&, const Vec3& x_ij, float r2) { pair(j, x_ij, r2, true); });
 
-  float rho_next = rho_i + f.drho_dt * dt;
-  if (!fluid_i) {
-    s.vstar[i] = Vec4{0.0f, 0.0f, 0.0f, clamp_boundary_density(p, rho_next)};
-    s.dt_bound[i] = 1e30f;
-    return;
-  }
+  const bool rebuild = p.stick != 0;
+  const float conn_r2 = p.connection_radius * p.connection_radius;
+  uint32_t found[kMaxBoundaryConnections];
+  float found_r[kMaxBoundaryConnections];
+  uint32_t n_found = 0;  // boundary particles within the connection radius
+  grids.boundary.for_each_neighbor(i, x_i, s.pos, k.support2,
+                                   [&](uint32_t j, const Vec4&, const Vec3& x_ij, float r2) {
+                                     pair(j, x_ij, r2, false);
+                                     if (rebuild && r2 < conn_r2) {
+                                       if (n_found < kMaxBoundaryConnections) {
+                                         found[n_found] = s.id[j];
+                                         found_r[n_found] = sqrtf(r2);
+                                       }
+                                       ++n_found;
+                                     }
+                                   });
+
   // v*_i = v_i + (a_i + g) dt                                               (seed Eq. 5)
   const Vec3 vstar = v_i + (f.acc + p.gravity) * dt;
-  s.vstar[i] = make_vec4(vstar, rho_next);
+  s.vstar[i] = make_vec4(vstar, rho_i + f.drho_dt * dt);
   s.dt_bound[i] = particle_time_step(p, f.acc, f.mu_max);
 
   // Stick: when more boundary particles are in reach than at the last rebuild, connect
@@ -110,7 +126,7 @@ VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, con
 // positions p = x + dt v* (seed Eqs. 9, 10), then v_i = v_xsph + dv_i and x_i += v_i dt
 // (seed Eqs. 7, 8).
 VESPH_HD VESPH_INLINE void correct_particle(uint32_t i, const SphParams& p, const WendlandC2& k,
-                                            const GridView& grid, const StepViews& s,
+                                            const StepGrids& grids, const StepViews& s,
                                             float dt) {
   const Vec4 pos_i = s.pos[i];
   const Vec4 vs_i = s.vstar[i];
@@ -125,12 +141,12 @@ VESPH_HD VESPH_INLINE void correct_particle(uint32_t i, const SphParams& p, cons
 
   Vec3 xsph{0.0f, 0.0f, 0.0f};
   if (mat_i.xsph_eps > 0.0f) {
-    grid.for_each_neighbor(i, x_i, s.pos, k.support2,
-                           [&](uint32_t j, const Vec4& pos_j, const Vec3& /*x_ij*/, float r2) {
-                             if (!is_fluid(pos_j)) return;
-                             const Vec4 vs_j = s.vstar[j];
-                             xsph += xsph_term(p, k, sqrtf(r2), vstar_i - xyz(vs_j), vs_j.w);
-                           });
+    grids.fluid.for_each_neighbor(i, x_i, s.pos, k.support2,
+                                  [&](uint32_t j, const Vec4&, const Vec3&, float r2) {
+                                    const Vec4 vs_j = s.vstar[j];
+                                    xsph += xsph_term(p, k, sqrtf(r2), vstar_i - xyz(vs_j),
+                                                      vs_j.w);
+                                  });
   }
   Vec3 v = xsph_apply(mat_i.xsph_eps, vstar_i, xsph);
 

@@ -1,0 +1,250 @@
+"""Render a run directory (``vesph render RUN_DIR``) or a set of particles to images."""
+
+from __future__ import annotations
+
+import os
+import re
+from contextlib import nullcontext
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from vesph.errors import VesphError
+from vesph.io import Frame, RunInfo, read_frame, read_run
+from vesph.render.camera import Camera, auto_camera, box_corners
+from vesph.render.renderer import Renderer
+from vesph.render.settings import RenderSettings
+
+
+def estimate_spacing(positions: np.ndarray) -> float:
+    """Rough particle spacing of a fluid body: (bounding-box volume / N)^(1/3) x 0.9.
+
+    The factor sits between a box-shaped body (1) and a sphere in its box ((pi/6)^(1/3)).
+    Pass dp where it is known; run.json records it.
+    """
+    pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    pos = pos[np.isfinite(pos).all(axis=1)]
+    if len(pos) < 2:
+        return 0.01
+    ext = np.maximum(pos.max(axis=0) - pos.min(axis=0), 1e-9)
+    ext = np.maximum(ext, ext.max() * 1e-3)  # a flat sheet still has some thickness
+    return float(0.9 * (np.prod(ext) / len(pos)) ** (1.0 / 3.0))
+
+
+def _bbox(positions: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    pos = pos[np.isfinite(pos).all(axis=1)]
+    return (pos.min(axis=0), pos.max(axis=0)) if len(pos) else None
+
+
+def scene_box(info: RunInfo | None, frames: Sequence[Frame], radius: float):
+    """(lo, hi, walls) of the box drawn around the fluid and the box the camera frames.
+
+    The domain of run.json with its walls; without one, a floor under the fluid.
+    """
+    boxes = [b for b in (_bbox(f.positions) for f in frames) if b is not None]
+    if info is not None and info.domain_min and info.domain_max:
+        lo, hi = np.array(info.domain_min), np.array(info.domain_max)
+        return lo, hi, list(info.walls), (lo, hi)
+    if not boxes:
+        lo, hi = np.zeros(3), np.ones(3)
+    else:
+        lo = np.min([b[0] for b in boxes], axis=0) - radius
+        hi = np.max([b[1] for b in boxes], axis=0) + radius
+    pad = 0.5 * max(float(np.max(hi - lo)), 1e-6)
+    floor_lo, floor_hi = lo - [pad, pad, 0.0], hi + [pad, pad, 0.0]
+    return floor_lo, floor_hi, ["z-"], (lo, hi)
+
+
+def make_camera(settings: RenderSettings, lo, hi, fluid_boxes=()) -> Camera:
+    """The camera of the settings: explicit position/target, or auto-framed on [lo, hi]."""
+    s = settings
+    boxes = [(np.asarray(lo, float), np.asarray(hi, float)), *fluid_boxes]
+    frame_lo = np.min([b[0] for b in boxes], axis=0)
+    frame_hi = np.max([b[1] for b in boxes], axis=0)
+    target = None if s.camera_target is None else np.asarray(s.camera_target, float)
+    if s.camera_pos is None:
+        cam = auto_camera(frame_lo, frame_hi, s.width / s.height, s.fov, s.camera_azimuth,
+                          s.camera_elevation, s.frame_fill, target=target)
+    else:
+        cam = Camera(s.camera_pos, (frame_lo + frame_hi) / 2 if target is None else target,
+                     fov=s.fov)
+    cam.fit_clip_planes(np.concatenate([box_corners(*b) for b in boxes]))
+    return cam
+
+
+def render_particles(
+    positions,
+    dp: float | None = None,
+    radius: float | None = None,
+    camera: Camera | None = None,
+    box: tuple | None = None,
+    walls: Sequence[str] = ("z-",),
+    settings: RenderSettings | None = None,
+    renderer: Renderer | None = None,
+    **overrides,
+) -> np.ndarray:
+    """Render particles (N, 3) to an (H, W, 3) uint8 image.
+
+    dp: particle spacing (estimated from the bounding box if None); radius: sphere radius
+    (default radius_factor * dp); box: (lo, hi) of the drawn domain box (default: a floor
+    under the particles); overrides: RenderSettings fields (width=, fluid_color=, ...).
+    """
+    s = (settings or RenderSettings()).updated(**overrides)
+    pos = np.asarray(positions, dtype=np.float32).reshape(-1, 3)
+    dp = dp or estimate_spacing(pos)
+    radius = radius or s.particle_radius or s.radius_factor * dp
+    frame = Frame(pos, {})
+    if box is None:
+        lo, hi, walls, _ = scene_box(None, [frame], radius)
+        frame_box = _bbox(pos) or (lo, hi)
+    else:
+        lo, hi = (np.asarray(b, float) for b in box)
+        frame_box = (lo, hi)
+    fluid = [b for b in [_bbox(pos)] if b is not None]
+    cam = camera or make_camera(s, *frame_box, fluid)
+    own = renderer is None
+    r = renderer or Renderer(s)
+    try:
+        r.set_box(lo, hi, walls)
+        return r.render(pos, cam, radius, dp).image
+    finally:
+        if own:
+            r.release()
+
+
+def _auto_fps(info: RunInfo) -> float:
+    """Real-time playback from the frames' simulated times (30 when unknown), in [1, 120]."""
+    times = [f.time for f in info.frames if f.time is not None]
+    steps = np.diff(times) if len(times) > 1 else np.array([])
+    steps = steps[steps > 0]
+    if not len(steps):
+        return 30.0
+    return float(np.clip(round(1.0 / float(np.median(steps))), 1, 120))
+
+
+def _video_name(info: RunInfo) -> str:
+    name = str(info.scene.get("name") or info.run_dir.resolve().name or "render")
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("._") or "render"
+
+
+def render_run(
+    run_dir,
+    out_dir=None,
+    frame: int | None = None,
+    width: int = 1280,
+    height: int = 720,
+    camera_pos=None,
+    camera_target=None,
+    fov: float = 40.0,
+    fluid_color=None,
+    absorption=None,
+    particle_radius: float | None = None,
+    video: bool = True,
+    fps: float | None = None,
+    progress: bool = True,
+    settings: RenderSettings | None = None,
+) -> list[Path]:
+    """Render the fluid frames of a run to ``out_dir/frame_%06d.png`` and ``<name>.mp4``.
+
+    frame: render only the frame with this index (negative counts from the end) as a still,
+    no video. out_dir defaults to RUN_DIR/render. The camera is auto-framed on the domain
+    box and the fluid unless camera_pos is given. Returns the written files (PNGs, then the
+    MP4). Raises FrameError naming a missing or corrupt frame file.
+    """
+    from PIL import Image
+
+    info = read_run(run_dir)
+    s = (settings or RenderSettings()).updated(
+        width=width, height=height, camera_pos=_vec(camera_pos), camera_target=_vec(camera_target),
+        fov=fov, fluid_color=_vec(fluid_color), absorption=_vec(absorption),
+        particle_radius=particle_radius,
+    )
+    if frame is None:
+        entries = info.frames
+    else:
+        entries = [info.frames[frame] if -len(info.frames) <= frame < 0 else info.frame(frame)]
+    out = Path(out_dir) if out_dir is not None else info.run_dir / "render"
+    out.mkdir(parents=True, exist_ok=True)
+
+    first = read_frame(entries[0].file)
+    last = read_frame(entries[-1].file) if len(entries) > 1 else first
+    dp = info.dp or estimate_spacing(first.positions)
+    radius = s.particle_radius or s.radius_factor * dp
+    lo, hi, walls, frame_box = scene_box(info, [first, last], radius)
+    fluid = [b for b in (_bbox(first.positions), _bbox(last.positions)) if b is not None]
+    camera = make_camera(s, *frame_box, fluid)
+
+    written: list[Path] = []
+    writer, video_tmp, video_path = None, None, None
+    with Renderer(s) as renderer:
+        renderer.set_box(lo, hi, walls)
+        if video and frame is None:
+            video_path = out / f"{_video_name(info)}.mp4"
+            video_tmp = out / f".{video_path.stem}.partial.mp4"
+            writer = _video_writer(video_tmp, fps or _auto_fps(info))
+        bar = _progress_bar(progress and len(entries) > 1, renderer)
+        try:
+            with bar or nullcontext():
+                task = bar.add_task("render", total=len(entries)) if bar else None
+                for entry in entries:
+                    if entry is entries[0] or entry is entries[-1]:
+                        data = first if entry is entries[0] else last  # already read
+                    else:
+                        data = read_frame(entry.file)
+                    image = renderer.render(data.positions, camera, radius, dp).image
+                    png = out / f"frame_{entry.index:06d}.png"
+                    Image.fromarray(image).save(png, compress_level=3)
+                    written.append(png)
+                    if writer is not None:  # yuv420p needs even sizes
+                        writer.append_data(image[: image.shape[0] // 2 * 2, : image.shape[1] // 2 * 2])
+                    if bar:
+                        bar.advance(task)
+            if writer is not None:
+                writer.close()
+                writer = None
+                os.replace(video_tmp, video_path)
+                written.append(video_path)
+        finally:
+            if writer is not None:
+                writer.close()
+            if video_tmp is not None and video_tmp.exists():
+                video_tmp.unlink()
+    return written
+
+
+def _vec(value) -> tuple[float, float, float] | None:
+    if value is None:
+        return None
+    v = tuple(float(x) for x in value)
+    if len(v) != 3:
+        raise VesphError(f"expected 3 numbers, got {value!r}")
+    return v  # type: ignore[return-value]
+
+
+def _video_writer(path: Path, fps: float):
+    """H.264 MP4 (yuv420p, plays everywhere) through imageio-ffmpeg's bundled ffmpeg."""
+    try:
+        import imageio.v2 as imageio
+    except ImportError as e:
+        raise VesphError(f"video output needs imageio and imageio-ffmpeg ({e}); "
+                         "pip install 'vesph[render]' or pass --no-video") from None
+    try:
+        return imageio.get_writer(str(path), format="FFMPEG", fps=fps, codec="libx264",
+                                  pixelformat="yuv420p", quality=8, macro_block_size=1,
+                                  ffmpeg_log_level="error")
+    except Exception as e:
+        raise VesphError(f"cannot start the video encoder for {path}: {e}") from None
+
+
+def _progress_bar(enabled: bool, renderer: Renderer):
+    """A rich progress bar (frames done, elapsed, ETA) naming the GL renderer, or None."""
+    if not enabled:
+        return None
+    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
+                               TimeElapsedColumn, TimeRemainingColumn)
+
+    gpu = renderer.ctx.info.get("GL_RENDERER", "?")
+    return Progress(TextColumn(f"render [dim]({gpu})[/]"), BarColumn(), MofNCompleteColumn(),
+                    TimeElapsedColumn(), TimeRemainingColumn())

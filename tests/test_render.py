@@ -1,0 +1,265 @@
+"""Screen-space fluid renderer: coverage, depth order, thickness, smoothing, run dirs, errors.
+
+Runs headless on EGL (Mesa llvmpipe without a GPU). Skipped only when moderngl or an
+OpenGL context is genuinely unavailable (scripts/install-system-deps.sh installs Mesa).
+"""
+
+import argparse
+import math
+
+import numpy as np
+import pytest
+
+from vesph.errors import FrameError, VesphError
+from vesph.io import write_frame, write_json_atomic
+from vesph.render.camera import Camera, auto_camera, box_corners
+from vesph.render.settings import RenderSettings
+
+moderngl = pytest.importorskip("moderngl", reason="moderngl not installed (pip install vesph[render])")
+
+
+@pytest.fixture(scope="module")
+def ctx():
+    from vesph.render.context import create_context
+
+    try:
+        context = create_context()
+    except VesphError as e:
+        pytest.skip(f"no headless OpenGL context: {e}")
+    yield context
+    context.release()
+
+
+def ball(center, radius, dp):
+    """Lattice particles of spacing dp inside a sphere."""
+    n = int(math.ceil(radius / dp)) + 1
+    g = (np.arange(-n, n + 1) + 0.5) * dp
+    p = np.stack(np.meshgrid(g, g, g, indexing="ij"), axis=-1).reshape(-1, 3)
+    return (p[np.linalg.norm(p, axis=1) < radius] + center).astype(np.float32)
+
+
+def render(ctx, positions, camera, dp=0.01, **settings):
+    from vesph.render.renderer import Renderer
+
+    s = RenderSettings(**{"width": 320, "height": 240, **settings})
+    r = Renderer(s, ctx=ctx)
+    try:
+        return r.render(positions, camera, s.radius_factor * dp, dp, buffers=True)
+    finally:
+        r.release()
+
+
+def projected_radius_px(radius, distance, fov, height):
+    """Radius in pixels of a sphere's silhouette seen from ``distance`` on the axis."""
+    half = math.asin(radius / distance)
+    return math.tan(half) / math.tan(math.radians(fov) / 2) * height / 2
+
+
+def test_blob_covers_its_projected_area(ctx):
+    dp, radius, dist = 0.01, 0.1, 1.0
+    cam = Camera((0.0, -dist, 0.0), (0.0, 0.0, 0.0), fov=40, near=0.1, far=10)
+    # Opaque red fluid: every fluid pixel is red, the sky and floor are not.
+    res = render(ctx, ball((0, 0, 0), radius, dp), cam, dp, fluid_color=(1.0, 0.0, 0.0),
+                 absorption=(1e4, 1e4, 1e4), specular=0.0, fresnel_f0=0.0)
+    expected = math.pi * projected_radius_px(radius, dist, 40, 240) ** 2
+    covered = np.count_nonzero(res.depth > 0)
+    assert covered == pytest.approx(expected, rel=0.25)
+    img = res.image.astype(int)
+    red = (img[..., 0] > img[..., 1] + 60) & (img[..., 0] > img[..., 2] + 60)
+    assert np.count_nonzero(red) == pytest.approx(expected, rel=0.25)
+    # The blob is centred: its pixels' centroid is the image centre.
+    ys, xs = np.nonzero(res.depth > 0)
+    assert abs(xs.mean() - 159.5) < 2 and abs(ys.mean() - 119.5) < 2
+
+
+def test_depth_increases_away_from_the_camera(ctx):
+    dp, radius = 0.01, 0.05
+    cam = Camera((0.0, 0.0, 0.0), (0.0, 1.0, 0.0), fov=40, near=0.05, far=10)
+    near_c, far_c = np.array([-0.15, 1.0, 0.0]), np.array([0.3, 2.0, 0.0])
+    res = render(ctx, np.concatenate([ball(near_c, radius, dp), ball(far_c, radius, dp)]), cam)
+    proj = cam.projection(320 / 240)
+
+    def pixel(p):
+        clip = proj @ cam.view() @ np.append(p, 1.0)
+        ndc = clip[:3] / clip[3]
+        return int((1 - ndc[1]) / 2 * 240), int((ndc[0] + 1) / 2 * 320)
+
+    d_near, d_far = res.depth[pixel(near_c)], res.depth[pixel(far_c)]
+    # Eye depth of the front surface: centre distance minus (about) the blob radius.
+    assert d_near == pytest.approx(1.0 - radius, abs=1.5 * dp)
+    assert d_far == pytest.approx(2.0 - radius, abs=1.5 * dp)
+    # The hardware depth buffer (gl_FragDepth) orders them too, and matches the projection.
+    z_near, z_far = res.frag_depth[pixel(near_c)], res.frag_depth[pixel(far_c)]
+    assert 0.0 < z_near < z_far < 1.0
+    expected = 0.5 * (proj[2, 2] * -d_near + proj[2, 3]) / d_near + 0.5
+    assert z_near == pytest.approx(expected, abs=1e-5)
+
+
+def test_nearer_blob_hides_the_farther_one(ctx):
+    dp, radius = 0.01, 0.06
+    cam = Camera((0.0, 0.0, 0.0), (0.0, 1.0, 0.0), fov=40, near=0.05, far=10)
+    # Far blob drawn first, near blob second and then the other way: same nearest depth.
+    far, near = ball((0, 2.0, 0), 0.2, dp), ball((0, 1.0, 0), radius, dp)
+    for pos in (np.concatenate([far, near]), np.concatenate([near, far])):
+        res = render(ctx, pos, cam)
+        assert res.depth[120, 160] == pytest.approx(1.0 - radius, abs=1.5 * dp)
+
+
+def test_thickness_is_the_fluid_depth_along_the_ray(ctx):
+    dp, radius, dist = 0.01, 0.1, 1.0
+    # A rotated lattice, so no pixel's ray runs down a gap between particle columns.
+    c, s = math.cos(0.5), math.sin(0.5)
+    rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+    pos = (ball((0, 0, 0), radius, dp) @ rot.T).astype(np.float32)
+    cam = Camera((0.0, -dist, 0.0), (0.0, 0.0, 0.0), fov=40, near=0.1, far=10)
+    res = render(ctx, pos, cam)
+    # Through the middle the fluid is a diameter thick.
+    assert res.thickness[112:129, 152:169].mean() == pytest.approx(2 * radius, rel=0.1)
+    # Integrated over the image: the fluid's volume, N dp^3 (pixel area at the blob's depth).
+    pixel = dist / (0.5 * 240 * cam.projection(320 / 240)[1, 1])
+    assert res.thickness.sum() * pixel**2 == pytest.approx(len(pos) * dp**3, rel=0.1)
+    assert res.thickness.min() >= 0.0
+    assert np.all(res.thickness[res.depth == 0] == 0.0)
+
+
+@pytest.mark.parametrize("smoothing", ["bilateral", "curvature_flow"])
+def test_smoothing_reduces_roughness_and_keeps_the_silhouette(ctx, smoothing):
+    dp = 0.01
+    cam = Camera((0.0, -0.6, 0.0), (0.0, 0.0, 0.0), fov=40, near=0.1, far=10)
+    rng = np.random.default_rng(3)
+    pos = ball((0, 0, 0), 0.1, dp) + rng.normal(0, 0.15 * dp, (1, 3)).astype(np.float32)
+    res = render(ctx, pos, cam, smoothing=smoothing)
+    assert np.array_equal(res.smoothed_depth > 0, res.depth > 0)
+
+    def roughness(d):
+        inner = (d[1:-1, 1:-1] > 0) & (d[:-2, 1:-1] > 0) & (d[2:, 1:-1] > 0) & \
+                (d[1:-1, :-2] > 0) & (d[1:-1, 2:] > 0)
+        lap = d[:-2, 1:-1] + d[2:, 1:-1] + d[1:-1, :-2] + d[1:-1, 2:] - 4 * d[1:-1, 1:-1]
+        return np.abs(lap[inner]).mean()
+
+    assert roughness(res.smoothed_depth) < 0.6 * roughness(res.depth)
+
+
+def test_no_nan_and_no_empty_frames(ctx):
+    dp = 0.02
+    box_lo, box_hi = np.zeros(3), np.ones(3) * 0.6
+    cam = auto_camera(box_lo, box_hi, 320 / 240)
+    pos = ball((0.3, 0.3, 0.2), 0.15, dp)
+    pos[::97] = np.nan  # dropped, never drawn
+    res = render(ctx, pos, cam, dp)
+    for buf in (res.depth, res.smoothed_depth, res.thickness, res.frag_depth):
+        assert np.isfinite(buf).all()
+    assert res.image.shape == (240, 320, 3) and res.image.dtype == np.uint8
+    assert res.image.std() > 5  # not a blank image
+    assert np.count_nonzero(res.depth) > 500
+    empty = render(ctx, np.zeros((0, 3), np.float32), cam)
+    assert np.count_nonzero(empty.depth) == 0 and empty.image.std() > 1  # sky gradient
+
+
+def test_auto_camera_keeps_the_box_in_view():
+    lo, hi = np.array([0.0, 0.0, 0.0]), np.array([1.0, 2.0, 0.5])
+    cam = auto_camera(lo, hi, 16 / 9, fov=40, fill=0.9)
+    view, proj = cam.view(), cam.projection(16 / 9)
+    corners = np.c_[box_corners(lo, hi), np.ones(8)] @ (proj @ view).T
+    ndc = corners[:, :3] / corners[:, 3:]
+    assert np.all(np.abs(ndc[:, :2]) <= 0.9 + 1e-9) and np.all(np.abs(ndc[:, 2]) < 1)
+    assert np.isclose(np.abs(ndc[:, :2]).max(), 0.9)  # as close as fits
+    assert cam.position[2] > hi[2]  # raised
+    assert cam.position[1] < lo[1]  # in front (the -y side)
+
+
+def test_settings_are_validated():
+    with pytest.raises(VesphError, match="smoothing"):
+        RenderSettings(smoothing="blur")
+    with pytest.raises(VesphError, match="fov"):
+        RenderSettings(fov=0)
+    with pytest.raises(TypeError, match="colour"):
+        RenderSettings().updated(colour=(1, 0, 0))
+
+
+def make_run(tmp_path, n_frames=3, fmt="vtp"):
+    run = tmp_path / "run"
+    (run / "frames").mkdir(parents=True)
+    dp = 0.02
+    base = ball((0.3, 0.3, 0.3), 0.15, dp)
+    frames = []
+    for i in range(n_frames):
+        f = f"frames/fluid_{i:06d}.{fmt}"
+        pos = base - np.float32([0, 0, 0.05 * i])
+        write_frame(run / f, pos, {"velocity": np.zeros_like(pos), "id": np.arange(len(pos))})
+        frames.append({"index": i, "time": 0.04 * i, "step": i, "file": f})
+    write_json_atomic(run / "run.json", {
+        "scene": {"name": "tiny drop"}, "frames": frames, "boundary_file": None,
+        "domain": {"min": [0, 0, 0], "max": [0.6, 0.6, 0.6], "walls": ["z-", "x-", "y+"]},
+        "dp": dp, "h": 1.5 * dp, "fluid_count": len(base)})
+    return run
+
+
+def test_render_run_writes_pngs_and_an_mp4(tmp_path):
+    import imageio.v2 as imageio
+    from vesph.render import render_run
+
+    run = make_run(tmp_path)
+    written = render_run(run, width=96, height=64, progress=False)
+    names = [p.name for p in written]
+    assert names == ["frame_000000.png", "frame_000001.png", "frame_000002.png", "tiny_drop.mp4"]
+    assert all(p.parent == run / "render" and p.stat().st_size > 0 for p in written)
+    png = imageio.imread(written[1])
+    assert png.shape == (64, 96, 3) and png.std() > 5
+    reader = imageio.get_reader(written[-1])
+    assert reader.get_meta_data()["fps"] == pytest.approx(25)
+    frame = reader.get_data(0)
+    reader.close()
+    assert frame.shape == (64, 96, 3)
+    assert np.abs(frame.astype(int) - imageio.imread(written[0]).astype(int)).mean() < 12
+    assert sorted(p.name for p in (run / "render").iterdir()) == sorted(names)
+
+
+def test_still_frame_and_cli(tmp_path, capsys):
+    from vesph.render import add_render_arguments, run_render_cli
+
+    run = make_run(tmp_path, fmt="ply")
+    parser = add_render_arguments(argparse.ArgumentParser())
+    args = parser.parse_args([str(run), "--frame", "-1", "--width", "80", "--height", "60",
+                              "--out", str(tmp_path / "still"), "--camera-pos", "0.3,-1,0.6",
+                              "--fluid-color", "0.9,0.3,0.1", "--no-progress"])
+    assert run_render_cli(args) == 0
+    assert [p.name for p in (tmp_path / "still").iterdir()] == ["frame_000002.png"]
+    assert "wrote 1 frame" in capsys.readouterr().out
+    args = parser.parse_args([str(run), "--frame", "5", "--no-progress"])
+    assert run_render_cli(args) == 1
+    assert "no frame 5" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        parser.parse_args([str(run), "--camera-pos", "1,2"])
+
+
+def test_missing_or_corrupt_frame_names_the_file(tmp_path):
+    from vesph.render import render_run
+
+    run = make_run(tmp_path, n_frames=4)
+    missing = run / "frames/fluid_000001.vtp"
+    missing.unlink()
+    with pytest.raises(FrameError, match=r"fluid_000001\.vtp: frame file not found"):
+        render_run(run, width=64, height=48, progress=False)
+    assert not any(p.suffix == ".mp4" for p in (run / "render").iterdir())  # no partial video
+    corrupt = run / "frames/fluid_000002.vtp"
+    corrupt.write_bytes(corrupt.read_bytes()[:300])
+    with pytest.raises(FrameError, match=r"fluid_000002\.vtp"):
+        render_run(run, frame=2, width=64, height=48, progress=False)
+
+
+def test_surface_mesh_of_a_ball(tmp_path):
+    pytest.importorskip("pysplashsurf", reason="pysplashsurf not installed (optional)")
+    from vesph.mesh import mesh_run, reconstruct_surface
+
+    dp, radius = 0.01, 0.1
+    v, n, t = reconstruct_surface(ball((0, 0, 0), radius, dp), dp)
+    r = np.linalg.norm(v, axis=1)
+    assert len(t) > 1000 and t.max() < len(v)
+    assert r.mean() == pytest.approx(radius, rel=0.06)  # the surface hugs the particles
+    assert np.mean(np.sum(n * v, axis=1) / r > 0.9) > 0.95  # normals point outwards
+    run = make_run(tmp_path, n_frames=2)
+    written = mesh_run(run, frame=1, progress=False)
+    assert [p.name for p in written] == ["surface_000001.ply"]
+    header = written[0].read_bytes().split(b"end_header")[0]
+    assert b"element face" in header and b"property float nx" in header
