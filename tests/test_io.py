@@ -6,7 +6,6 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
-
 from vesph.errors import FrameError
 from vesph.io import read_frame, read_run, write_frame, write_json_atomic
 
@@ -42,8 +41,9 @@ def test_round_trip_is_exact(tmp_path, fmt):
 
 @pytest.mark.parametrize("fmt", ["vtp", "ply"])
 def test_empty_frame_and_explicit_format(tmp_path, fmt):
-    path = write_frame(tmp_path / "frame.bin", np.zeros((0, 3)), {"id": np.zeros(0, np.int32)},
-                       fmt=fmt)
+    path = write_frame(
+        tmp_path / "frame.bin", np.zeros((0, 3)), {"id": np.zeros(0, np.int32)}, fmt=fmt
+    )
     frame = read_frame(path)
     assert frame.positions.shape == (0, 3)
     assert frame.point_data["id"].shape == (0,)
@@ -57,9 +57,17 @@ def test_ply_header_uses_conventional_names(tmp_path):
     header = path.read_bytes().split(b"end_header")[0].decode()
     assert "format binary_little_endian 1.0" in header
     assert "element vertex 5" in header
-    for line in ("property float x", "property float vx", "property float vz",
-                 "property float density", "property float pressure", "property int id",
-                 "property uint flags", "property float nx", "property float stress_5"):
+    for line in (
+        "property float x",
+        "property float vx",
+        "property float vz",
+        "property float density",
+        "property float pressure",
+        "property int id",
+        "property uint flags",
+        "property float nx",
+        "property float stress_5",
+    ):
         assert line in header, line
     frame = read_frame(path)
     assert frame.point_data["stress"].shape == (5, 6)
@@ -79,17 +87,28 @@ def test_vtp_structure_offsets_and_counts(tmp_path):
     raw = write_frame(tmp_path / "f.vtp", positions, point_data).read_bytes()
     tag = raw.index(b"<AppendedData")
     root = ET.fromstring(raw[:tag] + b"</VTKFile>")
-    assert root.attrib == {"type": "PolyData", "version": "1.0", "byte_order": "LittleEndian",
-                           "header_type": "UInt64"}
+    assert root.attrib == {
+        "type": "PolyData",
+        "version": "1.0",
+        "byte_order": "LittleEndian",
+        "header_type": "UInt64",
+    }
     piece = root.find("PolyData/Piece")
     assert piece.get("NumberOfPoints") == "100" and piece.get("NumberOfVerts") == "100"
     start = raw.index(b"_", tag) + 1
     assert raw[tag:start].startswith(b'<AppendedData encoding="raw">')
     arrays = root.iter("DataArray")
     offsets = []
-    expected_types = {"velocity": "Float32", "density": "Float32", "pressure": "Float32",
-                      "id": "Int32", "flags": "UInt32", "Points": "Float32",
-                      "connectivity": "Int64", "offsets": "Int64"}
+    expected_types = {
+        "velocity": "Float32",
+        "density": "Float32",
+        "pressure": "Float32",
+        "id": "Int32",
+        "flags": "UInt32",
+        "Points": "Float32",
+        "connectivity": "Int64",
+        "offsets": "Int64",
+    }
     for el in arrays:
         name = el.get("Name")
         assert el.get("type") == expected_types[name]
@@ -101,7 +120,7 @@ def test_vtp_structure_offsets_and_counts(tmp_path):
         nbytes = int(np.frombuffer(raw, "<u8", 1, start + off)[0])
         itemsize = 8 if el.get("type") == "Int64" else 4
         assert nbytes == 100 * ncomp * itemsize, name
-        block = raw[start + off + 8:start + off + 8 + nbytes]
+        block = raw[start + off + 8 : start + off + 8 + nbytes]
         if name == "connectivity":
             np.testing.assert_array_equal(np.frombuffer(block, "<i8"), np.arange(100))
         if name == "offsets":
@@ -172,7 +191,7 @@ def test_truncated_and_corrupt_frames_raise_frame_error(tmp_path, fmt):
     good = write_frame(tmp_path / f"good.{fmt}", positions, point_data).read_bytes()
     cases = {
         "truncated": good[: len(good) // 2],
-        "header_only": good[: good.index(b"raw\">" if fmt == "vtp" else b"end_header") + 16],
+        "header_only": good[: good.index(b'raw">' if fmt == "vtp" else b"end_header") + 16],
         "garbage": b"\x00\x01 this is not a frame",
         "empty": b"",
     }
@@ -199,8 +218,9 @@ def test_missing_frame_names_the_file(tmp_path):
 
 def test_write_json_atomic_handles_numpy(tmp_path):
     path = tmp_path / "run.json"
-    write_json_atomic(path, {"n": np.int64(3), "x": np.float32(0.5), "v": np.arange(3),
-                             "p": tmp_path})
+    write_json_atomic(
+        path, {"n": np.int64(3), "x": np.float32(0.5), "v": np.arange(3), "p": tmp_path}
+    )
     assert json.loads(path.read_text()) == {"n": 3, "x": 0.5, "v": [0, 1, 2], "p": str(tmp_path)}
     assert [p.name for p in tmp_path.iterdir()] == ["run.json"]
 
@@ -210,14 +230,24 @@ def make_run(tmp_path, with_json=True, fmt="vtp"):
     frames = []
     for i in range(3):
         f = f"frames/fluid_{i:06d}.{fmt}"
-        write_frame(tmp_path / f, np.full((4, 3), i, np.float32), {"id": np.arange(4, dtype=np.int32)})
+        write_frame(
+            tmp_path / f, np.full((4, 3), i, np.float32), {"id": np.arange(4, dtype=np.int32)}
+        )
         frames.append({"index": i, "time": 0.02 * i, "step": 7 * i, "file": f})
     write_frame(tmp_path / f"frames/boundary.{fmt}", np.zeros((2, 3)), {"id": np.arange(2)})
     if with_json:
-        write_json_atomic(tmp_path / "run.json", {
-            "scene": {"name": "t"}, "frames": frames, "boundary_file": f"frames/boundary.{fmt}",
-            "domain": {"min": [0, 0, 0], "max": [1, 2, 3], "walls": ["z-", "x+"]},
-            "dp": 0.01, "h": 0.015, "fluid_count": 4})
+        write_json_atomic(
+            tmp_path / "run.json",
+            {
+                "scene": {"name": "t"},
+                "frames": frames,
+                "boundary_file": f"frames/boundary.{fmt}",
+                "domain": {"min": [0, 0, 0], "max": [1, 2, 3], "walls": ["z-", "x+"]},
+                "dp": 0.01,
+                "h": 0.015,
+                "fluid_count": 4,
+            },
+        )
     return tmp_path
 
 

@@ -9,13 +9,14 @@ import math
 
 import numpy as np
 import pytest
-
 from vesph.errors import FrameError, VesphError
 from vesph.io import write_frame, write_json_atomic
 from vesph.render.camera import Camera, auto_camera, box_corners
 from vesph.render.settings import RenderSettings
 
-moderngl = pytest.importorskip("moderngl", reason="moderngl not installed (pip install vesph[render])")
+moderngl = pytest.importorskip(
+    "moderngl", reason="moderngl not installed (pip install vesph[render])"
+)
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +33,7 @@ def ctx():
 
 def ball(center, radius, dp):
     """Lattice particles of spacing dp inside a sphere."""
-    n = int(math.ceil(radius / dp)) + 1
+    n = math.ceil(radius / dp) + 1
     g = (np.arange(-n, n + 1) + 0.5) * dp
     p = np.stack(np.meshgrid(g, g, g, indexing="ij"), axis=-1).reshape(-1, 3)
     return (p[np.linalg.norm(p, axis=1) < radius] + center).astype(np.float32)
@@ -59,8 +60,16 @@ def test_blob_covers_its_projected_area(ctx):
     dp, radius, dist = 0.01, 0.1, 1.0
     cam = Camera((0.0, -dist, 0.0), (0.0, 0.0, 0.0), fov=40, near=0.1, far=10)
     # Opaque red fluid: every fluid pixel is red, the sky and floor are not.
-    res = render(ctx, ball((0, 0, 0), radius, dp), cam, dp, fluid_color=(1.0, 0.0, 0.0),
-                 absorption=(1e4, 1e4, 1e4), specular=0.0, fresnel_f0=0.0)
+    res = render(
+        ctx,
+        ball((0, 0, 0), radius, dp),
+        cam,
+        dp,
+        fluid_color=(1.0, 0.0, 0.0),
+        absorption=(1e4, 1e4, 1e4),
+        specular=0.0,
+        fresnel_f0=0.0,
+    )
     expected = math.pi * projected_radius_px(radius, dist, 40, 240) ** 2
     covered = np.count_nonzero(res.depth > 0)
     assert covered == pytest.approx(expected, rel=0.25)
@@ -109,7 +118,9 @@ def test_thickness_is_the_fluid_depth_along_the_ray(ctx):
     dp, radius, dist = 0.01, 0.1, 1.0
     # A rotated lattice, so no pixel's ray runs down a gap between particle columns.
     c, s = math.cos(0.5), math.sin(0.5)
-    rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+    rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ np.array(
+        [[1, 0, 0], [0, c, -s], [0, s, c]]
+    )
     pos = (ball((0, 0, 0), radius, dp) @ rot.T).astype(np.float32)
     cam = Camera((0.0, -dist, 0.0), (0.0, 0.0, 0.0), fov=40, near=0.1, far=10)
     res = render(ctx, pos, cam)
@@ -132,8 +143,13 @@ def test_smoothing_reduces_roughness_and_keeps_the_silhouette(ctx, smoothing):
     assert np.array_equal(res.smoothed_depth > 0, res.depth > 0)
 
     def roughness(d):
-        inner = (d[1:-1, 1:-1] > 0) & (d[:-2, 1:-1] > 0) & (d[2:, 1:-1] > 0) & \
-                (d[1:-1, :-2] > 0) & (d[1:-1, 2:] > 0)
+        inner = (
+            (d[1:-1, 1:-1] > 0)
+            & (d[:-2, 1:-1] > 0)
+            & (d[2:, 1:-1] > 0)
+            & (d[1:-1, :-2] > 0)
+            & (d[1:-1, 2:] > 0)
+        )
         lap = d[:-2, 1:-1] + d[2:, 1:-1] + d[1:-1, :-2] + d[1:-1, 2:] - 4 * d[1:-1, 1:-1]
         return np.abs(lap[inner]).mean()
 
@@ -188,10 +204,18 @@ def make_run(tmp_path, n_frames=3, fmt="vtp"):
         pos = base - np.float32([0, 0, 0.05 * i])
         write_frame(run / f, pos, {"velocity": np.zeros_like(pos), "id": np.arange(len(pos))})
         frames.append({"index": i, "time": 0.04 * i, "step": i, "file": f})
-    write_json_atomic(run / "run.json", {
-        "scene": {"name": "tiny drop"}, "frames": frames, "boundary_file": None,
-        "domain": {"min": [0, 0, 0], "max": [0.6, 0.6, 0.6], "walls": ["z-", "x-", "y+"]},
-        "dp": dp, "h": 1.5 * dp, "fluid_count": len(base)})
+    write_json_atomic(
+        run / "run.json",
+        {
+            "scene": {"name": "tiny drop"},
+            "frames": frames,
+            "boundary_file": None,
+            "domain": {"min": [0, 0, 0], "max": [0.6, 0.6, 0.6], "walls": ["z-", "x-", "y+"]},
+            "dp": dp,
+            "h": 1.5 * dp,
+            "fluid_count": len(base),
+        },
+    )
     return run
 
 
@@ -220,9 +244,24 @@ def test_still_frame_and_cli(tmp_path, capsys):
 
     run = make_run(tmp_path, fmt="ply")
     parser = add_render_arguments(argparse.ArgumentParser())
-    args = parser.parse_args([str(run), "--frame", "-1", "--width", "80", "--height", "60",
-                              "--out", str(tmp_path / "still"), "--camera-pos", "0.3,-1,0.6",
-                              "--fluid-color", "0.9,0.3,0.1", "--no-progress"])
+    args = parser.parse_args(
+        [
+            str(run),
+            "--frame",
+            "-1",
+            "--width",
+            "80",
+            "--height",
+            "60",
+            "--out",
+            str(tmp_path / "still"),
+            "--camera-pos",
+            "0.3,-1,0.6",
+            "--fluid-color",
+            "0.9,0.3,0.1",
+            "--no-progress",
+        ]
+    )
     assert run_render_cli(args) == 0
     assert [p.name for p in (tmp_path / "still").iterdir()] == ["frame_000002.png"]
     assert "wrote 1 frame" in capsys.readouterr().out

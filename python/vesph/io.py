@@ -19,10 +19,11 @@ import os
 import re
 import tempfile
 import xml.etree.ElementTree as ET
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -30,45 +31,14 @@ from vesph.errors import FrameError
 
 FORMATS = ("vtp", "ply")
 
-# numpy dtype <-> VTK DataArray type names.
-_VTK_TYPES = {
-    "f4": "Float32",
-    "f8": "Float64",
-    "i1": "Int8",
-    "u1": "UInt8",
-    "i2": "Int16",
-    "u2": "UInt16",
-    "i4": "Int32",
-    "u4": "UInt32",
-    "i8": "Int64",
-    "u8": "UInt64",
-}
+# numpy dtype <-> VTK DataArray type names, and PLY property types (no 64-bit integers).
+_VTK_TYPES = {"f4": "Float32", "f8": "Float64", "i1": "Int8", "u1": "UInt8", "i2": "Int16",
+              "u2": "UInt16", "i4": "Int32", "u4": "UInt32", "i8": "Int64", "u8": "UInt64"}  # fmt: skip
 _VTK_DTYPES = {v: np.dtype("<" + k) for k, v in _VTK_TYPES.items()}
-
-# numpy dtype <-> PLY property types (PLY has no 64-bit integers).
-_PLY_TYPES = {
-    "f4": "float",
-    "f8": "double",
-    "i1": "char",
-    "u1": "uchar",
-    "i2": "short",
-    "u2": "ushort",
-    "i4": "int",
-    "u4": "uint",
-}
-_PLY_DTYPES = {v: np.dtype(k) for k, v in _PLY_TYPES.items()}
-_PLY_DTYPES.update(
-    {
-        "float32": _PLY_DTYPES["float"],
-        "float64": _PLY_DTYPES["double"],
-        "int8": _PLY_DTYPES["char"],
-        "uint8": _PLY_DTYPES["uchar"],
-        "int16": _PLY_DTYPES["short"],
-        "uint16": _PLY_DTYPES["ushort"],
-        "int32": _PLY_DTYPES["int"],
-        "uint32": _PLY_DTYPES["uint"],
-    }
-)
+_PLY_TYPES = {"f4": "float", "f8": "double", "i1": "char", "u1": "uchar", "i2": "short",
+              "u2": "ushort", "i4": "int", "u4": "uint"}  # fmt: skip
+# Both PLY spellings: "float" and "float32", ...
+_PLY_DTYPES = {name: np.dtype(k) for k, v in _PLY_TYPES.items() for name in (v, np.dtype(k).name)}
 # PLY names of 3-vector point data with a conventional spelling; others are name_0..2.
 _PLY_VECTOR_NAMES = {"velocity": ("vx", "vy", "vz"), "normal": ("nx", "ny", "nz")}
 _NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_.\-]*$")

@@ -39,7 +39,9 @@ def _splashsurf():
     try:
         import pysplashsurf
     except ImportError as e:
-        raise VesphError(f"surface meshes need pysplashsurf ({e}); pip install pysplashsurf") from None
+        raise VesphError(
+            f"surface meshes need pysplashsurf ({e}); pip install pysplashsurf"
+        ) from None
     return pysplashsurf
 
 
@@ -49,13 +51,21 @@ def reconstruct_surface(positions, dp: float, settings: MeshSettings | None = No
     pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     pos = pos[np.isfinite(pos).all(axis=1)]
     if len(pos) == 0:
-        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32)
+        return (
+            np.zeros((0, 3), np.float32),
+            np.zeros((0, 3), np.float32),
+            np.zeros((0, 3), np.int32),
+        )
     radius = dp * (3.0 / (4.0 * math.pi)) ** (1.0 / 3.0)
     mesh, _ = _splashsurf().reconstruction_pipeline(
-        pos, particle_radius=radius, smoothing_length=s.smoothing_length,
-        cube_size=s.cube_size, iso_surface_threshold=s.iso_threshold,
+        pos,
+        particle_radius=radius,
+        smoothing_length=s.smoothing_length,
+        cube_size=s.cube_size,
+        iso_surface_threshold=s.iso_threshold,
         mesh_smoothing_iters=s.smoothing_iterations or None,
-        mesh_smoothing_weights=True, compute_normals=True,
+        mesh_smoothing_weights=True,
+        compute_normals=True,
     )
     vertices = np.asarray(mesh.mesh.vertices, dtype=np.float32)
     triangles = np.asarray(mesh.mesh.triangles, dtype=np.int64).astype(np.int32)
@@ -73,11 +83,15 @@ def write_mesh(path, vertices, normals, triangles) -> Path:
     t = np.asarray(triangles, "<i4")
     with atomic_open(path) as f:
         if fmt == "ply":
-            f.write((f"ply\nformat binary_little_endian 1.0\ncomment written by vesph\n"
-                     f"element vertex {len(v)}\nproperty float x\nproperty float y\n"
-                     f"property float z\nproperty float nx\nproperty float ny\nproperty float nz\n"
-                     f"element face {len(t)}\nproperty list uchar int vertex_indices\n"
-                     f"end_header\n").encode("ascii"))
+            f.write(
+                (
+                    f"ply\nformat binary_little_endian 1.0\ncomment written by vesph\n"
+                    f"element vertex {len(v)}\nproperty float x\nproperty float y\n"
+                    f"property float z\nproperty float nx\nproperty float ny\nproperty float nz\n"
+                    f"element face {len(t)}\nproperty list uchar int vertex_indices\n"
+                    f"end_header\n"
+                ).encode("ascii")
+            )
             f.write(np.ascontiguousarray(np.hstack([v, n])).tobytes())
             faces = np.empty(len(t), dtype=[("n", "u1"), ("i", "<i4", (3,))])
             faces["n"], faces["i"] = 3, t
@@ -91,8 +105,14 @@ def write_mesh(path, vertices, normals, triangles) -> Path:
     return path
 
 
-def mesh_run(run_dir, out_dir=None, frame: int | None = None, fmt: str = "ply",
-             settings: MeshSettings | None = None, progress: bool = True) -> list[Path]:
+def mesh_run(
+    run_dir,
+    out_dir=None,
+    frame: int | None = None,
+    fmt: str = "ply",
+    settings: MeshSettings | None = None,
+    progress: bool = True,
+) -> list[Path]:
     """Surface meshes of a run's fluid frames (all, or the one with index ``frame``)."""
     if fmt not in MESH_FORMATS:
         raise VesphError(f"unknown mesh format {fmt!r} (expected ply or obj)")
@@ -127,27 +147,47 @@ def add_mesh_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPars
     d = MeshSettings()
     parser.add_argument("run_dir", metavar="RUN_DIR", help="run directory written by vesph run")
     parser.add_argument("--out", metavar="DIR", help="output folder (default RUN_DIR/mesh)")
-    parser.add_argument("--frame", type=int, metavar="N", help="only frame N (negative: from the end)")
+    parser.add_argument(
+        "--frame", type=int, metavar="N", help="only frame N (negative: from the end)"
+    )
     parser.add_argument("--format", choices=MESH_FORMATS, default="ply", help="mesh file format")
-    parser.add_argument("--cube-size", type=float, default=d.cube_size,
-                        help=f"marching-cubes voxel, in particle radii (default {d.cube_size:g})")
-    parser.add_argument("--smoothing-length", type=float, default=d.smoothing_length,
-                        help=f"colour-field smoothing length, in radii (default {d.smoothing_length:g})")
-    parser.add_argument("--iso", type=float, default=d.iso_threshold,
-                        help=f"iso-surface threshold (default {d.iso_threshold:g})")
-    parser.add_argument("--smoothing-iterations", type=int, default=d.smoothing_iterations,
-                        help=f"mesh smoothing steps (default {d.smoothing_iterations})")
+    parser.add_argument(
+        "--cube-size",
+        type=float,
+        default=d.cube_size,
+        help=f"marching-cubes voxel, in particle radii (default {d.cube_size:g})",
+    )
+    parser.add_argument(
+        "--smoothing-length",
+        type=float,
+        default=d.smoothing_length,
+        help=f"colour-field smoothing length, in radii (default {d.smoothing_length:g})",
+    )
+    parser.add_argument(
+        "--iso",
+        type=float,
+        default=d.iso_threshold,
+        help=f"iso-surface threshold (default {d.iso_threshold:g})",
+    )
+    parser.add_argument(
+        "--smoothing-iterations",
+        type=int,
+        default=d.smoothing_iterations,
+        help=f"mesh smoothing steps (default {d.smoothing_iterations})",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
 
 
 def run_mesh_cli(args: argparse.Namespace) -> int:
     """Run ``vesph mesh`` from parsed arguments; prints one line per error, returns 0/1."""
-    settings = MeshSettings(args.smoothing_length, args.cube_size, args.iso,
-                            args.smoothing_iterations)
+    settings = MeshSettings(
+        args.smoothing_length, args.cube_size, args.iso, args.smoothing_iterations
+    )
     try:
-        written = mesh_run(args.run_dir, args.out, args.frame, args.format, settings,
-                           progress=not args.no_progress)
+        written = mesh_run(
+            args.run_dir, args.out, args.frame, args.format, settings, progress=not args.no_progress
+        )
     except VesphError as e:
         print(f"vesph mesh: error: {e}", file=sys.stderr)
         return 1

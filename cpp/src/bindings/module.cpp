@@ -121,6 +121,11 @@ class Solver {
     backend_->advance(t_stop, max_steps);
   }
 
+  std::vector<double> timed_steps(int n) {
+    nb::gil_scoped_release release;
+    return backend_->timed_steps(n);
+  }
+
   nb::dict state() {
     const StepState st = backend_->state();
     nb::dict d;
@@ -170,6 +175,7 @@ class Solver {
   uint32_t n_fluid() const { return init_.params.n_fluid; }
   uint32_t n_boundary() const { return init_.n_total() - init_.params.n_fluid; }
   float c0() const { return init_.params.c0; }
+  size_t bytes_per_particle() const { return vesph::bytes_per_particle(init_); }
 
  private:
   InitialState init_;
@@ -210,6 +216,8 @@ NB_MODULE(_core, m) {
            "cfl"_a, "backend"_a = "cpu", "threads"_a = 0, "device"_a = 0, "grid_reach"_a = 1)
       .def("advance", &Solver::advance, "t_stop"_a, "max_steps"_a,
            "Step while time < t_stop, at most max_steps steps (releases the GIL).")
+      .def("timed_steps", &Solver::timed_steps, "n"_a,
+           "Run n steps; each one's duration in ms (CUDA events on the GPU).")
       .def("state", &Solver::state)
       .def("snapshot", &Solver::snapshot)
       .def("connection_stats", &Solver::connection_stats)
@@ -218,7 +226,8 @@ NB_MODULE(_core, m) {
       .def_prop_ro("bytes_allocated", &Solver::bytes_allocated)
       .def_prop_ro("n_fluid", &Solver::n_fluid)
       .def_prop_ro("n_boundary", &Solver::n_boundary)
-      .def_prop_ro("c0", &Solver::c0);
+      .def_prop_ro("c0", &Solver::c0)
+      .def_prop_ro("bytes_per_particle", &Solver::bytes_per_particle);
   m.def("cuda_compiled", &cuda_compiled);
   m.def("cuda_device_count", &cuda_device_count);
   m.def("cuda_device_name", &cuda_device_name, "device"_a = 0);

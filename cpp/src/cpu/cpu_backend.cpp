@@ -2,6 +2,7 @@
 // only particle i, and the sort is a stable counting sort, so results do not depend on
 // the number of threads.
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <limits>
 #include <string>
@@ -67,6 +68,16 @@ class CpuBackend final : public Backend {
 
   void advance(double t_stop, int64_t max_steps) override {
     for (int64_t s = 0; s < max_steps && st_.time < t_stop; ++s) step();
+  }
+
+  std::vector<double> timed_steps(int n) override {
+    std::vector<double> ms(std::max(n, 0));
+    for (auto& m : ms) {
+      const auto t0 = std::chrono::steady_clock::now();
+      step();
+      m = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+    }
+    return ms;
   }
 
   StepState state() override { return st_; }

@@ -113,6 +113,28 @@ class CudaBackend final : public Backend {
     }
   }
 
+  std::vector<double> timed_steps(int n) override {
+    VESPH_CUDA_CHECK(cudaSetDevice(device_));
+    set_stop_kernel<<<1, 1, 0, stream_>>>(ctrl_.data(), 1e300);
+    VESPH_CUDA_CHECK(cudaGetLastError());
+    std::vector<cudaEvent_t> ev(std::max(n, 0) + 1);
+    for (auto& e : ev) VESPH_CUDA_CHECK(cudaEventCreate(&e));
+    VESPH_CUDA_CHECK(cudaEventRecord(ev[0], stream_));
+    for (int s = 0; s < n; ++s) {
+      enqueue_step();
+      VESPH_CUDA_CHECK(cudaEventRecord(ev[s + 1], stream_));
+    }
+    read_control();
+    std::vector<double> ms(std::max(n, 0));
+    for (int s = 0; s < n; ++s) {
+      float m = 0.0f;
+      VESPH_CUDA_CHECK(cudaEventElapsedTime(&m, ev[s], ev[s + 1]));
+      ms[s] = m;
+    }
+    for (auto& e : ev) cudaEventDestroy(e);
+    return ms;
+  }
+
   StepState state() override {
     StepState s;
     s.time = host_ctrl_[0].time;

@@ -38,9 +38,10 @@ def benchmark_sphere(n: int, seed: int = 0) -> tuple[np.ndarray, float]:
 
 def cpu_name() -> str:
     try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
     except OSError:
         pass
     return platform.processor() or "unknown"
@@ -65,22 +66,32 @@ def run(particles, sizes, frames: int = 5) -> list[dict]:
                     r.render(pos, cam, radius, dp)
                     times.append(time.perf_counter() - start)
                     passes.append(r.render(pos, cam, radius, dp, profile=True).timings)
-                rows.append({
-                    "particles": len(pos), "width": width, "height": height,
-                    "seconds_per_frame": statistics.median(times), "first_frame_s": first,
-                    "passes_s": {k: statistics.median(p[k] for p in passes) for k in passes[0]},
-                    "renderer": r.ctx.info.get("GL_RENDERER", "?"),
-                })
-            print(f"{rows[-1]['particles']:>9} particles {width}x{height}: "
-                  f"{rows[-1]['seconds_per_frame'] * 1e3:8.1f} ms/frame  "
-                  + " ".join(f"{k} {v * 1e3:.1f}" for k, v in rows[-1]["passes_s"].items()),
-                  flush=True)
+                rows.append(
+                    {
+                        "particles": len(pos),
+                        "width": width,
+                        "height": height,
+                        "seconds_per_frame": statistics.median(times),
+                        "first_frame_s": first,
+                        "passes_s": {k: statistics.median(p[k] for p in passes) for k in passes[0]},
+                        "renderer": r.ctx.info.get("GL_RENDERER", "?"),
+                    }
+                )
+            print(
+                f"{rows[-1]['particles']:>9} particles {width}x{height}: "
+                f"{rows[-1]['seconds_per_frame'] * 1e3:8.1f} ms/frame  "
+                + " ".join(f"{k} {v * 1e3:.1f}" for k, v in rows[-1]["passes_s"].items()),
+                flush=True,
+            )
     return rows
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m vesph.render.bench", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="python -m vesph.render.bench",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     ap.add_argument("--particles", type=int, nargs="+", default=[100_000])
     ap.add_argument("--sizes", nargs="+", default=["1280x720", "1920x1080"])
     ap.add_argument("--frames", type=int, default=5, help="timed frames per case (median)")
@@ -88,8 +99,12 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     sizes = [tuple(int(v) for v in s.lower().split("x")) for s in args.sizes]
     rows = run(args.particles, sizes, args.frames)
-    meta = {"date": datetime.date.today().isoformat(), "cpu": cpu_name(),
-            "cpu_count": os.cpu_count(), "python": sys.version.split()[0]}
+    meta = {
+        "date": datetime.date.today().isoformat(),
+        "cpu": cpu_name(),
+        "cpu_count": os.cpu_count(),
+        "python": sys.version.split()[0],
+    }
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"machine": meta, "results": rows}, f, indent=2)

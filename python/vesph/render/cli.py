@@ -25,27 +25,60 @@ def add_render_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPa
     d = RenderSettings()
     parser.add_argument("run_dir", metavar="RUN_DIR", help="run directory written by vesph run")
     parser.add_argument("--out", metavar="DIR", help="output folder (default RUN_DIR/render)")
-    parser.add_argument("--frame", type=int, metavar="N",
-                        help="render only frame N as a still (negative: from the end)")
+    parser.add_argument(
+        "--frame",
+        type=int,
+        metavar="N",
+        help="render only frame N as a still (negative: from the end)",
+    )
     parser.add_argument("--width", type=int, default=d.width, help=f"pixels (default {d.width})")
-    parser.add_argument("--height", type=int, default=d.height,
-                        help=f"pixels (default {d.height})")
-    parser.add_argument("--camera-pos", type=_triple, metavar="X,Y,Z",
-                        help="camera position (default: auto-framed)")
-    parser.add_argument("--camera-target", type=_triple, metavar="X,Y,Z",
-                        help="point the camera looks at (default: the scene's centre)")
-    parser.add_argument("--fov", type=float, default=d.fov,
-                        help=f"vertical field of view, degrees (default {d.fov:g})")
-    parser.add_argument("--fluid-color", type=_triple, metavar="R,G,B",
-                        help="colour of thick fluid, 0..1 (default %s)" % _fmt(d.fluid_color))
-    parser.add_argument("--absorption", type=_triple, metavar="R,G,B",
-                        help="Beer-Lambert absorption per metre (default %s)" % _fmt(d.absorption))
-    parser.add_argument("--radius", type=float, metavar="R",
-                        help=f"particle sphere radius (default {d.radius_factor:g} dp)")
-    parser.add_argument("--smoothing", choices=SMOOTHING_METHODS, default=d.smoothing,
-                        help=f"depth smoothing (default {d.smoothing})")
-    parser.add_argument("--supersample", type=int, default=d.supersample, metavar="K",
-                        help="render K times larger and filter down, for antialiasing")
+    parser.add_argument("--height", type=int, default=d.height, help=f"pixels (default {d.height})")
+    parser.add_argument(
+        "--camera-pos", type=_triple, metavar="X,Y,Z", help="camera position (default: auto-framed)"
+    )
+    parser.add_argument(
+        "--camera-target",
+        type=_triple,
+        metavar="X,Y,Z",
+        help="point the camera looks at (default: the scene's centre)",
+    )
+    parser.add_argument(
+        "--fov",
+        type=float,
+        default=d.fov,
+        help=f"vertical field of view, degrees (default {d.fov:g})",
+    )
+    parser.add_argument(
+        "--fluid-color",
+        type=_triple,
+        metavar="R,G,B",
+        help=f"colour of thick fluid, 0..1 (default {_fmt(d.fluid_color)})",
+    )
+    parser.add_argument(
+        "--absorption",
+        type=_triple,
+        metavar="R,G,B",
+        help=f"Beer-Lambert absorption per metre (default {_fmt(d.absorption)})",
+    )
+    parser.add_argument(
+        "--radius",
+        type=float,
+        metavar="R",
+        help=f"particle sphere radius (default {d.radius_factor:g} dp)",
+    )
+    parser.add_argument(
+        "--smoothing",
+        choices=SMOOTHING_METHODS,
+        default=d.smoothing,
+        help=f"depth smoothing (default {d.smoothing})",
+    )
+    parser.add_argument(
+        "--supersample",
+        type=int,
+        default=d.supersample,
+        metavar="K",
+        help="render K times larger and filter down, for antialiasing",
+    )
     parser.add_argument("--no-video", action="store_true", help="PNG frames only, no MP4")
     parser.add_argument("--fps", type=float, help="video frame rate (default: real time)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -63,11 +96,21 @@ def run_render_cli(args: argparse.Namespace) -> int:
     try:
         settings = RenderSettings(smoothing=args.smoothing, supersample=args.supersample)
         written = render_run(
-            args.run_dir, out_dir=args.out, frame=args.frame, width=args.width,
-            height=args.height, camera_pos=args.camera_pos, camera_target=args.camera_target,
-            fov=args.fov, fluid_color=args.fluid_color, absorption=args.absorption,
-            particle_radius=args.radius, video=not args.no_video, fps=args.fps,
-            progress=not args.no_progress, settings=settings,
+            args.run_dir,
+            out_dir=args.out,
+            frame=args.frame,
+            width=args.width,
+            height=args.height,
+            camera_pos=args.camera_pos,
+            camera_target=args.camera_target,
+            fov=args.fov,
+            fluid_color=args.fluid_color,
+            absorption=args.absorption,
+            particle_radius=args.radius,
+            video=not args.no_video,
+            fps=args.fps,
+            progress=not args.no_progress,
+            settings=settings,
         )
     except VesphError as e:
         print(f"vesph render: error: {e}", file=sys.stderr)

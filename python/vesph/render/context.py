@@ -36,7 +36,7 @@ def create_context():
         kwargs = {"backend": backend} if backend else {}
         try:
             return moderngl.create_standalone_context(require=330, **kwargs)
-        except Exception as e:  # glcontext raises bare Exceptions with the loader's message
+        except Exception as e:  # noqa: BLE001 - glcontext raises bare Exceptions
             reasons.append(f"{backend or 'default'}: {str(e).strip() or type(e).__name__}")
     raise VesphError(f"no headless OpenGL 3.3 context ({'; '.join(reasons)}); {_INSTALL_HINT}")
 
@@ -62,5 +62,5 @@ def program(ctx, vertex: str, fragment: str):
     """Compile and link shaders/<vertex> + shaders/<fragment>."""
     try:
         return ctx.program(vertex_shader=load_shader(vertex), fragment_shader=load_shader(fragment))
-    except Exception as e:
+    except Exception as e:  # noqa: BLE001 - moderngl raises bare Exceptions on GLSL errors
         raise VesphError(f"shader {vertex} + {fragment} failed to build: {e}") from None

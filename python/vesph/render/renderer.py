@@ -27,8 +27,12 @@ from vesph.render.settings import RenderSettings
 
 # Inward normal of each face of the domain box, named as the scene's walls are.
 FACES = {
-    "x-": (0, +1.0), "x+": (0, -1.0), "y-": (1, +1.0),
-    "y+": (1, -1.0), "z-": (2, +1.0), "z+": (2, -1.0),
+    "x-": (0, +1.0),
+    "x+": (0, -1.0),
+    "y-": (1, +1.0),
+    "y+": (1, -1.0),
+    "z-": (2, +1.0),
+    "z+": (2, -1.0),
 }
 
 
@@ -95,8 +99,9 @@ class Renderer:
 
         self.scene_color = tex((w, h), 4, "f1", linear=True)
         self.scene_depth = tex((w, h))
-        self.scene_fbo = ctx.framebuffer([self.scene_color, self.scene_depth],
-                                         ctx.depth_texture((w, h)))
+        self.scene_fbo = ctx.framebuffer(
+            [self.scene_color, self.scene_depth], ctx.depth_texture((w, h))
+        )
         self.fluid_depth = tex((w, h))
         self.fluid_zbuf = ctx.depth_texture((w, h))
         self.depth_fbo = ctx.framebuffer([self.fluid_depth], self.fluid_zbuf)
@@ -163,8 +168,15 @@ class Renderer:
 
     # ---------------------------------------------------------------- frame
 
-    def render(self, positions, camera: Camera, radius: float, spacing: float | None = None,
-               buffers: bool = False, profile: bool = False) -> RenderResult:
+    def render(
+        self,
+        positions,
+        camera: Camera,
+        radius: float,
+        spacing: float | None = None,
+        buffers: bool = False,
+        profile: bool = False,
+    ) -> RenderResult:
         """Render particles (N, 3) as spheres of ``radius`` seen by ``camera``.
 
         spacing: the particle spacing dp, which turns summed chords into fluid thickness
@@ -184,22 +196,44 @@ class Renderer:
         n = self._upload(positions)
         clock.lap("upload")
         uniforms = {
-            "view": view, "proj": proj, "view_to_world": view_to_world, "radius": radius,
-            "tan_half_fov": (1.0 / focal[0], 1.0 / focal[1]), "focal": focal,
+            "view": view,
+            "proj": proj,
+            "view_to_world": view_to_world,
+            "radius": radius,
+            "tan_half_fov": (1.0 / focal[0], 1.0 / focal[1]),
+            "focal": focal,
             "volume_scale": spacing**3 / (4.0 / 3.0 * math.pi * radius**3),
-            "light_dir": s.light_dir, "ambient": s.ambient,
-            "sky_top": s.sky_top, "sky_horizon": s.sky_horizon, "ground": s.ground,
-            "floor_a": s.floor_a, "floor_b": s.floor_b, "wall_color": s.wall_color,
+            "light_dir": s.light_dir,
+            "ambient": s.ambient,
+            "sky_top": s.sky_top,
+            "sky_horizon": s.sky_horizon,
+            "ground": s.ground,
+            "floor_a": s.floor_a,
+            "floor_b": s.floor_b,
+            "wall_color": s.wall_color,
             "checker_size": s.checker_size or self._checker_size(),
-            "fluid_color": s.fluid_color, "absorption": s.absorption,
-            "fresnel_f0": s.fresnel_f0, "refraction": s.refraction,
-            "refraction_depth": s.refraction_depth, "specular": s.specular,
-            "shininess": s.shininess, "proj_scale": proj_scale,
-            "world_radius": s.filter_radius * radius, "depth_sigma": s.depth_sigma * radius,
-            "max_radius_px": s.max_filter_px, "max_jump": s.curvature_max_jump * radius,
+            "fluid_color": s.fluid_color,
+            "absorption": s.absorption,
+            "fresnel_f0": s.fresnel_f0,
+            "refraction": s.refraction,
+            "refraction_depth": s.refraction_depth,
+            "specular": s.specular,
+            "shininess": s.shininess,
+            "proj_scale": proj_scale,
+            "world_radius": s.filter_radius * radius,
+            "depth_sigma": s.depth_sigma * radius,
+            "max_radius_px": s.max_filter_px,
+            "max_jump": s.curvature_max_jump * radius,
         }
-        for p in (self.p_sky, self.p_box, self.p_depth, self.p_thick, self.p_bilateral,
-                  self.p_curvature, self.p_composite):
+        for p in (
+            self.p_sky,
+            self.p_box,
+            self.p_depth,
+            self.p_thick,
+            self.p_bilateral,
+            self.p_curvature,
+            self.p_composite,
+        ):
             _set_uniforms(p, uniforms)
 
         # 1. scene: sky at infinity, then the far walls and the floor.
@@ -241,8 +275,10 @@ class Renderer:
         self.final_fbo.use()
         for unit, tex in enumerate((self.scene_color, self.scene_depth, smoothed, self.thickness)):
             tex.use(unit)
-        _set_uniforms(self.p_composite, {"scene_color": 0, "scene_depth": 1, "fluid_depth": 2,
-                                         "thickness_tex": 3})
+        _set_uniforms(
+            self.p_composite,
+            {"scene_color": 0, "scene_depth": 1, "fluid_depth": 2, "thickness_tex": 3},
+        )
         self.fullscreen[self.p_composite].render(mgl.TRIANGLES, vertices=3)
         clock.lap("composite")
 
@@ -299,7 +335,7 @@ class Renderer:
                 if obj is not self.ctx and hasattr(obj, "glo") and hasattr(obj, "release"):
                     obj.release()
 
-    def __enter__(self) -> "Renderer":
+    def __enter__(self) -> Renderer:  # noqa: PYI034
         return self
 
     def __exit__(self, *exc) -> None:

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import os
 import re
+from collections.abc import Sequence
 from contextlib import nullcontext
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -65,11 +65,20 @@ def make_camera(settings: RenderSettings, lo, hi, fluid_boxes=()) -> Camera:
     frame_hi = np.max([b[1] for b in boxes], axis=0)
     target = None if s.camera_target is None else np.asarray(s.camera_target, float)
     if s.camera_pos is None:
-        cam = auto_camera(frame_lo, frame_hi, s.width / s.height, s.fov, s.camera_azimuth,
-                          s.camera_elevation, s.frame_fill, target=target)
+        cam = auto_camera(
+            frame_lo,
+            frame_hi,
+            s.width / s.height,
+            s.fov,
+            s.camera_azimuth,
+            s.camera_elevation,
+            s.frame_fill,
+            target=target,
+        )
     else:
-        cam = Camera(s.camera_pos, (frame_lo + frame_hi) / 2 if target is None else target,
-                     fov=s.fov)
+        cam = Camera(
+            s.camera_pos, (frame_lo + frame_hi) / 2 if target is None else target, fov=s.fov
+        )
     cam.fit_clip_planes(np.concatenate([box_corners(*b) for b in boxes]))
     return cam
 
@@ -157,8 +166,13 @@ def render_run(
 
     info = read_run(run_dir)
     s = (settings or RenderSettings()).updated(
-        width=width, height=height, camera_pos=_vec(camera_pos), camera_target=_vec(camera_target),
-        fov=fov, fluid_color=_vec(fluid_color), absorption=_vec(absorption),
+        width=width,
+        height=height,
+        camera_pos=_vec(camera_pos),
+        camera_target=_vec(camera_target),
+        fov=fov,
+        fluid_color=_vec(fluid_color),
+        absorption=_vec(absorption),
         particle_radius=particle_radius,
     )
     if frame is None:
@@ -198,7 +212,9 @@ def render_run(
                     Image.fromarray(image).save(png, compress_level=3)
                     written.append(png)
                     if writer is not None:  # yuv420p needs even sizes
-                        writer.append_data(image[: image.shape[0] // 2 * 2, : image.shape[1] // 2 * 2])
+                        writer.append_data(
+                            image[: image.shape[0] // 2 * 2, : image.shape[1] // 2 * 2]
+                        )
                     if bar:
                         bar.advance(task)
             if writer is not None:
@@ -228,13 +244,22 @@ def _video_writer(path: Path, fps: float):
     try:
         import imageio.v2 as imageio
     except ImportError as e:
-        raise VesphError(f"video output needs imageio and imageio-ffmpeg ({e}); "
-                         "pip install 'vesph[render]' or pass --no-video") from None
+        raise VesphError(
+            f"video output needs imageio and imageio-ffmpeg ({e}); "
+            "pip install 'vesph[render]' or pass --no-video"
+        ) from None
     try:
-        return imageio.get_writer(str(path), format="FFMPEG", fps=fps, codec="libx264",
-                                  pixelformat="yuv420p", quality=8, macro_block_size=1,
-                                  ffmpeg_log_level="error")
-    except Exception as e:
+        return imageio.get_writer(
+            str(path),
+            format="FFMPEG",
+            fps=fps,
+            codec="libx264",
+            pixelformat="yuv420p",
+            quality=8,
+            macro_block_size=1,
+            ffmpeg_log_level="error",
+        )
+    except Exception as e:  # noqa: BLE001 - imageio-ffmpeg's errors have no common base
         raise VesphError(f"cannot start the video encoder for {path}: {e}") from None
 
 
@@ -242,9 +267,20 @@ def _progress_bar(enabled: bool, renderer: Renderer):
     """A rich progress bar (frames done, elapsed, ETA) naming the GL renderer, or None."""
     if not enabled:
         return None
-    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
-                               TimeElapsedColumn, TimeRemainingColumn)
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
     gpu = renderer.ctx.info.get("GL_RENDERER", "?")
-    return Progress(TextColumn(f"render [dim]({gpu})[/]"), BarColumn(), MofNCompleteColumn(),
-                    TimeElapsedColumn(), TimeRemainingColumn())
+    return Progress(
+        TextColumn(f"render [dim]({gpu})[/]"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+    )

@@ -82,7 +82,7 @@ class RenderSettings:
         if not 1.0 <= self.fov <= 170.0:
             raise VesphError(f"fov must be in [1, 170] degrees, got {self.fov}")
 
-    def updated(self, **changes: Any) -> "RenderSettings":
+    def updated(self, **changes: Any) -> RenderSettings:
         """A copy with the given fields changed (None values are ignored)."""
         names = {f.name for f in fields(self)}
         unknown = set(changes) - names

@@ -72,6 +72,9 @@ class Backend {
   virtual std::string device() const = 0;  // e.g. "16 OpenMP threads", "NVIDIA H100 80GB HBM3"
   // Steps while time < t_stop, at most max_steps steps.
   virtual void advance(double t_stop, int64_t max_steps) = 0;
+  // Runs n steps and returns each one's duration (ms): CUDA events on the GPU, a steady
+  // clock on the CPU. For benchmarks.
+  virtual std::vector<double> timed_steps(int n) = 0;
   virtual StepState state() = 0;
   virtual Snapshot snapshot() = 0;
   virtual ConnectionStats connection_stats() = 0;

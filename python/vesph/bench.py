@@ -1,0 +1,159 @@
+"""`vesph bench`: the paper's Table 1 (sphere, c = 0.01, 100k..1M fluid particles) on the
+chosen backends, plus the peer comparison case (a c = 0 dam break with h = 2 dp).
+
+Time per step = neighbour grid + interactions + integration (the whole step), measured
+after a warm-up as the median of many steps: CUDA events on the GPU, a steady clock on
+the CPU.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import json
+import math
+import platform
+import subprocess
+from pathlib import Path
+
+import numpy as np
+
+from vesph.scene import builtin_scene_path, load_scene
+from vesph.simulation import Simulation, available_backends
+
+# SPEC §3: dp = 0.2 (4 pi / (3 N))^(1/3) puts N fluid particles in the r = 0.2 sphere.
+TABLE1 = {"100k": 100_000, "300k": 300_000, "500k": 500_000, "750k": 750_000, "1M": 1_000_000}
+# The paper's anchors (GTX 960 and i7-4790 OpenMP), ms/step.
+PAPER_GPU = {"100k": 64.0, "1M": 670.0}
+PAPER_CPU = {"100k": 461.0, "1M": 5368.0}
+
+
+def sphere_dp(n: int) -> float:
+    return 0.2 * (4.0 * math.pi / (3.0 * n)) ** (1.0 / 3.0)
+
+
+def _size(text: str) -> int:
+    t = text.strip().lower()
+    mult = 1
+    if t.endswith("k"):
+        mult, t = 1_000, t[:-1]
+    elif t.endswith("m"):
+        mult, t = 1_000_000, t[:-1]
+    return int(float(t) * mult)
+
+
+def dam_break_overrides(total: int) -> dict:
+    """The peer case: DualSPHysics' 3D dam break style, c = 0, h = 2 dp, ~`total` particles.
+
+    A column 0.4 x 0.67 x 0.3 m (x, y, z) in a 1.6 x 0.67 x 0.4 m tank walled on five faces;
+    dp is chosen so fluid + boundary is about `total`.
+    """
+    tank = np.array([1.6, 0.67, 0.4])
+    col = np.array([0.4, 0.67, 0.3])
+    lo, hi = 1e-3, 0.05
+    for _ in range(60):  # bisection on dp for the particle count (walls 4 layers at h = 2dp)
+        dp = 0.5 * (lo + hi)
+        layers = 4
+        fluid = np.prod(np.floor(col / dp))
+        inner = np.floor(tank / dp)
+        outer = inner + np.array([2 * layers, 2 * layers, layers])
+        n = fluid + np.prod(outer) - np.prod(inner)
+        lo, hi = (dp, hi) if n > total else (lo, dp)
+    return {
+        "name": "dam_break_peer",
+        "simulation.dp": float(dp), "simulation.h_factor": 2.0,
+        "fluid.correction": 0.0, "fluid.xsph_eps": 0.5,
+        "fluid.shapes.0.min": [0.0, 0.0, 0.0], "fluid.shapes.0.max": col.tolist(),
+        "domain.min": [0.0, 0.0, 0.0], "domain.max": tank.tolist(),
+    }
+
+
+def _git_commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, check=True, cwd=Path(__file__).parent).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def measure(scene, backend: str, steps: int, warmup: int, threads: int | None = None) -> dict:
+    sim = Simulation(scene, backend=backend, threads=threads)
+    sim._solver.timed_steps(warmup)
+    ms = np.asarray(sim._solver.timed_steps(steps))
+    total = sim.initial_fluid_count + sim.boundary_count
+    return {
+        "backend": sim.backend, "device": sim.device,
+        "fluid": sim.initial_fluid_count, "boundary": sim.boundary_count,
+        "dp": sim.initial.dp, "h": sim.initial.h,
+        "steps": int(steps), "warmup": int(warmup),
+        "ms_median": float(np.median(ms)), "ms_p10": float(np.percentile(ms, 10)),
+        "ms_p90": float(np.percentile(ms, 90)), "ms_mean": float(ms.mean()),
+        "bytes_allocated": sim.bytes_allocated,
+        "bytes_per_particle": sim.bytes_allocated / total,
+        "connections_per_particle": sim.connection_stats()["connections_per_particle"],
+    }
+
+
+def add_bench_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--sizes", default="100k,300k,500k,750k,1M",
+                   help="fluid particle counts of the sphere case, e.g. 100k,1M")
+    p.add_argument("--backends", default=None, help="cpu,cuda (default: all available)")
+    p.add_argument("--steps", type=int, default=100, help="timed steps per size")
+    p.add_argument("--warmup", type=int, default=10)
+    p.add_argument("--cpu-steps", type=int, default=None,
+                   help="timed steps on the CPU backend (default: --steps)")
+    p.add_argument("--threads", type=int, default=None, help="CPU threads")
+    p.add_argument("--case", default="sphere", choices=["sphere", "dambreak"],
+                   help="sphere: the paper's Table 1; dambreak: the peer case (c = 0, h = 2dp)")
+    p.add_argument("--dambreak-particles", default="1.37M")
+    p.add_argument("--json", default=None, help="write results here (default bench.json)")
+
+
+def run_bench_cli(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.table import Table
+
+    backends = args.backends.split(",") if args.backends else available_backends()
+    rows = []
+    if args.case == "sphere":
+        base = builtin_scene_path("sphere")
+        cases = [(label, load_scene(base, overrides={"simulation.dp": sphere_dp(_size(label)),
+                                                     "fluid.correction": 0.01}))
+                 for label in args.sizes.split(",")]
+    else:
+        total = _size(args.dambreak_particles)
+        cases = [(args.dambreak_particles,
+                  load_scene(builtin_scene_path("dam_break"),
+                             overrides=dam_break_overrides(total)))]
+    console = Console()
+    for label, scene in cases:
+        for b in backends:
+            steps = args.cpu_steps if (b == "cpu" and args.cpu_steps) else args.steps
+            r = measure(scene, b, steps, args.warmup, args.threads)
+            r["size"] = label
+            r["case"] = args.case
+            rows.append(r)
+            console.print(f"{label} {b}: {r['ms_median']:.3f} ms/step "
+                          f"({r['fluid']} fluid + {r['boundary']} boundary)")
+    table = Table(title=f"vesph bench ({args.case}), ms/step (median)")
+    for col in ("size", "fluid", "boundary", "backend", "device", "ms/step", "p10-p90",
+                "B/particle", "paper"):
+        table.add_column(col)
+    for r in rows:
+        paper = (PAPER_GPU if r["backend"] == "cuda" else PAPER_CPU).get(r["size"])
+        table.add_row(r["size"], str(r["fluid"]), str(r["boundary"]), r["backend"], r["device"],
+                      f"{r['ms_median']:.3f}", f"{r['ms_p10']:.3f}-{r['ms_p90']:.3f}",
+                      f"{r['bytes_per_particle']:.0f}", f"{paper:g}" if paper else "")
+    console.print(table)
+    by = {(r["size"], r["backend"]): r for r in rows}
+    for label, _ in cases:
+        if (label, "cpu") in by and (label, "cuda") in by:
+            console.print(f"{label}: CUDA speedup over CPU "
+                          f"{by[(label, 'cpu')]['ms_median'] / by[(label, 'cuda')]['ms_median']:.1f}x")
+    out = Path(args.json or "bench.json")
+    out.write_text(json.dumps({
+        "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "commit": _git_commit(), "host": platform.node(), "cpu": platform.processor(),
+        "results": rows}, indent=2))
+    console.print(f"wrote {out}")
+    return 0

@@ -1,0 +1,83 @@
+"""CUDA against CPU on the paper's scenes (SPEC §2: the CPU is the reference).
+
+The two backends sort identically (stable counting sort vs CUB's stable radix sort) and
+sum in the same neighbour order, so they differ only by float rounding (the GPU contracts
+multiply-adds into FMAs). The divergence is measured over N steps and, when
+VESPH_PARITY_OUT is set, written there as JSON for docs/PERFORMANCE.md.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+import vesph
+
+pytestmark = pytest.mark.gpu
+
+CASES = {
+    "sphere": {"simulation.dp": 0.02},
+    "sphere_stick": {"simulation.dp": 0.02},
+    "cube": {"simulation.dp": 0.02},
+    "pyramid": {"simulation.dp": 0.1},
+    "dam_break": {"simulation.dp": 0.01},
+}
+CHECKPOINTS = [1, 10, 100, 400, 1000]
+
+
+@pytest.fixture(scope="module")
+def parity_log():
+    log = {}
+    yield log
+    out = os.environ.get("VESPH_PARITY_OUT")
+    if out:
+        with open(out, "w") as f:
+            json.dump(log, f, indent=2)
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_cuda_matches_cpu(name, scenes_dir, parity_log):
+    scene = vesph.load_scene(scenes_dir / f"{name}.toml", overrides=CASES[name])
+    cpu = vesph.Simulation(scene, backend="cpu")
+    gpu = vesph.Simulation(scene, backend="cuda")
+    assert gpu.backend == "cuda"
+    dp = cpu.initial.dp
+    rows = []
+    done = 0
+    for n in CHECKPOINTS:
+        cpu.step(n - done)
+        gpu.step(n - done)
+        done = n
+        assert cpu.time == pytest.approx(gpu.time, rel=1e-5)
+        xc, xg = cpu.positions(), gpu.positions()
+        vc, vg = cpu.velocities(), gpu.velocities()
+        assert xc.shape == xg.shape
+        dx = float(np.abs(xc - xg).max() / dp)
+        vscale = max(float(np.abs(vc).max()), 1e-6)
+        dv = float(np.abs(vc - vg).max() / vscale)
+        rows.append({"step": n, "time": cpu.time, "max_dx_over_dp": dx, "max_dv_rel": dv,
+                     "fluid_cpu": cpu.fluid_count, "fluid_gpu": gpu.fluid_count,
+                     "conn_cpu": cpu.connection_stats(), "conn_gpu": gpu.connection_stats()})
+        if n == 1:
+            # One step: float rounding only.
+            assert dx < 1e-4, rows[-1]
+            assert dv < 1e-3, rows[-1]
+    parity_log[name] = rows
+    # Counts of connections and stuck particles match.
+    cc, cg = cpu.connection_stats(), gpu.connection_stats()
+    assert cc["fluid_connections"] == cg["fluid_connections"]
+    assert abs(cc["stuck_particles"] - cg["stuck_particles"]) <= max(2, 0.02 * cc["stuck_particles"])
+    # Over 1000 steps the chaotic divergence stays well below a particle spacing on average.
+    xc, xg = cpu.positions(), gpu.positions()
+    assert float(np.median(np.linalg.norm(xc - xg, axis=1)) / dp) < 0.1
+
+
+def test_cuda_reports_device():
+    scene = vesph.load_scene(vesph.scene.builtin_scene_path("sphere"),
+                             overrides={"simulation.dp": 0.04})
+    sim = vesph.Simulation(scene, backend="auto")
+    assert sim.backend == "cuda"
+    assert sim.device
