@@ -17,12 +17,14 @@ class CountingSort {
   // keys[i] in [0, n_keys]; writes perm (sorted position -> old index) and
   // start[k] = first sorted index of key k (n_keys + 2 entries: start[n_keys + 1] = n).
   void sort(const std::vector<uint32_t>& keys, uint32_t n_keys, std::vector<uint32_t>& perm,
-            std::vector<uint32_t>& start) {
+            std::vector<uint32_t>& start, int threads = 0) {
     const int64_t n = static_cast<int64_t>(keys.size());
     const uint32_t n_bins = n_keys + 1;
     int n_threads = 1;
 #ifdef _OPENMP
-    n_threads = omp_get_max_threads();
+    n_threads = threads > 0 ? threads : omp_get_max_threads();
+#else
+    (void)threads;
 #endif
     if (n < 65536) n_threads = 1;
     hist_.assign(static_cast<size_t>(n_threads) * n_bins, 0u);

@@ -20,9 +20,11 @@
 namespace vesph {
 namespace {
 
+// fn(i) for i in [0, n) on `threads` threads. Which thread runs i never changes a result:
+// every i writes only its own outputs.
 template <class Fn>
-void parallel_for(uint32_t n, Fn&& fn) {
-#pragma omp parallel for schedule(dynamic, 512)
+void parallel_for(int threads, uint32_t n, Fn&& fn) {
+#pragma omp parallel for schedule(dynamic, 512) num_threads(threads)
   for (int64_t i = 0; i < static_cast<int64_t>(n); ++i) fn(static_cast<uint32_t>(i));
 }
 
@@ -30,8 +32,7 @@ class CpuBackend final : public Backend {
  public:
   CpuBackend(const InitialState& init, int threads) : init_(init) {
 #ifdef _OPENMP
-    if (threads > 0) omp_set_num_threads(threads);
-    threads_ = omp_get_max_threads();
+    threads_ = threads > 0 ? threads : omp_get_max_threads();
 #else
     (void)threads;
     threads_ = 1;
@@ -133,10 +134,10 @@ class CpuBackend final : public Backend {
 
     // 1. Bin the fluid by cell and reorder every array: boundary first (fixed order).
     const uint32_t nb = n_boundary_;
-    parallel_for(n - nb, [&](uint32_t f) { keys_[f] = cell_key(p, geo, state_pos_[nb + f]); });
-    sorter_.sort(keys_, geo.n_cells(), perm_, fluid_start_);
+    parallel_for(threads_, n - nb, [&](uint32_t f) { keys_[f] = cell_key(p, geo, state_pos_[nb + f]); });
+    sorter_.sort(keys_, geo.n_cells(), perm_, fluid_start_, threads_);
     for (auto& c : fluid_start_) c += nb;
-    parallel_for(n, [&](uint32_t i) {
+    parallel_for(threads_, n, [&](uint32_t i) {
       const uint32_t from = i < nb ? i : nb + perm_[i - nb];
       pos_[i] = state_pos_[from];
       velrho_[i] = state_velrho_[from];
@@ -167,13 +168,15 @@ class CpuBackend final : public Backend {
                           GridView{geo, boundary_start_.data()}};
 
     // 2-3. Density, forces, v*, and the particles' step bounds.
-    parallel_for(n, [&](uint32_t i) { interact_particle(i, p, kernel_, grids, v, dt); });
+    parallel_for(threads_, n, [&](uint32_t i) { interact_particle(i, p, kernel_, grids, v, dt); });
+    if (p.stick)
+      parallel_for(threads_, n, [&](uint32_t i) { rebuild_boundary_connections(i, p, grids, v); });
     float min_bound = std::numeric_limits<float>::max();
-#pragma omp parallel for reduction(min : min_bound) schedule(static)
+#pragma omp parallel for reduction(min : min_bound) schedule(static) num_threads(threads_)
     for (int64_t i = 0; i < static_cast<int64_t>(st_.n_active); ++i)
       min_bound = std::min(min_bound, dt_bound_[i]);
     // 4-5. XSPH, connection correction, position update.
-    parallel_for(n, [&](uint32_t i) { correct_particle(i, p, kernel_, grids, v, dt); });
+    parallel_for(threads_, n, [&](uint32_t i) { correct_particle(i, p, kernel_, grids, v, dt); });
 
     st_.time += st_.dt;
     st_.step += 1;

@@ -238,15 +238,18 @@ class CudaBackend final : public Backend {
         const uint32_t id = ids[from];
         ids_sorted[i] = id;
         index_of_id[id] = static_cast<int32_t>(i);
-        if (i < nb) return;
-        // cell_start[c] = first fluid index with key >= c, for c in [0, n_cells + 1].
-        const uint32_t f = i - nb;
-        const uint32_t key = sk[f];
-        const uint32_t first = f == 0 ? 0u : sk[f - 1] + 1u;
-        for (uint32_t c = first; c <= key; ++c) cell_start[c] = i;
-        if (f == nf - 1)
-          for (uint32_t c = key + 1; c <= n_cells + 1; ++c) cell_start[c] = n;
       });
+      VESPH_CUDA_CHECK(cudaGetLastError());
+      // cell_start[c] = nb + first sorted fluid index with key >= c, c in [0, n_cells + 1].
+      stage_kernel<<<grid_blocks(n_cells + 2), kBlock, 0, stream_>>>(
+          n_cells + 2, ctrl, [=] __device__(uint32_t c) {
+            uint32_t lo = 0, hi = nf;
+            while (lo < hi) {
+              const uint32_t mid = (lo + hi) / 2;
+              if (sk[mid] < c) lo = mid + 1; else hi = mid;
+            }
+            cell_start[c] = nb + lo;
+          });
       VESPH_CUDA_CHECK(cudaGetLastError());
     }
 
@@ -277,6 +280,14 @@ class CudaBackend final : public Backend {
       interact_particle(i, p, k, grids, s, static_cast<float>(ctrl->dt));
     });
     VESPH_CUDA_CHECK(cudaGetLastError());
+    if (p.stick) {
+      stage_kernel<<<grid_blocks(n), kBlock, 0, stream_>>>(n, ctrl, [=] __device__(uint32_t i) {
+        StepViews s = v;
+        s.n_active = *n_active_ptr;
+        rebuild_boundary_connections(i, p, grids, s);
+      });
+      VESPH_CUDA_CHECK(cudaGetLastError());
+    }
     size_t tb = temp_bytes_;
     VESPH_CUDA_CHECK(cub::DeviceReduce::Min(temp_.data(), tb, dt_bound_.data(),
                                             min_bound_.data(), n, stream_));

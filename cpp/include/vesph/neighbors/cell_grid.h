@@ -71,39 +71,38 @@ struct GridView {
       for (int y = y0; y <= y1; ++y) {
         const uint32_t begin = cell_start[geo.index(x0, y, z)];
         const uint32_t end = cell_start[geo.index(x1, y, z) + 1];
+        // Candidates in chunks of 32: a bit mask of the hits first (branch-free, unrolled),
+        // then fn on the hits in ascending order. On the GPU this keeps a warp from running
+        // the pair physics for every candidate where any one lane has a hit (about 1 in 8
+        // candidates is a neighbour); on the CPU the mask loop vectorises. Same order and
+        // values as a plain loop over the candidates.
+        for (uint32_t c0 = begin; c0 < end; c0 += 32) {
+          const uint32_t m = end - c0 < 32u ? end - c0 : 32u;
+          uint32_t mask = 0;
 #if defined(__CUDA_ARCH__)
-        for (uint32_t j = begin; j < end; ++j) {
-          const Vec4 pj = pos[j];
-          const Vec3 x_ij = Vec3{x_i.x - pj.x, x_i.y - pj.y, x_i.z - pj.z};
-          const float r2 = norm2(x_ij);
-          if (r2 < radius2 && j != i) fn(j, pj, x_ij, r2);
-        }
-#else
-        // CPU: distances of a chunk of candidates in a vectorisable loop, a branch-free
-        // compaction of the hits, then fn on the hits in candidate order (same order and
-        // same values as the scalar loop above).
-        constexpr uint32_t kChunk = 64;
-        for (uint32_t c0 = begin; c0 < end; c0 += kChunk) {
-          const uint32_t m = end - c0 < kChunk ? end - c0 : kChunk;
-          float r2s[kChunk];
-          for (uint32_t c = 0; c < m; ++c) {
-            const Vec4& pj = pos[c0 + c];
-            const float dx = x_i.x - pj.x, dy = x_i.y - pj.y, dz = x_i.z - pj.z;
-            r2s[c] = dx * dx + dy * dy + dz * dz;
-          }
-          uint32_t hits[kChunk];
-          uint32_t n_hits = 0;
-          for (uint32_t c = 0; c < m; ++c) {
-            hits[n_hits] = c;
-            n_hits += (r2s[c] < radius2) & (c0 + c != i);
-          }
-          for (uint32_t h = 0; h < n_hits; ++h) {
-            const uint32_t j = c0 + hits[h];
-            const Vec4 pj = pos[j];
-            fn(j, pj, Vec3{x_i.x - pj.x, x_i.y - pj.y, x_i.z - pj.z}, r2s[hits[h]]);
-          }
-        }
+#pragma unroll
 #endif
+          for (uint32_t c = 0; c < 32; ++c) {
+            if (c < m) {
+              const Vec4 pj = pos[c0 + c];
+              const float dx = x_i.x - pj.x, dy = x_i.y - pj.y, dz = x_i.z - pj.z;
+              const bool hit = (dx * dx + dy * dy + dz * dz < radius2) & (c0 + c != i);
+              mask |= static_cast<uint32_t>(hit) << c;
+            }
+          }
+          while (mask) {
+#if defined(__CUDA_ARCH__)
+            const uint32_t c = static_cast<uint32_t>(__ffs(mask)) - 1u;
+#else
+            const uint32_t c = static_cast<uint32_t>(__builtin_ctz(mask));
+#endif
+            mask &= mask - 1u;
+            const uint32_t j = c0 + c;
+            const Vec4 pj = pos[j];
+            const Vec3 x_ij{x_i.x - pj.x, x_i.y - pj.y, x_i.z - pj.z};
+            fn(j, pj, x_ij, x_ij.x * x_ij.x + x_ij.y * x_ij.y + x_ij.z * x_ij.z);
+          }
+        }
       }
     }
   }

@@ -36,7 +36,7 @@ struct StepGrids {
 
 // Stage 2 + 3: continuity for every particle, momentum for fluid, then
 //   v*_i = v_i + a_i dt (seed Eq. 5), rho_i += drho_i/dt dt, boundary rho >= rho0,
-// the particle's CFL bound, and (stick on) the rebuild of its boundary connections.
+// and the particle's CFL bound.
 // Fluid sums visit fluid neighbours first, then boundary ones; walls see only fluid.
 VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, const WendlandC2& k,
                                              const StepGrids& grids, const StepViews& s,
@@ -83,43 +83,42 @@ VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, con
       i, x_i, s.pos, k.support2,
       [&](uint32_t j, const Vec4&, const Vec3& x_ij, float r2) { pair(j, x_ij, r2, true); });
 
-  const bool rebuild = p.stick != 0;
-  const float conn_r2 = p.connection_radius * p.connection_radius;
-  uint32_t found[kMaxBoundaryConnections];
-  float found_r[kMaxBoundaryConnections];
-  uint32_t n_found = 0;  // boundary particles within the connection radius
-  grids.boundary.for_each_neighbor(i, x_i, s.pos, k.support2,
-                                   [&](uint32_t j, const Vec4&, const Vec3& x_ij, float r2) {
-                                     pair(j, x_ij, r2, false);
-                                     if (rebuild && r2 < conn_r2) {
-                                       if (n_found < kMaxBoundaryConnections) {
-                                         found[n_found] = s.id[j];
-                                         found_r[n_found] = sqrtf(r2);
-                                       }
-                                       ++n_found;
-                                     }
-                                   });
+  grids.boundary.for_each_neighbor(
+      i, x_i, s.pos, k.support2,
+      [&](uint32_t j, const Vec4&, const Vec3& x_ij, float r2) { pair(j, x_ij, r2, false); });
 
   // v*_i = v_i + (a_i + g) dt                                               (seed Eq. 5)
   const Vec3 vstar = v_i + (f.acc + p.gravity) * dt;
   s.vstar[i] = make_vec4(vstar, rho_i + f.drho_dt * dt);
   s.dt_bound[i] = particle_time_step(p, f.acc, f.mu_max);
 
-  // Stick: when more boundary particles are in reach than at the last rebuild, connect
-  // to them at their current distance (the paper: "updated to the point where the fluid
-  // has the highest number of boundary neighbour particles").
-  if (rebuild) {
-    const uint32_t id_i = s.id[i];
-    if (n_found > s.bconn.best[id_i]) {
-      const uint32_t n = n_found < kMaxBoundaryConnections ? n_found : kMaxBoundaryConnections;
-      for (uint32_t c = 0; c < n; ++c) {
-        s.bconn.partner[id_i * kMaxBoundaryConnections + c] = found[c];
-        s.bconn.rest[id_i * kMaxBoundaryConnections + c] = found_r[c];
-      }
-      s.bconn.count[id_i] = static_cast<uint8_t>(n);
-      s.bconn.best[id_i] = static_cast<uint16_t>(n_found > 65535u ? 65535u : n_found);
-    }
-  }
+}
+
+// Stage 3b, stick on (seed Eq. 10): when more boundary particles are within the connection
+// radius of fluid particle i than at its last rebuild, connect it to them (the first
+// kMaxBoundaryConnections in neighbour order) at their current distance. The paper: "updated
+// to the point where the fluid has the highest number of boundary neighbour particles".
+VESPH_HD VESPH_INLINE void rebuild_boundary_connections(uint32_t i, const SphParams& p,
+                                                        const StepGrids& grids,
+                                                        const StepViews& s) {
+  if (i < s.n_boundary || i >= s.n_active) return;
+  const Vec3 x_i = xyz(s.pos[i]);
+  const uint32_t id_i = s.id[i];
+  const float conn_r2 = p.connection_radius * p.connection_radius;
+  uint32_t n_found = 0;
+  grids.boundary.for_each_neighbor(i, x_i, s.pos, conn_r2,
+                                   [&](uint32_t, const Vec4&, const Vec3&, float) { ++n_found; });
+  if (n_found <= s.bconn.best[id_i]) return;
+  uint32_t n = 0;
+  grids.boundary.for_each_neighbor(
+      i, x_i, s.pos, conn_r2, [&](uint32_t j, const Vec4&, const Vec3&, float r2) {
+        if (n >= kMaxBoundaryConnections) return;
+        s.bconn.partner[id_i * kMaxBoundaryConnections + n] = s.id[j];
+        s.bconn.rest[id_i * kMaxBoundaryConnections + n] = sqrtf(r2);
+        ++n;
+      });
+  s.bconn.count[id_i] = static_cast<uint8_t>(n);
+  s.bconn.best[id_i] = static_cast<uint16_t>(n_found > 65535u ? 65535u : n_found);
 }
 
 // Stage 4 + 5: XSPH from v* (seed Eq. 6), the connection correction from predicted

@@ -1,0 +1,216 @@
+"""Physics of the whole solver (CPU backend): conservation, rest, connections, the paper's
+behaviours, determinism. Each test can fail; tolerances are stated with their reason."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import vesph
+from vesph.scene import scene_from_dict
+
+
+def free_box_scene(velocity=(0.0, 0.0, 0.0), correction=0.01, n=8, dp=0.01, **extra):
+    """A cube of n^3 fluid particles floating in a closed box: no walls, no gravity."""
+    side = n * dp
+    data = {
+        "name": "free_box",
+        "simulation": {"dp": dp, "end_time": 1.0, "output_interval": 0.0,
+                       "gravity": [0.0, 0.0, 0.0]},
+        "fluid": {"c0": 10.0, "correction": correction, "xsph_eps": 0.5,
+                  "shapes": [{"type": "box", "min": [0.1, 0.1, 0.1],
+                              "max": [0.1 + side, 0.1 + side, 0.1 + side],
+                              "velocity": list(velocity)}]},
+        "domain": {"min": [0.0, 0.0, 0.0], "max": [0.3, 0.3, 0.3], "walls": []},
+    }
+    for key, value in extra.items():
+        section, name = key.split("__")
+        data[section][name] = value
+    return scene_from_dict(data)
+
+
+def drop(correction, stick, dp=0.03, t_end=0.9):
+    """The sphere drop at test resolution; returns times, centre height, lowest particle."""
+    scene = vesph.load_scene(vesph.scene.builtin_scene_path("sphere"), overrides={
+        "simulation.dp": dp, "fluid.correction": correction, "domain.stick": stick})
+    sim = vesph.Simulation(scene, backend="cpu")
+    rows = []
+    for t in np.arange(0.02, t_end + 1e-9, 0.02):
+        sim.advance_to(t)
+        z = sim.positions()[:, 2]
+        rows.append((sim.time, z.mean(), z.min(), z.max()))
+    return np.array(rows), sim
+
+
+def test_linear_momentum_conserved_without_walls_and_gravity():
+    scene = free_box_scene(velocity=(0.2, -0.1, 0.05))
+    sim = vesph.Simulation(scene, backend="cpu")
+    v0 = sim.velocities().astype(np.float64)
+    p0 = v0.sum(axis=0)
+    scale = np.abs(v0).sum()
+    sim.step(200)
+    v = sim.velocities().astype(np.float64)
+    assert sim.removed_count == 0
+    # Pressure, XSPH and connection terms are antisymmetric: momentum is conserved up to
+    # float32 round-off of N velocities (N ~ 512, relative ~1e-7 each).
+    assert np.abs(v.sum(axis=0) - p0).max() < 1e-5 * scale
+
+
+def test_momentum_conserved_with_internal_motion():
+    # Two halves moving toward each other: strong pressure and connection forces.
+    scene = free_box_scene(correction=0.05)
+    scene2 = scene.with_overrides({"fluid.shapes.0.max": [0.14, 0.18, 0.18],
+                                   "fluid.shapes.0.velocity": [0.5, 0.0, 0.0]})
+    data = scene2.to_dict()
+    data["fluid"]["shapes"].append({"type": "box", "min": [0.14, 0.1, 0.1],
+                                    "max": [0.18, 0.18, 0.18], "velocity": [-0.5, 0.2, 0.0]})
+    sim = vesph.Simulation(scene_from_dict(data), backend="cpu")
+    v0 = sim.velocities().astype(np.float64)
+    p0 = v0.sum(axis=0)
+    scale = np.abs(v0).sum()
+    sim.step(300)
+    v = sim.velocities().astype(np.float64)
+    assert np.abs(v - v0).max() > 0.05  # the halves really interacted
+    assert np.abs(v.sum(axis=0) - p0).max() < 2e-5 * scale
+
+
+def test_uniform_motion_is_unchanged():
+    # Uniform v: v_ij = 0 for every pair, rho stays rho0, P = 0, XSPH sum and stretch 0.
+    sim = vesph.Simulation(free_box_scene(velocity=(0.3, -0.2, 0.1)), backend="cpu")
+    x0 = sim.positions().astype(np.float64)
+    sim.step(50)
+    v = sim.velocities()
+    np.testing.assert_allclose(v, np.tile([0.3, -0.2, 0.1], (len(v), 1)), atol=1e-6)
+    np.testing.assert_allclose(sim.densities(), 1000.0, rtol=1e-6)
+    shift = sim.positions() - x0
+    np.testing.assert_allclose(shift, np.tile(np.array([0.3, -0.2, 0.1]) * sim.time,
+                                              (len(v), 1)), atol=1e-5)
+
+
+def test_connections_resist_stretching():
+    # Two halves pulled apart: with connections they separate less than without.
+    def spread(c, vx):
+        scene = free_box_scene(correction=c, n=8)
+        data = scene.to_dict()
+        data["fluid"]["shapes"][0]["max"] = [0.14, 0.18, 0.18]
+        data["fluid"]["shapes"][0]["velocity"] = [-vx, 0.0, 0.0]
+        data["fluid"]["shapes"].append({"type": "box", "min": [0.14, 0.1, 0.1],
+                                        "max": [0.18, 0.18, 0.18], "velocity": [vx, 0.0, 0.0]})
+        data["fluid"]["xsph_eps"] = 0.0
+        sim = vesph.Simulation(scene_from_dict(data), backend="cpu")
+        sim.advance_to(0.05)
+        return np.ptp(sim.positions()[:, 0])
+
+    # Pulled apart: c = 0.05 holds the halves together much better than c = 0.
+    # (That a compressed connection does not push is the C++ unit test
+    # Connections.StretchedPullsCompressedDoesNot.)
+    assert spread(0.05, 0.5) < spread(0.0, 0.5) - 0.01
+
+
+def test_still_water_stays_at_rest_with_hydrostatic_pressure(scenes_dir):
+    scene = vesph.load_scene(scenes_dir / "still_water.toml",
+                             overrides={"simulation.dp": 0.01})
+    sim = vesph.Simulation(scene, backend="cpu")
+    sim.advance_to(0.3)
+    x, v, p = sim.positions(), sim.velocities(), sim.pressures()
+    g, rho0 = 9.81, 1000.0
+    top = sim.initial.fluid_positions[:, 2].max() + sim.initial.dp / 2
+    speed = np.linalg.norm(v, axis=1)
+    # At rest: residual speeds small against the free-fall speed over the column sqrt(2 g H).
+    assert np.percentile(speed, 95) < 0.02 * np.sqrt(2 * g * top)
+    assert sim.removed_count == 0
+    # Pressure: layer means against rho0 g (H - z), away from the free surface layer.
+    z = x[:, 2]
+    errs = []
+    for z0 in np.arange(0.02, top - 0.04, 0.02):
+        sel = np.abs(z - z0) < 0.01
+        expected = rho0 * g * (top - z0)
+        errs.append(abs(p[sel].mean() - expected) / (rho0 * g * top))
+    assert max(errs) < 0.05, errs
+
+
+@pytest.fixture(scope="module")
+def drops():
+    return {
+        "c0.01": drop(0.01, False),
+        "c0.0005": drop(0.0005, False),
+        "stick": drop(0.01, True),
+    }
+
+
+def _after_landing(rows):
+    """Index of the first impact (deepest centre of mass) and the floor contact height."""
+    land = int(np.argmin(rows[: len(rows) * 2 // 3, 1]))
+    return land, rows[land, 2]
+
+
+def test_sphere_bounces_with_stick_off(drops):
+    rows, sim = drops["c0.01"]
+    land, contact = _after_landing(rows)
+    dp = sim.initial.dp
+    # After the impact the centre of mass rises again by more than 5 cm ...
+    assert rows[land:, 1].max() > rows[land, 1] + 0.05
+    # ... and the blob lifts off the floor (measured at dp = 0.03: 0.57 dp).
+    assert rows[land:, 2].max() > contact + 0.4 * dp
+    assert sim.removed_count == 0
+
+
+def test_stiffer_gel_keeps_more_height(drops):
+    stiff, soft = drops["c0.01"][0], drops["c0.0005"][0]
+    late = slice(len(stiff) // 2, None)
+    # Height of the blob (top particle) after landing: c = 0.01 stays taller than c = 0.0005.
+    assert stiff[late, 3].mean() > soft[late, 3].mean() + 0.03
+
+
+def test_sticky_sphere_stays_on_the_floor(drops):
+    rows, sim = drops["stick"]
+    free = drops["c0.01"][0]
+    land, contact = _after_landing(rows)
+    dp = sim.initial.dp
+    # Its lowest particles stay on the floor (measured: within 0.1 dp of the contact) ...
+    lift = rows[land:, 2].max() - contact
+    assert lift < 0.2 * dp
+    # ... where the same sphere without stick lifts off, and rebounds less high.
+    assert free[land:, 2].max() - free[land, 2] > lift + 0.3 * dp
+    assert rows[land:, 1].max() < free[land:, 1].max() - 0.01
+    stats = sim.connection_stats()
+    assert stats["stuck_particles"] > 0 and stats["boundary_connections"] > 0
+
+
+def test_thread_count_does_not_change_results():
+    scene = vesph.load_scene(vesph.scene.builtin_scene_path("sphere"),
+                             overrides={"simulation.dp": 0.03, "domain.stick": True})
+    a = vesph.Simulation(scene, backend="cpu", threads=1)
+    b = vesph.Simulation(scene, backend="cpu", threads=2)
+    a.advance_to(0.25)
+    b.advance_to(0.25)
+    assert a.step_count == b.step_count
+    np.testing.assert_array_equal(a.positions(), b.positions())
+    np.testing.assert_array_equal(a.velocities(), b.velocities())
+    np.testing.assert_array_equal(a.densities(), b.densities())
+
+
+def test_particles_leaving_the_domain_are_removed():
+    # A box thrown at an open face leaves the domain: counted, never a crash.
+    scene = free_box_scene(velocity=(3.0, 0.0, 0.0), n=4)
+    sim = vesph.Simulation(scene, backend="cpu")
+    n0 = sim.fluid_count
+    sim.advance_to(0.15)
+    assert sim.removed_count > 0
+    assert sim.fluid_count + sim.removed_count == n0
+    x = sim.positions()
+    assert len(x) == sim.fluid_count == len(sim.ids())
+    assert np.all(x[:, 0] <= 0.3 + 1e-6)
+    sim.step(10)  # keeps running with the particles gone
+    assert np.isfinite(sim.positions()).all()
+
+
+def test_adaptive_time_step_follows_cfl():
+    sim = vesph.Simulation(free_box_scene(), backend="cpu")
+    h, c0 = sim.initial.h, sim.initial.c0
+    sim.step(2)
+    # At rest the acoustic bound rules: dt = CFL h / c0.
+    assert sim.dt == pytest.approx(0.2 * h / c0, rel=1e-3)
+    fixed = vesph.Simulation(free_box_scene(simulation__dt=1e-5), backend="cpu")
+    fixed.step(3)
+    assert fixed.time == pytest.approx(3e-5)
