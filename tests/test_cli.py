@@ -1,0 +1,116 @@
+"""The `vesph` command: runs, outputs, and one-line errors for bad input."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vesph import io
+
+TINY = ["--set", "simulation.dp=0.04", "--set", "simulation.output_interval=0.05"]
+
+
+def vesph(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "vesph.cli", *map(str, args)],
+                          capture_output=True, text=True, cwd=cwd, timeout=600)
+
+
+def write(tmp_path: Path, text: str, name="scene.toml") -> Path:
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+GOOD = """
+name = "cli_box"
+[simulation]
+dp = 0.04
+end_time = 0.1
+output_interval = 0.05
+[[fluid.shapes]]
+type = "box"
+min = [0.1, 0.1, 0.1]
+max = [0.3, 0.3, 0.3]
+[domain]
+min = [0.0, 0.0, 0.0]
+max = [0.4, 0.4, 0.4]
+"""
+
+
+@pytest.mark.parametrize("text,key", [
+    (GOOD.replace("[simulation]", "[simulation]\nbogus = 1"), "bogus"),
+    (GOOD.replace("dp = 0.04", 'dp = "fine"'), "simulation.dp"),
+    (GOOD.replace("dp = 0.04", "dp = -0.01"), "simulation.dp"),
+    (GOOD.replace("max = [0.3, 0.3, 0.3]", "max = [0.3, 0.3, 0.9]"), "shapes"),
+    (GOOD.replace('type = "box"', 'type = "cone"'), "type"),
+    (GOOD + "\n[[[broken", "TOML"),
+])
+def test_bad_scene_gives_one_line_error(tmp_path, text, key):
+    path = write(tmp_path, text)
+    r = vesph("run", path, "--out", tmp_path / "out", "--quiet")
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    assert "Traceback" not in r.stderr
+    assert str(path.name) in lines[0] and key in lines[0], lines[0]
+
+
+def test_missing_scene_file(tmp_path):
+    r = vesph("run", tmp_path / "nope.toml", "--quiet")
+    assert r.returncode == 2
+    assert "nope.toml" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_bad_override_and_backend(tmp_path):
+    r = vesph("run", "--set", "fluid.nonsense=3", "--quiet", "--out", tmp_path / "o")
+    assert r.returncode == 2 and "fluid.nonsense" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    r = vesph("run", "--set", "simulation.dp=0.05", "--end-time", "0.01", "--backend", "gpu")
+    assert r.returncode != 0
+
+
+def test_run_writes_frames_and_metadata(tmp_path):
+    out = tmp_path / "run"
+    r = vesph("run", write(tmp_path, GOOD), "--out", out, "--quiet")
+    assert r.returncode == 0, r.stderr
+    meta = json.loads((out / "run.json").read_text())
+    assert meta["status"] == "finished"
+    assert meta["backend"] in ("cpu", "cuda")
+    assert meta["steps"] > 0 and meta["time"] >= 0.1
+    assert meta["fluid_count"] == meta["fluid_count_initial"] == 64
+    assert meta["wall_time_s"] > 0 and meta["ms_per_step"] > 0
+    frames = meta["frames"]
+    assert len(frames) == 3  # t = 0, 0.05, 0.1
+    assert [f["index"] for f in frames] == [0, 1, 2]
+    first = io.read_frame(out / frames[0]["file"])
+    last = io.read_frame(out / frames[-1]["file"])
+    assert first.positions.shape == (64, 3)
+    assert set(last.point_data) >= {"velocity", "density", "pressure", "id"}
+    np.testing.assert_array_equal(last.point_data["id"], np.arange(64))
+    # The box fell under gravity between the first and the last frame.
+    assert last.positions[:, 2].mean() < first.positions[:, 2].mean() - 0.02
+    boundary = io.read_frame(out / meta["boundary_file"])
+    assert len(boundary.positions) == meta["boundary_count"]
+    assert not list(out.rglob("*.tmp*"))
+
+
+def test_run_ply_on_request(tmp_path):
+    out = tmp_path / "run"
+    r = vesph("run", write(tmp_path, GOOD), "--out", out, "--quiet", "--format", "ply",
+              "--end-time", "0.05")
+    assert r.returncode == 0, r.stderr
+    files = sorted((out / "frames").glob("fluid_*.ply"))
+    assert len(files) == 2
+    assert files[0].read_bytes().startswith(b"ply\nformat binary_little_endian 1.0")
+
+
+def test_info():
+    r = vesph("info", "--json")
+    assert r.returncode == 0
+    info = json.loads(r.stdout)
+    assert "cpu" in info["backends_compiled"] and info["cpu_threads"] >= 1
