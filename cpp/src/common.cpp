@@ -117,6 +117,26 @@ void initial_layout(const InitialState& init, const BoundaryLayout& layout,
   }
 }
 
+void check_state(const InitialState& init, const BackendState& st) {
+  const uint32_t n = init.n_total(), nf = init.params.n_fluid;
+  const size_t nb_conn = init.params.stick ? size_t(nf) * kMaxBoundaryConnections : 0;
+  if (st.ids.size() != n || st.pos.size() != n || st.velrho.size() != n)
+    throw InputError("checkpoint has " + std::to_string(st.ids.size()) + " particles, the scene " +
+                     std::to_string(n));
+  if (st.bpartner.size() != nb_conn || st.brest.size() != nb_conn ||
+      st.bcount.size() != (init.params.stick ? nf : 0) ||
+      st.bbest.size() != (init.params.stick ? nf : 0))
+    throw InputError("checkpoint boundary connections do not match the scene's stick setting");
+  std::vector<uint8_t> seen(n, 0);
+  for (uint32_t i = 0; i < n; ++i) {
+    if (st.ids[i] >= n || seen[st.ids[i]]) throw InputError("checkpoint ids are not a permutation");
+    seen[st.ids[i]] = 1;
+    // Walls never move and keep their index range.
+    if ((i < n - nf) != (st.ids[i] >= nf))
+      throw InputError("checkpoint layout does not match the scene's boundary");
+  }
+}
+
 std::size_t bytes_per_particle(const InitialState& init) {
   // Double-buffered pos, velrho, id; v*, dt bound, index_of_id, key, permutation.
   std::size_t b = 2 * (16 + 16 + 4) + 16 + 4 + 4 + 4 + 4;

@@ -37,6 +37,27 @@ nb::ndarray<nb::numpy, T> to_numpy(std::vector<T>&& data, std::initializer_list<
   return nb::ndarray<nb::numpy, T>(heap->data(), shape, owner);
 }
 
+std::vector<float> flatten(const std::vector<Vec4>& v) {
+  std::vector<float> out(4 * v.size());
+  std::memcpy(out.data(), v.data(), out.size() * sizeof(float));
+  return out;
+}
+
+std::vector<Vec4> vec4_of(const std::vector<float>& v) {
+  if (v.size() % 4) throw InputError("expected an (N, 4) array");
+  std::vector<Vec4> out(v.size() / 4);
+  std::memcpy(out.data(), v.data(), v.size() * sizeof(float));
+  return out;
+}
+
+// A contiguous numpy array of exactly T, copied.
+template <class T>
+std::vector<T> array_of(nb::handle h) {
+  auto a = nb::cast<nb::ndarray<const T, nb::c_contig, nb::device::cpu>>(h);
+  const T* p = a.data();
+  return std::vector<T>(p, p + a.size());
+}
+
 Vec3 vec3_of(const std::vector<float>& v, const char* what) {
   if (v.size() != 3) throw InputError(std::string(what) + " must have 3 components");
   return Vec3{v[0], v[1], v[2]};
@@ -159,6 +180,43 @@ class Solver {
     return d;
   }
 
+  // The run's full mutable state (checkpoints): numpy arrays in the backend's order.
+  nb::dict save_state() {
+    BackendState st = backend_->save_state();
+    const size_t n = st.ids.size();
+    nb::dict d;
+    d["time"] = st.step.time;
+    d["dt"] = st.step.dt;
+    d["step"] = st.step.step;
+    d["n_active"] = st.step.n_active;
+    d["ids"] = to_numpy(std::move(st.ids), {n});
+    d["pos"] = to_numpy(flatten(st.pos), {n, 4});
+    d["velrho"] = to_numpy(flatten(st.velrho), {n, 4});
+    const size_t nb = st.bpartner.size();
+    d["bpartner"] = to_numpy(std::move(st.bpartner), {nb});
+    d["brest"] = to_numpy(std::move(st.brest), {nb});
+    const size_t nc = st.bcount.size();
+    d["bcount"] = to_numpy(std::move(st.bcount), {nc});
+    d["bbest"] = to_numpy(std::move(st.bbest), {nc});
+    return d;
+  }
+
+  void load_state(nb::dict d) {
+    BackendState st;
+    st.step.time = nb::cast<double>(d["time"]);
+    st.step.dt = nb::cast<double>(d["dt"]);
+    st.step.step = nb::cast<int64_t>(d["step"]);
+    st.step.n_active = nb::cast<uint32_t>(d["n_active"]);
+    st.ids = array_of<uint32_t>(d["ids"]);
+    st.pos = vec4_of(array_of<float>(d["pos"]));
+    st.velrho = vec4_of(array_of<float>(d["velrho"]));
+    st.bpartner = array_of<uint32_t>(d["bpartner"]);
+    st.brest = array_of<float>(d["brest"]);
+    st.bcount = array_of<uint8_t>(d["bcount"]);
+    st.bbest = array_of<uint16_t>(d["bbest"]);
+    backend_->load_state(st);
+  }
+
   nb::dict connection_stats() {
     const ConnectionStats c = backend_->connection_stats();
     nb::dict d;
@@ -221,6 +279,8 @@ NB_MODULE(_core, m) {
       .def("state", &Solver::state)
       .def("snapshot", &Solver::snapshot)
       .def("connection_stats", &Solver::connection_stats)
+      .def("save_state", &Solver::save_state)
+      .def("load_state", &Solver::load_state, "state"_a)
       .def_prop_ro("backend", &Solver::backend_name)
       .def_prop_ro("device", &Solver::device)
       .def_prop_ro("bytes_allocated", &Solver::bytes_allocated)

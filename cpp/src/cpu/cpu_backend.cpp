@@ -117,6 +117,23 @@ class CpuBackend final : public Backend {
     return c;
   }
 
+  BackendState save_state() override {
+    return BackendState{st_, ids_, state_pos_, state_velrho_, bpartner_, brest_, bcount_, bbest_};
+  }
+
+  void load_state(const BackendState& s) override {
+    check_state(init_, s);
+    st_ = s.step;
+    ids_ = s.ids;
+    state_pos_ = s.pos;
+    state_velrho_ = s.velrho;
+    bpartner_ = s.bpartner;
+    brest_ = s.brest;
+    bcount_ = s.bcount;
+    bbest_ = s.bbest;
+    for (uint32_t i = 0; i < ids_.size(); ++i) index_of_id_[ids_[i]] = static_cast<int32_t>(i);
+  }
+
   std::size_t bytes_allocated() const override {
     auto b = [](const auto& v) { return v.capacity() * sizeof(v[0]); };
     return b(state_pos_) + b(state_velrho_) + b(ids_) + b(pos_) + b(velrho_) + b(ids_tmp_) +

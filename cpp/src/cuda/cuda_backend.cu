@@ -193,6 +193,47 @@ class CudaBackend final : public Backend {
     return c;
   }
 
+  BackendState save_state() override {
+    const uint32_t n = init_.n_total();
+    BackendState s;
+    s.step = state();
+    s.ids.resize(n);
+    s.pos.resize(n);
+    s.velrho.resize(n);
+    VESPH_CUDA_CHECK(cudaStreamSynchronize(stream_));
+    download(s.ids, ids_);
+    download(s.pos, state_pos_);
+    download(s.velrho, state_velrho_);
+    if (init_.params.stick) {
+      download(s.bpartner, bpartner_);
+      download(s.brest, brest_);
+      download(s.bcount, bcount_);
+      download(s.bbest, bbest_);
+    }
+    return s;
+  }
+
+  void load_state(const BackendState& s) override {
+    check_state(init_, s);
+    const uint32_t n = init_.n_total();
+    VESPH_CUDA_CHECK(cudaStreamSynchronize(stream_));
+    ids_.upload(s.ids.data(), n, stream_);
+    state_pos_.upload(s.pos.data(), n, stream_);
+    state_velrho_.upload(s.velrho.data(), n, stream_);
+    if (init_.params.stick) {
+      bpartner_.upload(s.bpartner.data(), s.bpartner.size(), stream_);
+      brest_.upload(s.brest.data(), s.brest.size(), stream_);
+      bcount_.upload(s.bcount.data(), s.bcount.size(), stream_);
+      bbest_.upload(s.bbest.data(), s.bbest.size(), stream_);
+    }
+    std::vector<int32_t> index_of_id(n);
+    for (uint32_t i = 0; i < n; ++i) index_of_id[s.ids[i]] = static_cast<int32_t>(i);
+    index_of_id_.upload(index_of_id.data(), n, stream_);
+    host_ctrl_[0] = DeviceControl{s.step.time, s.step.dt, s.step.step, 0.0, 0.0f, s.step.n_active};
+    ctrl_.upload(host_ctrl_.data(), 1, stream_);
+    VESPH_CUDA_CHECK(cudaStreamSynchronize(stream_));
+  }
+
   std::size_t bytes_allocated() const override { return allocated_; }
 
   // Public only because nvcc's extended lambdas need a public enclosing function.
@@ -312,6 +353,12 @@ class CudaBackend final : public Backend {
 
 
  private:
+  template <class T>
+  static void download(std::vector<T>& host, const DeviceBuffer<T>& dev) {
+    host.resize(dev.size());
+    VESPH_CUDA_CHECK(cudaMemcpy(host.data(), dev.data(), dev.bytes(), cudaMemcpyDeviceToHost));
+  }
+
   template <class T>
   void copy_out(T* host, const T* dev, uint32_t n) {
     VESPH_CUDA_CHECK(

@@ -59,6 +59,19 @@ struct Snapshot {
   std::vector<uint8_t> active;  // 0: removed (left the box)
 };
 
+// Everything that changes during a run, in the backend's own order, for checkpoints: a
+// backend restored from it continues exactly (bitwise on the CPU) as if never stopped.
+struct BackendState {
+  StepState step;
+  std::vector<uint32_t> ids;  // particle id at each index of the state order
+  std::vector<Vec4> pos, velrho;
+  // Boundary connections by fluid id (stick only; empty otherwise).
+  std::vector<uint32_t> bpartner;
+  std::vector<float> brest;
+  std::vector<uint8_t> bcount;
+  std::vector<uint16_t> bbest;
+};
+
 struct ConnectionStats {
   uint64_t fluid_connections = 0;     // fluid-fluid slots in use (each pair counted twice)
   uint64_t boundary_connections = 0;  // fluid-boundary connections in use
@@ -78,6 +91,8 @@ class Backend {
   virtual StepState state() = 0;
   virtual Snapshot snapshot() = 0;
   virtual ConnectionStats connection_stats() = 0;
+  virtual BackendState save_state() = 0;
+  virtual void load_state(const BackendState& state) = 0;
   virtual std::size_t bytes_allocated() const = 0;
 };
 
@@ -86,6 +101,9 @@ bool cuda_compiled();
 int cuda_device_count();  // 0 when not compiled or no GPU
 std::string cuda_device_name(int device);
 std::unique_ptr<Backend> make_cuda_backend(const InitialState& init, int device);
+
+// Throws InputError unless `state` fits `init` (sizes, a permutation of the ids).
+void check_state(const InitialState& init, const BackendState& state);
 
 // Bytes a backend allocates per particle for this state (for memory checks before a run).
 std::size_t bytes_per_particle(const InitialState& init);
