@@ -13,12 +13,20 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from vesph.run import run_scene
     from vesph.scene import builtin_scene_path, load_scene, parse_override
 
-    overrides = dict(parse_override(s) for s in args.set)
-    path = args.scene if args.scene is not None else builtin_scene_path("sphere")
-    scene = load_scene(path, overrides=overrides)
-    meta = run_scene(scene, out_dir=args.out, backend=args.backend, end_time=args.end_time,
-                     fmt=args.format, progress=not args.quiet, threads=args.threads)
-    print(f"{scene.name}: {meta['steps']} steps to t={meta['time']:.4f} s on {meta['backend']} "
+    if args.resume:
+        if args.scene or args.set:
+            raise VesphError("--resume continues a run as it was: give no SCENE or --set")
+        meta = run_scene(out_dir=args.resume, backend=args.backend, end_time=args.end_time,
+                         fmt=args.format, progress=not args.quiet, threads=args.threads,
+                         resume=True)
+    else:
+        overrides = dict(parse_override(s) for s in args.set)
+        path = args.scene if args.scene is not None else builtin_scene_path("sphere")
+        scene = load_scene(path, overrides=overrides)
+        meta = run_scene(scene, out_dir=args.out, backend=args.backend,
+                         end_time=args.end_time, fmt=args.format, progress=not args.quiet,
+                         threads=args.threads)
+    print(f"{meta['scene']['name']}: {meta['steps']} steps to t={meta['time']:.4f} s on {meta['backend']} "
           f"({meta['device']}), {meta['ms_per_step']:.2f} ms/step, "
           f"{len(meta['frames'])} frames, {meta['removed_count']} particles removed -> "
           f"{meta['out_dir']}")
@@ -73,6 +81,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--format", choices=["vtp", "ply"], help="frame format (default vtp)")
     run.add_argument("--threads", type=int, help="CPU threads (default: all cores)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--resume", metavar="RUN_DIR",
+                     help="continue the run in RUN_DIR from its last checkpoint")
     run.set_defaults(func=_cmd_run)
 
     info = sub.add_parser("info", help="version, backends, GPUs, CPU threads")
@@ -102,8 +112,13 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    from vesph.run import RunInterrupted
+
     try:
         return int(args.func(args) or 0)
+    except RunInterrupted as exc:
+        print(f"vesph: {exc}", file=sys.stderr)
+        return exc.exit_code
     except VesphError as exc:
         print(f"vesph: error: {exc}", file=sys.stderr)
         return 2

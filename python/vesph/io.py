@@ -97,21 +97,37 @@ class RunInfo:
 
 @contextmanager
 def atomic_open(path: Path) -> Iterator[Any]:
-    """Binary file handle on a temp file beside ``path``; renamed over it on success."""
+    """Binary file handle on a temp file beside ``path``; renamed over it on success.
+
+    On any failure the temp file is removed and ``path`` is left as it was; an OSError
+    (disk full, missing folder, permissions) becomes a FrameError naming ``path``.
+    """
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    except OSError as e:
+        raise FrameError(f"{path}: cannot write ({e.strerror or e})") from e
     try:
         with os.fdopen(fd, "wb") as f:
             yield f
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o644 & ~_umask())  # mkstemp makes 0600; frames are for sharing
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         try:
             os.unlink(tmp)
         except FileNotFoundError:
             pass
+        if isinstance(e, OSError):
+            raise FrameError(f"{path}: cannot write ({e.strerror or e})") from e
         raise
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def _json_default(obj: Any) -> Any:
@@ -484,14 +500,17 @@ def read_run(run_dir: str | os.PathLike) -> RunInfo:
     for i, item in enumerate(meta.get("frames") or []):
         if not isinstance(item, dict) or "file" not in item:
             raise FrameError(f"{json_path}: frames[{i}] has no 'file'")
-        frames.append(
-            FrameEntry(
-                int(item.get("index", i)),
-                run_dir / item["file"],
-                None if item.get("time") is None else float(item["time"]),
-                None if item.get("step") is None else int(item["step"]),
+        try:
+            frames.append(
+                FrameEntry(
+                    int(item.get("index", i)),
+                    run_dir / item["file"],
+                    None if item.get("time") is None else float(item["time"]),
+                    None if item.get("step") is None else int(item["step"]),
+                )
             )
-        )
+        except (TypeError, ValueError):
+            raise FrameError(f"{json_path}: frames[{i}] has a bad index, time or step") from None
     if not frames:
         frames = _glob_frames(run_dir)
     if not frames:

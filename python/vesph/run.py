@@ -1,14 +1,22 @@
-"""`vesph run`: a scene simulated to its end time, frames and run.json written as it goes.
+"""`vesph run`: a scene simulated to its end time, frames, checkpoints and run.json written
+as it goes.
 
-Frames are written by a background thread while the solver steps on (the solver releases
-the GIL), every file atomically (temp file, then rename), and run.json is rewritten after
-each frame, so a killed run leaves only whole files behind.
+What survives a kill (kill -9 included): every file is written to a temp name and renamed,
+so frames, run.json and checkpoints are whole or absent; `vesph run --resume DIR` goes on
+from the last checkpoint (on the CPU bitwise as if never stopped). Ctrl-C / SIGTERM finish
+the current step, write the frame and a checkpoint, and exit 130 / 143. A numerical
+blow-up (non-finite values or a particle faster than c0) stops the run at the next frame,
+keeping the last good frame and checkpoint.
 """
 
 from __future__ import annotations
 
+import json
 import math
+import os
 import platform
+import signal
+import threading
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
@@ -16,47 +24,24 @@ from pathlib import Path
 import numpy as np
 
 from vesph import io
-from vesph.scene import Scene
+from vesph.checkpoint import CheckpointError, read_checkpoint, write_checkpoint
+from vesph.errors import VesphError
+from vesph.scene import Scene, scene_from_dict
 from vesph.simulation import Simulation
 
-
-def _frame_fields(sim: Simulation) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    return sim.positions(), {
-        "velocity": sim.velocities(),
-        "density": sim.densities(),
-        "pressure": sim.pressures(),
-        "id": sim.ids().astype(np.int32),
-    }
+CHECKPOINT = "checkpoint.npz"
 
 
-def run_metadata(sim: Simulation) -> dict:
-    """Everything about a run that does not change as it steps."""
-    init = sim.initial
-    scene = sim.scene
-    return {
-        "vesph_version": _version(),
-        "scene": scene.to_dict(),
-        "scene_file": str(scene.source),
-        "backend": sim.backend,
-        "device": sim.device,
-        "host": platform.node(),
-        "dp": init.dp,
-        "h": init.h,
-        "c0": init.c0,
-        "rho0": init.rho0,
-        "mass": init.mass,
-        "dt_fixed": init.dt_fixed,
-        "cfl": init.cfl,
-        "connection_radius": init.connection_radius,
-        "domain": {
-            "min": [float(v) for v in init.domain_min],
-            "max": [float(v) for v in init.domain_max],
-            "walls": list(init.walls),
-        },
-        "fluid_count_initial": sim.initial_fluid_count,
-        "boundary_count": sim.boundary_count,
-        "bytes_allocated": sim.bytes_allocated,
-    }
+class RunInterrupted(VesphError):
+    """The run stopped on a signal after saving; `exit_code` is 128 + the signal."""
+
+    def __init__(self, message: str, exit_code: int):
+        super().__init__(message)
+        self.exit_code = exit_code
+
+
+class InstabilityError(VesphError):
+    """The simulation blew up; the last good frame and checkpoint are kept."""
 
 
 def _version() -> str:
@@ -65,10 +50,71 @@ def _version() -> str:
     return __version__
 
 
+def run_metadata(sim: Simulation) -> dict:
+    """Everything about a run that does not change as it steps."""
+    init = sim.initial
+    return {
+        "vesph_version": _version(),
+        "scene": sim.scene.to_dict(),
+        "scene_file": str(sim.scene.source),
+        "backend": sim.backend,
+        "device": sim.device,
+        "host": platform.node(),
+        "dp": init.dp, "h": init.h, "c0": init.c0, "rho0": init.rho0, "mass": init.mass,
+        "dt_fixed": init.dt_fixed, "cfl": init.cfl,
+        "connection_radius": init.connection_radius,
+        "domain": {"min": [float(v) for v in init.domain_min],
+                   "max": [float(v) for v in init.domain_max], "walls": list(init.walls)},
+        "fluid_count_initial": sim.initial_fluid_count,
+        "boundary_count": sim.boundary_count,
+        "bytes_allocated": sim.bytes_allocated,
+    }
+
+
+def probe_output_dir(out: Path) -> None:
+    """Fails early, in one line, when `out` cannot take files."""
+    try:
+        (out / "frames").mkdir(parents=True, exist_ok=True)
+        probe = out / ".vesph-write-probe"
+        with open(probe, "wb") as f:
+            f.write(b"\0" * 4096)
+            f.flush()
+            os.fsync(f.fileno())
+        probe.unlink()
+    except OSError as exc:
+        raise VesphError(f"{out}: output directory is not writable ({exc.strerror or exc})")
+
+
+def check_memory(scene: Scene, backend: str) -> None:
+    """Refuses, before allocating, a CPU run that would not fit in the available RAM."""
+    if backend == "cuda":
+        return  # the CUDA backend checks the GPU's free memory itself before allocating
+    from vesph.initial import estimate_counts
+
+    n_fluid, n_boundary = estimate_counts(scene)
+    # Solver arrays (~330 B per particle with connections, measured) + the initial state.
+    need = 330 * n_fluid + 120 * n_boundary + 100 * (n_fluid + n_boundary)
+    avail = _available_ram()
+    if avail is not None and need > avail:
+        raise VesphError(
+            f"{scene.source}: about {n_fluid + n_boundary:,} particles need "
+            f"{need / 2**30:.1f} GiB of memory; {avail / 2**30:.1f} GiB available")
+
+
+def _available_ram() -> int | None:
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
+
+
 class _Progress:
     """A rich progress bar over simulated time (steps/s and ETA in the columns)."""
 
-    def __init__(self, end_time: float, enabled: bool, label: str):
+    def __init__(self, start: float, end_time: float, enabled: bool, label: str):
         self.enabled = enabled
         if not enabled:
             return
@@ -80,8 +126,9 @@ class _Progress:
             TextColumn("t={task.completed:.4f}/{task.total:.4f} s"),
             TextColumn("{task.fields[rate]:>8.1f} steps/s"),
             TextColumn("step {task.fields[step]}"),
-            TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), transient=False)
-        self._task = self._p.add_task(label, total=end_time, rate=0.0, step=0)
+            TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
+        self._task = self._p.add_task(label, total=end_time, completed=start, rate=0.0,
+                                      step=0)
         self._p.start()
 
     def update(self, t: float, step: int, rate: float) -> None:
@@ -93,44 +140,108 @@ class _Progress:
             self._p.stop()
 
 
-def run_scene(scene: Scene, out_dir: str | Path | None = None, backend: str = "auto",
-              end_time: float | None = None, fmt: str | None = None, progress: bool = True,
-              threads: int | None = None) -> dict:
-    """Simulates `scene` to its end time; returns the run.json contents."""
+class _Signals:
+    """SIGINT/SIGTERM set a flag the loop checks between slices of steps."""
+
+    def __init__(self):
+        self.received: int | None = None
+        self._old = {}
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame):  # noqa: ARG002
+        self.received = signum
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+
+def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
+              backend: str = "auto", end_time: float | None = None, fmt: str | None = None,
+              progress: bool = True, threads: int | None = None,
+              resume: bool = False) -> dict:
+    """Simulates `scene` to its end time (or, with resume, continues the run in
+    `out_dir` from its checkpoint); returns the run.json contents."""
     t_wall0 = time.perf_counter()
+    if resume:
+        out = Path(out_dir)
+        state, header = read_checkpoint(out / CHECKPOINT)
+        try:
+            meta = json.loads((out / "run.json").read_text())
+        except (OSError, ValueError):
+            meta = {}  # run.json lost or damaged: the checkpoint alone is enough
+        scene = scene_from_dict(header["scene"], source=header.get("scene_file", str(out)))
+        end_time = end_time if end_time is not None else header.get("end_time")
+        fmt = fmt or header.get("format")
+    else:
+        out = Path(out_dir) if out_dir is not None else Path("runs") / scene.name
+    probe_output_dir(out)
+    check_memory(scene, backend)
     sim = Simulation(scene, backend=backend, threads=threads)
     init = sim.initial
     t_end = float(end_time if end_time is not None else init.end_time)
     fmt = fmt or scene.output.format
-    out = Path(out_dir) if out_dir is not None else Path("runs") / scene.name
-    frames_dir = out / "frames"
-    frames_dir.mkdir(parents=True, exist_ok=True)
+    interval = init.output_interval
+    every = scene.output.checkpoint_every
 
-    meta = run_metadata(sim)
-    meta.update({"end_time": t_end, "format": fmt, "frames": [], "boundary_file": None,
-                 "status": "running"})
-    if scene.output.boundary and sim.boundary_count > 0:
-        name = f"frames/boundary.{fmt}"
-        bpos = sim.boundary_positions()
-        ids = np.arange(sim.initial_fluid_count, sim.initial_fluid_count + len(bpos),
-                        dtype=np.int32)
-        io.write_frame(out / name, bpos, {"id": ids}, fmt)
-        meta["boundary_file"] = name
+    if resume:
+        try:
+            sim.load_state(state)
+        except VesphError as exc:
+            raise CheckpointError(f"{out / CHECKPOINT}: {exc}") from exc
+        frames = [f for f in meta.get("frames", []) if f["step"] <= sim.step_count]
+        meta = {**run_metadata(sim), **{k: v for k, v in meta.items() if k in ("boundary_file",)}}
+        meta["frames"] = frames
+        meta["resumed"] = meta.get("resumed", 0) + 1
+    else:
+        meta = run_metadata(sim)
+        meta.update({"frames": [], "boundary_file": None})
+        if scene.output.boundary and sim.boundary_count > 0:
+            name = f"frames/boundary.{fmt}"
+            nf = sim.initial_fluid_count
+            ids = np.arange(nf, nf + sim.boundary_count, dtype=np.int32)
+            io.write_frame(out / name, sim.boundary_positions(), {"id": ids}, fmt)
+            meta["boundary_file"] = name
+    meta.update({"end_time": t_end, "format": fmt, "status": "running"})
     io.write_json_atomic(out / "run.json", meta)
 
-    interval = init.output_interval
     writer = ThreadPoolExecutor(max_workers=1)
-    pending: Future | None = None
-    bar = _Progress(t_end, progress, scene.name)
-    step_wall = 0.0
+    pending: list[Future] = []
+    bar = _Progress(sim.time, t_end, progress, scene.name)
 
-    def emit_frame() -> None:
-        nonlocal pending
+    def wait_writes() -> None:
+        while pending:
+            pending.pop(0).result()  # re-raises write errors
+
+    def save_checkpoint() -> None:
+        wait_writes()
+        header = {"scene": scene.to_dict(), "scene_file": str(scene.source), "end_time": t_end,
+                  "format": fmt, "time": sim.time, "step": sim.step_count,
+                  "backend": sim.backend}
+        write_checkpoint(out / CHECKPOINT, sim.save_state(), header)
+        meta["checkpoint"] = {"file": CHECKPOINT, "time": sim.time, "step": sim.step_count}
+        io.write_json_atomic(out / "run.json", meta)
+
+    def emit_frame(force_checkpoint: bool = False) -> None:
+        problem = sim.health()
+        if problem:
+            good = meta["frames"][-1]["file"] if meta["frames"] else "none"
+            ck = meta.get("checkpoint", {}).get("time")
+            raise InstabilityError(
+                f"numerical blow-up at t={sim.time:.6g} s, step {sim.step_count}: {problem}; "
+                f"last good frame {good}, checkpoint at t={ck if ck is not None else 'none'} "
+                f"(try a smaller simulation.cfl or simulation.dt)")
         index = len(meta["frames"])
         name = f"frames/fluid_{index:06d}.{fmt}"
-        positions, fields = _frame_fields(sim)
-        if pending is not None:
-            pending.result()  # one frame in flight at a time; re-raises write errors
+        positions = sim.positions()
+        fields = {"velocity": sim.velocities(), "density": sim.densities(),
+                  "pressure": sim.pressures(), "id": sim.ids().astype(np.int32)}
+        wait_writes()  # one frame in flight at a time
         meta["frames"].append({"index": index, "time": sim.time, "step": sim.step_count,
                                "file": name, "fluid_count": int(len(positions))})
         record = {**meta, "frames": list(meta["frames"])}
@@ -139,43 +250,67 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, backend: str = "a
             io.write_frame(out / name, positions, fields, fmt)
             io.write_json_atomic(out / "run.json", record)
 
-        pending = writer.submit(write)
+        pending.append(writer.submit(write))
+        if force_checkpoint or (every > 0 and index % every == 0):
+            save_checkpoint()
 
+    step_wall = 0.0
+    steps_at_start = sim.step_count
     try:
-        if interval > 0:
-            emit_frame()
-        next_out = interval if interval > 0 else math.inf
-        while sim.time < t_end:
-            target = min(next_out, t_end)
-            t0 = time.perf_counter()
-            steps0 = sim.step_count
-            # Advance in slices so the progress bar moves during long intervals.
-            while sim.time < target:
-                sim.advance_to(target, max_steps=max(1, 200))
-                bar.update(sim.time, sim.step_count,
-                           (sim.step_count - steps0) / max(time.perf_counter() - t0, 1e-9))
-            step_wall += time.perf_counter() - t0
-            if interval > 0 and sim.time >= next_out - 1e-12:
+        with _Signals() as sigs:
+            if interval > 0 and not meta["frames"]:
                 emit_frame()
-                next_out = interval * (math.floor(sim.time / interval + 1e-9) + 1)
-        if interval > 0 and meta["frames"][-1]["step"] != sim.step_count:
-            emit_frame()
-        if pending is not None:
-            pending.result()
+            next_out = (interval * (math.floor(sim.time / interval + 1e-9) + 1)
+                        if interval > 0 else math.inf)
+            slice_steps = 4
+            while sim.time < t_end:
+                target = min(next_out, t_end)
+                t0 = time.perf_counter()
+                s0 = sim.step_count
+                # Slices of about 0.3 s of wall time: the bar moves and signals are seen.
+                while sim.time < target and sigs.received is None:
+                    ts = time.perf_counter()
+                    sim.advance_to(target, max_steps=slice_steps)
+                    took = time.perf_counter() - ts
+                    slice_steps = int(min(max(slice_steps * 0.3 / max(took, 1e-4), 1), 10_000))
+                    bar.update(sim.time, sim.step_count,
+                               (sim.step_count - s0) / max(time.perf_counter() - t0, 1e-9))
+                    if interval <= 0 and (problem := sim.health()):
+                        raise InstabilityError(f"numerical blow-up at t={sim.time:.6g} s, "
+                                               f"step {sim.step_count}: {problem}")
+                step_wall += time.perf_counter() - t0
+                if sigs.received is not None:
+                    emit_frame(force_checkpoint=True) if interval > 0 else save_checkpoint()
+                    sig = sigs.received
+                    meta["status"] = "interrupted"
+                    wait_writes()
+                    io.write_json_atomic(out / "run.json", meta)
+                    raise RunInterrupted(
+                        f"interrupted by {signal.Signals(sig).name} at t={sim.time:.6g} s "
+                        f"(step {sim.step_count}); resume with: vesph run --resume {out}",
+                        128 + sig)
+                if interval > 0 and sim.time >= next_out - 1e-12:
+                    emit_frame()
+                    next_out = interval * (math.floor(sim.time / interval + 1e-9) + 1)
+            if interval > 0 and meta["frames"][-1]["step"] != sim.step_count:
+                emit_frame()
+            wait_writes()
+    except InstabilityError:
+        meta["status"] = "unstable"
+        wait_writes()
+        io.write_json_atomic(out / "run.json", meta)
+        raise
     finally:
         bar.close()
         writer.shutdown(wait=True)
 
+    steps = sim.step_count - steps_at_start
     meta.update({
-        "status": "finished",
-        "time": sim.time,
-        "steps": sim.step_count,
-        "fluid_count": sim.fluid_count,
-        "removed_count": sim.removed_count,
+        "status": "finished", "time": sim.time, "steps": sim.step_count,
+        "fluid_count": sim.fluid_count, "removed_count": sim.removed_count,
         "connections": sim.connection_stats(),
-        "wall_time_s": time.perf_counter() - t_wall0,
-        "step_time_s": step_wall,
-        "ms_per_step": 1e3 * step_wall / max(sim.step_count, 1),
+        "wall_time_s": time.perf_counter() - t_wall0, "step_time_s": step_wall,
+        "ms_per_step": 1e3 * step_wall / max(steps, 1),
     })
     io.write_json_atomic(out / "run.json", meta)
     meta["out_dir"] = str(out)

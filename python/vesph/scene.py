@@ -32,6 +32,7 @@ from pydantic import (
     field_validator,
     model_validator,
 )
+from annotated_types import Ge as FieldGe
 from pydantic_core import PydanticCustomError
 
 from .errors import SceneError, show_value, validation_message
@@ -258,6 +259,8 @@ class OutputConfig(_Model):
 
     format: Literal["vtp", "ply"] = _f("vtp", "Frame format: 'vtp' (ParaView) or 'ply'.")
     boundary: StrictBool = _f(True, "Write the boundary particles once, beside the frames.")
+    checkpoint_every: Annotated[int, Strict(), FieldGe(0)] = _f(
+        10, "Write a checkpoint (for `vesph run --resume`) every N frames; 0 = never.")
 
 
 class Scene(_Model):

@@ -173,6 +173,38 @@ class Simulation:
     def bytes_allocated(self) -> int:
         return int(self._solver.bytes_allocated)
 
+    def save_state(self) -> dict:
+        """The run's full mutable state (numpy arrays in the backend's order), for
+        checkpoints; `load_state` on a Simulation of the same scene continues from it."""
+        return dict(self._solver.save_state())
+
+    def load_state(self, state: dict) -> None:
+        try:
+            self._solver.load_state(dict(state))
+        except (ValueError, TypeError) as exc:
+            raise VesphError(f"state does not fit this scene: {exc}") from exc
+        self._snap = None
+
+    def health(self, speed_limit: float | None = None) -> str | None:
+        """None if every fluid particle is finite and slower than `speed_limit` (default
+        c0: WCSPH flows stay far below Mach 1); else a one-line description of the first
+        offending particle by id."""
+        snap = self._solver.snapshot()
+        nf = self.initial_fluid_count
+        x, v = snap["position"][:nf], snap["velocity"][:nf]
+        bad = ~(np.isfinite(x).all(axis=1) & np.isfinite(v).all(axis=1))
+        if bad.any():
+            pid = int(np.argmax(bad))
+            return f"particle {pid} has a non-finite position or velocity"
+        limit = float(speed_limit if speed_limit is not None else self.initial.c0)
+        speed = np.linalg.norm(v, axis=1)
+        speed[~snap["active"][:nf].astype(bool)] = 0.0
+        pid = int(np.argmax(speed))
+        if speed[pid] > limit:
+            return (f"particle {pid} moves at {speed[pid]:.3g} m/s, faster than "
+                    f"{limit:.3g} m/s (the speed of sound c0)")
+        return None
+
     def connection_stats(self) -> dict:
         """Connections in use: fluid-fluid slots, fluid-boundary, stuck particles."""
         return dict(self._solver.connection_stats())

@@ -1,0 +1,166 @@
+"""Reliability: killed runs resume, signals save, blow-ups are caught, bad input and bad
+files are refused in one line (issue 6)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vesph import io
+from vesph.checkpoint import CheckpointError, read_checkpoint
+
+SCENE = """
+name = "reliable"
+[simulation]
+dp = 0.03
+end_time = {end}
+output_interval = 0.02
+[fluid]
+correction = 0.01
+[[fluid.shapes]]
+type = "sphere"
+center = [0.3, 0.3, 0.3]
+radius = 0.2
+[domain]
+stick = true
+[output]
+checkpoint_every = 1
+"""
+
+
+def scene_file(tmp_path: Path, end=0.3, extra="") -> Path:
+    p = tmp_path / "scene.toml"
+    p.write_text(SCENE.format(end=end) + extra)
+    return p
+
+
+def vesph_cmd(*args):
+    return [sys.executable, "-m", "vesph.cli", *map(str, args)]
+
+
+def run(*args, timeout=600):
+    return subprocess.run(vesph_cmd(*args), capture_output=True, text=True, timeout=timeout)
+
+
+def last_frame(out: Path):
+    meta = json.loads((out / "run.json").read_text())
+    return meta, io.read_frame(out / meta["frames"][-1]["file"])
+
+
+def wait_for_checkpoint(out: Path, proc, min_step=1, timeout=300):
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        ck = out / "checkpoint.npz"
+        if ck.is_file():
+            try:
+                _, header = read_checkpoint(ck)
+                if header["step"] >= min_step:
+                    return header
+            except CheckpointError:
+                pass
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.2)
+    raise AssertionError("no checkpoint appeared")
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("ref")
+    out = tmp / "out"
+    r = run("run", scene_file(tmp), "--out", out, "--quiet", "--backend", "cpu")
+    assert r.returncode == 0, r.stderr
+    return last_frame(out)
+
+
+def test_kill_9_then_resume_is_bitwise_identical(tmp_path, reference):
+    out = tmp_path / "out"
+    proc = subprocess.Popen(vesph_cmd("run", scene_file(tmp_path), "--out", out, "--quiet",
+                                      "--backend", "cpu"),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    wait_for_checkpoint(out, proc, min_step=100)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    # Whatever was on disk at the kill is whole: every listed frame reads back.
+    meta = json.loads((out / "run.json").read_text())
+    for f in meta["frames"]:
+        io.read_frame(out / f["file"])
+    r = run("run", "--resume", out, "--quiet", "--backend", "cpu")
+    assert r.returncode == 0, r.stderr
+    meta, frame = last_frame(out)
+    ref_meta, ref_frame = reference
+    assert meta["status"] == "finished" and meta["steps"] == ref_meta["steps"]
+    assert [f["step"] for f in meta["frames"]] == [f["step"] for f in ref_meta["frames"]]
+    np.testing.assert_array_equal(frame.positions, ref_frame.positions)
+    np.testing.assert_array_equal(frame.point_data["velocity"], ref_frame.point_data["velocity"])
+
+
+@pytest.mark.parametrize("sig,code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+def test_signal_saves_and_exits(tmp_path, sig, code):
+    out = tmp_path / "out"
+    proc = subprocess.Popen(vesph_cmd("run", scene_file(tmp_path, end=5.0), "--out", out,
+                                      "--quiet", "--backend", "cpu"),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    wait_for_checkpoint(out, proc, min_step=20)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == code, err
+    assert "--resume" in err and len(err.strip().splitlines()) == 1
+    meta = json.loads((out / "run.json").read_text())
+    assert meta["status"] == "interrupted"
+    _, header = read_checkpoint(out / "checkpoint.npz")
+    assert header["step"] == meta["frames"][-1]["step"]  # frame and checkpoint of that step
+
+
+def test_blow_up_is_caught_and_named(tmp_path):
+    # A fixed step 20x over the acoustic limit explodes within a few frames.
+    path = scene_file(tmp_path, end=1.0).read_text().replace("output_interval = 0.02",
+                                                             "output_interval = 0.02\ndt = 0.004")
+    p = tmp_path / "bad.toml"
+    p.write_text(path)
+    out = tmp_path / "out"
+    r = run("run", p, "--out", out, "--quiet", "--backend", "cpu")
+    assert r.returncode == 2
+    line = r.stderr.strip()
+    assert len(line.splitlines()) == 1 and "blow-up" in line
+    assert "step" in line and "particle" in line and "t=" in line
+    meta = json.loads((out / "run.json").read_text())
+    assert meta["status"] == "unstable"
+    for f in meta["frames"]:  # every kept frame is whole and finite
+        fr = io.read_frame(out / f["file"])
+        assert np.isfinite(fr.positions).all()
+
+
+def test_unwritable_output_is_refused_before_the_run(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    r = run("run", scene_file(tmp_path), "--out", blocker / "sub", "--quiet")
+    assert r.returncode == 2
+    assert "not writable" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_damaged_checkpoint_is_named(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "checkpoint.npz").write_bytes(b"PK\x03\x04 this is not a zip")
+    r = run("run", "--resume", out, "--quiet")
+    assert r.returncode == 2
+    assert "checkpoint.npz" in r.stderr and "damaged" in r.stderr
+    r = run("run", "--resume", tmp_path / "nowhere", "--quiet")
+    assert r.returncode == 2 and "no checkpoint" in r.stderr
+
+
+def test_scene_too_big_for_memory_is_refused(tmp_path):
+    p = scene_file(tmp_path).read_text().replace("dp = 0.03", "dp = 0.0002")
+    (tmp_path / "huge.toml").write_text(p)
+    r = run("run", tmp_path / "huge.toml", "--out", tmp_path / "o", "--quiet",
+            "--backend", "cpu")
+    assert r.returncode == 2
+    assert "GiB" in r.stderr and "available" in r.stderr
