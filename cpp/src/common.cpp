@@ -58,32 +58,35 @@ void build_connections(InitialState& init, float radius) {
   const GridView grid{geo, start.data()};
   const float r2max = radius * radius;
 
-  std::vector<std::vector<uint32_t>> partners(n_fluid);
-#pragma omp parallel for schedule(dynamic, 1024)
+  // Two passes over the same neighbour query: count (for the stride), then fill, so a
+  // run of 10^8 particles needs no per-particle allocation.
+  std::vector<uint32_t> count(n_fluid, 0);
+#pragma omp parallel for schedule(dynamic, 4096)
   for (int64_t s = 0; s < static_cast<int64_t>(n_fluid); ++s) {
-    const uint32_t id = perm[s];
-    auto& list = partners[id];
+    uint32_t c = 0;
     grid.for_each_neighbor(static_cast<uint32_t>(s), xyz(sorted[s]), sorted.data(), r2max,
-                           [&](uint32_t j, const Vec4&, const Vec3&, float) {
-                             list.push_back(perm[j]);
-                           });
-    std::sort(list.begin(), list.end());
+                           [&](uint32_t, const Vec4&, const Vec3&, float) { ++c; });
+    count[perm[s]] = c;
   }
-  size_t stride = 0;
-  for (const auto& l : partners) stride = std::max(stride, l.size());
+  uint32_t stride = 0;
+  for (uint32_t c : count) stride = std::max(stride, c);
   if (stride > 255)
     throw InputError("fluid.connection_radius gives " + std::to_string(stride) +
                      " connections per particle (at most 255)");
-  init.conn_stride = static_cast<uint32_t>(stride);
+  init.conn_stride = stride;
   init.conn_partner.assign(size_t(n_fluid) * stride, 0u);
   init.conn_rest.assign(size_t(n_fluid) * stride, 0.0f);
-  for (uint32_t id = 0; id < n_fluid; ++id) {
-    const auto& l = partners[id];
-    init.conn_count[id] = static_cast<uint8_t>(l.size());
-    for (size_t c = 0; c < l.size(); ++c) {
-      init.conn_partner[id * stride + c] = l[c];
-      init.conn_rest[id * stride + c] = norm(xyz(init.pos[id]) - xyz(init.pos[l[c]]));
-    }
+#pragma omp parallel for schedule(dynamic, 4096)
+  for (int64_t s = 0; s < static_cast<int64_t>(n_fluid); ++s) {
+    const uint32_t id = perm[s];
+    uint32_t* row = &init.conn_partner[size_t(id) * stride];
+    uint32_t c = 0;
+    grid.for_each_neighbor(static_cast<uint32_t>(s), xyz(sorted[s]), sorted.data(), r2max,
+                           [&](uint32_t j, const Vec4&, const Vec3&, float) { row[c++] = perm[j]; });
+    std::sort(row, row + c);  // by partner id: the same order whatever the grid
+    init.conn_count[id] = static_cast<uint8_t>(c);
+    for (uint32_t k = 0; k < c; ++k)
+      init.conn_rest[size_t(id) * stride + k] = norm(xyz(init.pos[id]) - xyz(init.pos[row[k]]));
   }
 }
 
@@ -138,8 +141,8 @@ void check_state(const InitialState& init, const BackendState& st) {
 }
 
 std::size_t bytes_per_particle(const InitialState& init) {
-  // Double-buffered pos, velrho, id; v*, dt bound, index_of_id, key, permutation.
-  std::size_t b = 2 * (16 + 16 + 4) + 16 + 4 + 4 + 4 + 4;
+  // Double-buffered pos, velrho, id; v*, dt bound, P/rho^2, index_of_id, key, permutation.
+  std::size_t b = 2 * (16 + 16 + 4) + 16 + 4 + 4 + 4 + 4 + 4;
   const double fluid_share =
       init.n_total() ? double(init.params.n_fluid) / double(init.n_total()) : 1.0;
   std::size_t conn = init.conn_stride * (4 + 4) + 1;

@@ -101,7 +101,7 @@ class Simulation:
                 backend=name,
                 threads=int(threads or 0),
                 device=int(device),
-                grid_reach=int(os.environ.get("VESPH_GRID_REACH", "1")),
+                grid_reach=int(os.environ.get("VESPH_GRID_REACH", "2")),
             )
         except ValueError as exc:
             raise VesphError(f"{scene.source}: {exc}") from exc

@@ -91,8 +91,9 @@ TEST(Momentum, PairTermsAntisymmetric) {
   const PairGeometry gij = make_pair(k, x_ij, norm2(x_ij));
   const PairGeometry gji = make_pair(k, -x_ij, norm2(x_ij));
   const Vec3 v_ij{0.1f, 0.0f, -0.2f};
-  const Vec3 a_ij = momentum_term(p, gij, v_ij, rho_i, pi / (rho_i * rho_i), rho_j, pj, &mu);
-  const Vec3 a_ji = momentum_term(p, gji, -v_ij, rho_j, pj / (rho_j * rho_j), rho_i, pi, &mu);
+  const float qi = pi / (rho_i * rho_i), qj = pj / (rho_j * rho_j);
+  const Vec3 a_ij = momentum_term(p, gij, v_ij, rho_i, qi, rho_j, qj, &mu);
+  const Vec3 a_ji = momentum_term(p, gji, -v_ij, rho_j, qj, rho_i, qi, &mu);
   EXPECT_NEAR(a_ij.x + a_ji.x, 0.0f, 1e-4f * std::fabs(a_ij.x));
   EXPECT_NEAR(a_ij.z + a_ji.z, 0.0f, 1e-4f * std::fabs(a_ij.z));
   // Compressed pair (positive pressures): i is pushed away from j, along x_ij.

@@ -46,6 +46,7 @@ class CpuBackend final : public Backend {
     velrho_.resize(n);
     ids_tmp_.resize(n);
     vstar_.resize(n);
+    p_over_rho2_.resize(n);
     dt_bound_.resize(n);
     keys_.resize(init.params.n_fluid);
     index_of_id_.assign(n, -1);
@@ -137,7 +138,7 @@ class CpuBackend final : public Backend {
   std::size_t bytes_allocated() const override {
     auto b = [](const auto& v) { return v.capacity() * sizeof(v[0]); };
     return b(state_pos_) + b(state_velrho_) + b(ids_) + b(pos_) + b(velrho_) + b(ids_tmp_) +
-           b(vstar_) + b(dt_bound_) + b(keys_) + b(index_of_id_) + b(perm_) + b(fluid_start_) +
+           b(vstar_) + b(dt_bound_) + b(p_over_rho2_) + b(keys_) + b(index_of_id_) + b(perm_) + b(fluid_start_) +
            b(init_.conn_partner) + b(init_.conn_rest) + b(init_.conn_count) + b(bpartner_) +
            b(brest_) + b(bcount_) + b(bbest_) + b(boundary_start_);
   }
@@ -158,6 +159,7 @@ class CpuBackend final : public Backend {
       const uint32_t from = i < nb ? i : nb + perm_[i - nb];
       pos_[i] = state_pos_[from];
       velrho_[i] = state_velrho_[from];
+      p_over_rho2_[i] = pressure_over_rho2(p, velrho_[i].w);
       ids_tmp_[i] = ids_[from];
       index_of_id_[ids_[from]] = static_cast<int32_t>(i);
     });
@@ -171,6 +173,7 @@ class CpuBackend final : public Backend {
     v.pos = pos_.data();
     v.velrho = velrho_.data();
     v.id = ids_.data();
+    v.p_over_rho2 = p_over_rho2_.data();
     v.index_of_id = index_of_id_.data();
     v.vstar = vstar_.data();
     v.dt_bound = dt_bound_.data();
@@ -212,7 +215,7 @@ class CpuBackend final : public Backend {
   std::vector<Vec4> pos_, velrho_, vstar_;
   std::vector<uint32_t> ids_tmp_, keys_, perm_, fluid_start_, boundary_start_;
   uint32_t n_boundary_ = 0;
-  std::vector<float> dt_bound_;
+  std::vector<float> dt_bound_, p_over_rho2_;
   std::vector<int32_t> index_of_id_;
   // Boundary connections by fluid id (stick).
   std::vector<uint32_t> bpartner_;

@@ -269,13 +269,16 @@ class CudaBackend final : public Backend {
       const uint32_t* ids = ids_.data();
       Vec4* pos = pos_.data();
       Vec4* velrho = velrho_.data();
+      float* p_over_rho2 = p_over_rho2_.data();
       uint32_t* ids_sorted = ids_sorted_.data();
       int32_t* index_of_id = index_of_id_.data();
       uint32_t* cell_start = cell_start_.data();
       stage_kernel<<<grid_blocks(n), kBlock, 0, stream_>>>(n, ctrl, [=] __device__(uint32_t i) {
         const uint32_t from = i < nb ? i : nb + perm[i - nb];
         pos[i] = state_pos[from];
-        velrho[i] = state_velrho[from];
+        const Vec4 vr = state_velrho[from];
+        velrho[i] = vr;
+        p_over_rho2[i] = pressure_over_rho2(p, vr.w);
         const uint32_t id = ids[from];
         ids_sorted[i] = id;
         index_of_id[id] = static_cast<int32_t>(i);
@@ -300,6 +303,7 @@ class CudaBackend final : public Backend {
     v.pos = pos_.data();
     v.velrho = velrho_.data();
     v.id = ids_sorted_.data();
+    v.p_over_rho2 = p_over_rho2_.data();
     v.index_of_id = index_of_id_.data();
     v.vstar = vstar_.data();
     v.dt_bound = dt_bound_.data();
@@ -413,6 +417,7 @@ class CudaBackend final : public Backend {
     alloc(ids_sorted_, n);
     alloc(vstar_, n);
     alloc(dt_bound_, n);
+    alloc(p_over_rho2_, n);
     alloc(keys_, nf);
     alloc(keys_sorted_, nf);
     alloc(iota_, nf);
@@ -487,7 +492,7 @@ class CudaBackend final : public Backend {
       boundary_start_;
   uint32_t n_boundary_ = 0;
   DeviceBuffer<int32_t> index_of_id_;
-  DeviceBuffer<float> dt_bound_, min_bound_;
+  DeviceBuffer<float> dt_bound_, min_bound_, p_over_rho2_;
   DeviceBuffer<DeviceControl> ctrl_;
   DeviceBuffer<uint32_t> conn_partner_;
   DeviceBuffer<float> conn_rest_;

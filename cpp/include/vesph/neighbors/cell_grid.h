@@ -80,15 +80,13 @@ struct GridView {
           const uint32_t m = end - c0 < 32u ? end - c0 : 32u;
           uint32_t mask = 0;
 #if defined(__CUDA_ARCH__)
-#pragma unroll
+#pragma unroll 4
 #endif
-          for (uint32_t c = 0; c < 32; ++c) {
-            if (c < m) {
-              const Vec4 pj = pos[c0 + c];
-              const float dx = x_i.x - pj.x, dy = x_i.y - pj.y, dz = x_i.z - pj.z;
-              const bool hit = (dx * dx + dy * dy + dz * dz < radius2) & (c0 + c != i);
-              mask |= static_cast<uint32_t>(hit) << c;
-            }
+          for (uint32_t c = 0; c < m; ++c) {
+            const Vec4 pj = pos[c0 + c];
+            const float dx = x_i.x - pj.x, dy = x_i.y - pj.y, dz = x_i.z - pj.z;
+            const bool hit = (dx * dx + dy * dy + dz * dz < radius2) & (c0 + c != i);
+            mask |= static_cast<uint32_t>(hit) << c;
           }
           while (mask) {
 #if defined(__CUDA_ARCH__)

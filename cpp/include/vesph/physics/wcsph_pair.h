@@ -52,12 +52,12 @@ VESPH_HD VESPH_INLINE float density_diffusion_term(const SphParams& p, const Pai
 // mu_ij = h v_ij . x_ij / (r^2 + 0.01 h^2), rho_ij = (rho_i + rho_j) / 2.
 VESPH_HD VESPH_INLINE Vec3 momentum_term(const SphParams& p, const PairGeometry& g,
                                          const Vec3& v_ij, float rho_i, float p_over_rho2_i,
-                                         float rho_j, float press_j, float* mu_abs) {
+                                         float rho_j, float p_over_rho2_j, float* mu_abs) {
   const float eta2 = 0.01f * p.h * p.h;
   const float vx = dot(v_ij, g.x_ij);
   const float mu = p.h * vx / (g.r2 + eta2);
   *mu_abs = fabsf(mu);
-  float coef = p_over_rho2_i + press_j / (rho_j * rho_j);
+  float coef = p_over_rho2_i + p_over_rho2_j;
   if (p.alpha > 0.0f && vx < 0.0f) coef += -p.alpha * p.c0 * mu / (0.5f * (rho_i + rho_j));
   return (-p.mass * coef * g.f) * g.x_ij;
 }

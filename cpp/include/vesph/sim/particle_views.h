@@ -42,6 +42,7 @@ struct StepViews {
   const Vec4* pos;     // x, material
   const Vec4* velrho;  // v, rho
   const uint32_t* id;
+  const float* p_over_rho2;    // P / rho^2 of each particle (the pressure term of Eq. 4)
   const int32_t* index_of_id;  // id -> sorted index
   // First sweep's outputs.
   Vec4* vstar;        // v*, rho at the end of the step

@@ -34,6 +34,11 @@ struct StepGrids {
   GridView boundary;
 };
 
+// Stage 1 (with the reorder): P_i / rho_i^2, read by every neighbour in stage 2.
+VESPH_HD VESPH_INLINE float pressure_over_rho2(const SphParams& p, float rho) {
+  return tait_pressure(p, rho) / (rho * rho);
+}
+
 // Stage 2 + 3: continuity for every particle, momentum for fluid, then
 //   v*_i = v_i + a_i dt (seed Eq. 5), rho_i += drho_i/dt dt, boundary rho >= rho0,
 // and the particle's CFL bound.
@@ -65,7 +70,7 @@ VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, con
     return;
   }
 
-  const float p_over_rho2_i = tait_pressure(p, rho_i) / (rho_i * rho_i);
+  const float p_over_rho2_i = s.p_over_rho2[i];
   ForceAccumulator f{0.0f, Vec3{0.0f, 0.0f, 0.0f}, 0.0f};
   auto pair = [&](uint32_t j, const Vec3& x_ij, float r2, bool fluid_j) {
     const Vec4 vr_j = s.velrho[j];
@@ -75,8 +80,7 @@ VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, con
     f.drho_dt += continuity_term(p, g, v_ij);
     if (fluid_j && p.delta > 0.0f) f.drho_dt += density_diffusion_term(p, g, rho_i, rho_j);
     float mu_abs;
-    f.acc += momentum_term(p, g, v_ij, rho_i, p_over_rho2_i, rho_j, tait_pressure(p, rho_j),
-                           &mu_abs);
+    f.acc += momentum_term(p, g, v_ij, rho_i, p_over_rho2_i, rho_j, s.p_over_rho2[j], &mu_abs);
     f.mu_max = mu_abs > f.mu_max ? mu_abs : f.mu_max;
   };
   grids.fluid.for_each_neighbor(
