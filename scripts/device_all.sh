@@ -34,11 +34,13 @@ timeout 100 ncu --clock-control none --section SpeedOfLight --launch-skip 60 --l
 grep -E "^  [a-zA-Z_].*\(|Duration|Memory Throughput|Compute \(SM\) Throughput" "$R/ncu.txt" | \
   sed -E 's/\(unsigned int, .*//' | cut -c1-110 | paste - - - - | head -20
 stage paper-scenes
+# Full resolution on the GPU; frames at t = 0.3, 0.6, 1.2 s come back for rendering.
 for s in sphere sphere_c0.001 sphere_c0.0005 sphere_stick pyramid cube; do
   timeout 60 $V run scenes/$s.toml --backend cuda --quiet --out /tmp/runs/$s \
-    --set simulation.output_interval=0.05 --end-time 1.2 | tail -1
+    --set simulation.output_interval=0.1 --end-time 1.2 | tail -1
 done
-(cd /tmp/runs && tar czf "$OUT/runs_paper.tar.gz" --exclude='checkpoint.npz' .)
+(cd /tmp/runs && tar czf "$OUT/runs_paper.tar.gz" */run.json */frames/fluid_00000[36].vtp \
+  */frames/fluid_000012.vtp)
 ls -la "$OUT/runs_paper.tar.gz"
 if [ -d python/vesph/validate ]; then
   stage validation
