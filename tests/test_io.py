@@ -167,9 +167,9 @@ def test_failing_write_keeps_the_old_file(tmp_path, monkeypatch):
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(os, "fsync", broken_fsync)
-    with pytest.raises(OSError):
+    with pytest.raises(FrameError, match=r"a\.vtp: cannot write \(No space left on device\)"):
         write_frame(path, positions * 3, point_data)
-    with pytest.raises(OSError):
+    with pytest.raises(FrameError, match=r"run\.json: cannot write"):
         write_json_atomic(tmp_path / "run.json", {"a": 1})
     assert path.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.vtp"]
@@ -182,6 +182,8 @@ def test_bad_input_to_writer_names_the_file(tmp_path):
         write_frame(tmp_path / "a.vtp", np.zeros((4, 3)), {"density": np.zeros(3)})
     with pytest.raises(FrameError, match="format"):
         write_frame(tmp_path / "a.xyz", np.zeros((4, 3)))
+    with pytest.raises(FrameError, match=r"nope.a\.vtp: cannot write"):
+        write_frame(tmp_path / "nope" / "a.vtp", np.zeros((4, 3)))
     assert not list(tmp_path.iterdir())
 
 

@@ -5,6 +5,7 @@ OpenGL context is genuinely unavailable (scripts/install-system-deps.sh installs
 """
 
 import argparse
+import importlib.util
 import math
 
 import numpy as np
@@ -220,6 +221,7 @@ def make_run(tmp_path, n_frames=3, fmt="vtp"):
 
 
 def test_render_run_writes_pngs_and_an_mp4(tmp_path):
+    pytest.importorskip("imageio_ffmpeg", reason="imageio-ffmpeg not installed (video output)")
     import imageio.v2 as imageio
     from vesph.render import render_run
 
@@ -266,8 +268,14 @@ def test_still_frame_and_cli(tmp_path, capsys):
     assert [p.name for p in (tmp_path / "still").iterdir()] == ["frame_000002.png"]
     assert "wrote 1 frame" in capsys.readouterr().out
     args = parser.parse_args([str(run), "--frame", "5", "--no-progress"])
-    assert run_render_cli(args) == 1
-    assert "no frame 5" in capsys.readouterr().err
+    with pytest.raises(FrameError, match="no frame 5"):
+        run_render_cli(args)
+    # Through the vesph command: one line and a non-zero exit.
+    from vesph.cli import main
+
+    assert main(["render", str(run), "--frame", "5", "--no-progress"]) != 0
+    err = capsys.readouterr().err
+    assert "no frame 5" in err and err.count("\n") == 1
     with pytest.raises(SystemExit):
         parser.parse_args([str(run), "--camera-pos", "1,2"])
 
@@ -278,8 +286,9 @@ def test_missing_or_corrupt_frame_names_the_file(tmp_path):
     run = make_run(tmp_path, n_frames=4)
     missing = run / "frames/fluid_000001.vtp"
     missing.unlink()
+    video = importlib.util.find_spec("imageio_ffmpeg") is not None
     with pytest.raises(FrameError, match=r"fluid_000001\.vtp: frame file not found"):
-        render_run(run, width=64, height=48, progress=False)
+        render_run(run, width=64, height=48, progress=False, video=video)
     assert not any(p.suffix == ".mp4" for p in (run / "render").iterdir())  # no partial video
     corrupt = run / "frames/fluid_000002.vtp"
     corrupt.write_bytes(corrupt.read_bytes()[:300])

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -180,16 +179,12 @@ def add_mesh_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPars
 
 
 def run_mesh_cli(args: argparse.Namespace) -> int:
-    """Run ``vesph mesh`` from parsed arguments; prints one line per error, returns 0/1."""
+    """Run ``vesph mesh`` from parsed arguments; returns 0 (VesphError on bad input)."""
     settings = MeshSettings(
         args.smoothing_length, args.cube_size, args.iso, args.smoothing_iterations
     )
-    try:
-        written = mesh_run(
-            args.run_dir, args.out, args.frame, args.format, settings, progress=not args.no_progress
-        )
-    except VesphError as e:
-        print(f"vesph mesh: error: {e}", file=sys.stderr)
-        return 1
+    written = mesh_run(
+        args.run_dir, args.out, args.frame, args.format, settings, progress=not args.no_progress
+    )
     print(f"wrote {len(written)} mesh{'es' if len(written) != 1 else ''} to {written[0].parent}")
     return 0

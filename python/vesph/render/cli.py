@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import argparse
-import sys
 
-from vesph.errors import VesphError
 from vesph.render.settings import SMOOTHING_METHODS, RenderSettings
 
 
@@ -90,35 +88,34 @@ def _fmt(v) -> str:
 
 
 def run_render_cli(args: argparse.Namespace) -> int:
-    """Run ``vesph render`` from parsed arguments; prints one line per error, returns 0/1."""
+    """Run ``vesph render`` from parsed arguments; returns 0.
+
+    Bad input (a missing or corrupt frame, no OpenGL) raises VesphError, which the
+    ``vesph`` main turns into one line and a non-zero exit.
+    """
     from vesph.render.run import render_run
 
-    try:
-        settings = RenderSettings(smoothing=args.smoothing, supersample=args.supersample)
-        written = render_run(
-            args.run_dir,
-            out_dir=args.out,
-            frame=args.frame,
-            width=args.width,
-            height=args.height,
-            camera_pos=args.camera_pos,
-            camera_target=args.camera_target,
-            fov=args.fov,
-            fluid_color=args.fluid_color,
-            absorption=args.absorption,
-            particle_radius=args.radius,
-            video=not args.no_video,
-            fps=args.fps,
-            progress=not args.no_progress,
-            settings=settings,
-        )
-    except VesphError as e:
-        print(f"vesph render: error: {e}", file=sys.stderr)
-        return 1
+    settings = RenderSettings(smoothing=args.smoothing, supersample=args.supersample)
+    written = render_run(
+        args.run_dir,
+        out_dir=args.out,
+        frame=args.frame,
+        width=args.width,
+        height=args.height,
+        camera_pos=args.camera_pos,
+        camera_target=args.camera_target,
+        fov=args.fov,
+        fluid_color=args.fluid_color,
+        absorption=args.absorption,
+        particle_radius=args.radius,
+        video=not args.no_video,
+        fps=args.fps,
+        progress=not args.no_progress,
+        settings=settings,
+    )
     pngs = [p for p in written if p.suffix == ".png"]
     videos = [p for p in written if p.suffix == ".mp4"]
-    where = pngs[0].parent if pngs else args.out
-    line = f"wrote {len(pngs)} frame{'s' if len(pngs) != 1 else ''} to {where}"
+    line = f"wrote {len(pngs)} frame{'s' if len(pngs) != 1 else ''} to {pngs[0].parent}"
     if videos:
         line += f" and {videos[0]}"
     print(line)

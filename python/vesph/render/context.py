@@ -32,12 +32,17 @@ def create_context():
     """
     moderngl = import_moderngl()
     reasons = []
-    for backend in ("egl", None):
-        kwargs = {"backend": backend} if backend else {}
+    # EGL as is (libEGL.so.1 + libGL.so.1); EGL with glvnd's GLX-free libOpenGL.so.0, for
+    # machines that have an EGL driver but no libGL; then the platform's default (GLX).
+    attempts = (("egl", {}), ("egl", {"libgl": "libOpenGL.so.0"}), ("default", {}))
+    for backend, extra in attempts:
+        kwargs = {"backend": backend, **extra} if backend != "default" else {}
         try:
             return moderngl.create_standalone_context(require=330, **kwargs)
         except Exception as e:  # noqa: BLE001 - glcontext raises bare Exceptions
-            reasons.append(f"{backend or 'default'}: {str(e).strip() or type(e).__name__}")
+            reason = f"{backend}: {str(e).strip() or type(e).__name__}"
+            if reason not in reasons:
+                reasons.append(reason)
     raise VesphError(f"no headless OpenGL 3.3 context ({'; '.join(reasons)}); {_INSTALL_HINT}")
 
 

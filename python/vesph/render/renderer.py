@@ -120,7 +120,7 @@ class Renderer:
         self._box = (np.asarray(lo, np.float64), np.asarray(hi, np.float64), list(walls))
 
     def _box_vao(self, camera: Camera):
-        """Triangles of the walls whose inside faces the camera (the far ones)."""
+        """(vao, buffer) of the walls whose inside faces the camera (the far ones), or None."""
         if self._box is None:
             return None
         lo, hi, walls = self._box
@@ -143,9 +143,10 @@ class Renderer:
         if not rows:
             return None
         buf = self.ctx.buffer(np.asarray(rows, dtype="f4").tobytes())
-        return self.ctx.vertex_array(
+        vao = self.ctx.vertex_array(
             self.p_box, [(buf, "3f 3f 1f", "in_position", "in_normal", "in_kind")]
         )
+        return vao, buf
 
     def _upload(self, positions: np.ndarray) -> int:
         """Copy finite particle positions to the GPU; returns how many."""
@@ -200,7 +201,6 @@ class Renderer:
             "proj": proj,
             "view_to_world": view_to_world,
             "radius": radius,
-            "tan_half_fov": (1.0 / focal[0], 1.0 / focal[1]),
             "focal": focal,
             "volume_scale": spacing**3 / (4.0 / 3.0 * math.pi * radius**3),
             "light_dir": s.light_dir,
@@ -244,8 +244,9 @@ class Renderer:
         box = self._box_vao(camera)
         if box is not None:
             ctx.enable(mgl.DEPTH_TEST)
-            box.render(mgl.TRIANGLES)
-            box.release()
+            box[0].render(mgl.TRIANGLES)
+            for obj in box:
+                obj.release()
         clock.lap("scene")
 
         # 2. depth: nearest sphere surface per pixel.

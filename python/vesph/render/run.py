@@ -39,9 +39,10 @@ def _bbox(positions: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 def scene_box(info: RunInfo | None, frames: Sequence[Frame], radius: float):
-    """(lo, hi, walls) of the box drawn around the fluid and the box the camera frames.
+    """(lo, hi, walls, (frame_lo, frame_hi)): the box drawn and the box the camera frames.
 
-    The domain of run.json with its walls; without one, a floor under the fluid.
+    The domain of run.json with its walls; without one, a floor under the fluid, wider
+    than the fluid, and the camera frames the fluid.
     """
     boxes = [b for b in (_bbox(f.positions) for f in frames) if b is not None]
     if info is not None and info.domain_min and info.domain_max:
@@ -98,9 +99,13 @@ def render_particles(
 
     dp: particle spacing (estimated from the bounding box if None); radius: sphere radius
     (default radius_factor * dp); box: (lo, hi) of the drawn domain box (default: a floor
-    under the particles); overrides: RenderSettings fields (width=, fluid_color=, ...).
+    under the particles); overrides: RenderSettings fields (width=, fluid_color=, ...);
+    renderer: a Renderer to reuse across calls (its own settings are used).
     """
-    s = (settings or RenderSettings()).updated(**overrides)
+    if renderer is not None:
+        s = renderer.settings
+    else:
+        s = (settings or RenderSettings()).updated(**overrides)
     pos = np.asarray(positions, dtype=np.float32).reshape(-1, 3)
     dp = dp or estimate_spacing(pos)
     radius = radius or s.particle_radius or s.radius_factor * dp
