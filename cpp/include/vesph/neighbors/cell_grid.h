@@ -81,13 +81,22 @@ struct GridView {
           uint32_t mask = 0;
 #if defined(__CUDA_ARCH__)
 #pragma unroll 4
-#endif
           for (uint32_t c = 0; c < m; ++c) {
             const Vec4 pj = pos[c0 + c];
             const float dx = x_i.x - pj.x, dy = x_i.y - pj.y, dz = x_i.z - pj.z;
             const bool hit = (dx * dx + dy * dy + dz * dz < radius2) & (c0 + c != i);
             mask |= static_cast<uint32_t>(hit) << c;
           }
+#else
+          float r2s[32];
+          for (uint32_t c = 0; c < m; ++c) {  // vectorises
+            const Vec4& pj = pos[c0 + c];
+            const float dx = x_i.x - pj.x, dy = x_i.y - pj.y, dz = x_i.z - pj.z;
+            r2s[c] = dx * dx + dy * dy + dz * dz;
+          }
+          for (uint32_t c = 0; c < m; ++c) mask |= static_cast<uint32_t>(r2s[c] < radius2) << c;
+          if (i - c0 < m) mask &= ~(1u << (i - c0));
+#endif
           while (mask) {
 #if defined(__CUDA_ARCH__)
             const uint32_t c = static_cast<uint32_t>(__ffs(mask)) - 1u;
