@@ -39,7 +39,7 @@ for s in sphere sphere_c0.001 sphere_c0.0005 sphere_stick pyramid cube; do
   timeout 60 $V run scenes/$s.toml --backend cuda --quiet --out /tmp/runs/$s \
     --set simulation.output_interval=0.1 --end-time 1.2 | tail -1
 done
-(cd /tmp/runs && tar czf "$OUT/runs_paper.tar.gz" */run.json */frames/fluid_00000[36].vtp \
+(cd /tmp/runs && tar czf "$OUT/runs_paper.tar.gz" */run.json */frames/fluid_00000[0346].vtp \
   */frames/fluid_000012.vtp)
 ls -la "$OUT/runs_paper.tar.gz"
 if [ -d python/vesph/validate ]; then
