@@ -39,9 +39,10 @@ for s in sphere sphere_c0.001 sphere_c0.0005 sphere_stick pyramid cube; do
   timeout 60 $V run scenes/$s.toml --backend cuda --quiet --out /tmp/runs/$s \
     --set simulation.output_interval=0.1 --end-time 1.2 | tail -1
 done
-(cd /tmp/runs && tar czf "$OUT/runs_paper.tar.gz" */run.json */frames/fluid_00000[0346].vtp \
-  */frames/fluid_000012.vtp)
-ls -la "$OUT/runs_paper.tar.gz"
+(cd /tmp/runs && tar czf "$OUT/runs_spheres.tar.gz" */run.json sphere/frames/fluid_00000[346].vtp \
+  sphere_c0.00*/frames/fluid_000006.vtp sphere_stick/frames/fluid_00000[34].vtp && \
+  tar czf "$OUT/runs_pyramid.tar.gz" pyramid/frames/fluid_00000[036].vtp pyramid/frames/fluid_000012.vtp)
+ls -la "$OUT"/runs_*.tar.gz
 if [ -d python/vesph/validate ]; then
   stage validation
   timeout ${VALIDATE_TIMEOUT:-200} python3 -m vesph.validate --full --backend cuda --out "$R/validation" > "$R/validation.log" 2>&1
