@@ -27,9 +27,9 @@ $V bench --backends cpu --sizes 100k,1M --steps 5 --warmup 2 --json "$R/bench_cp
 stage dambreak-peer
 $V bench --case dambreak --backends cuda --steps 200 --warmup 20 --json "$R/bench_dambreak.json" | grep ms/step
 stage scale
-timeout 150 $V bench --backends cuda --sizes ${SCALE_SIZES:-10M,30M} --steps 20 --warmup 3 --json "$R/bench_scale.json" | grep ms/step
+timeout 100 $V bench --backends cuda --sizes ${SCALE_SIZES:-10M,20M} --steps 20 --warmup 3 --json "$R/bench_scale.json" | grep ms/step
 stage ncu
-timeout 100 ncu --clock-control none --section SpeedOfLight --launch-skip 60 --launch-count 13 \
+timeout 60 ncu --clock-control none --section SpeedOfLight --launch-skip 60 --launch-count 13 \
   python3 scripts/profile_step.py > "$R/ncu.txt" 2>&1
 grep -E "^  [a-zA-Z_].*\(|Duration|Memory Throughput|Compute \(SM\) Throughput" "$R/ncu.txt" | \
   sed -E 's/\(unsigned int, .*//' | cut -c1-110 | paste - - - - | head -20
