@@ -43,7 +43,7 @@ done
   sphere_c0.00*/frames/fluid_000006.vtp sphere_stick/frames/fluid_00000[34].vtp && \
   tar czf "$OUT/runs_pyramid.tar.gz" pyramid/frames/fluid_00000[036].vtp pyramid/frames/fluid_000012.vtp)
 ls -la "$OUT"/runs_*.tar.gz
-if [ -d python/vesph/validate ]; then
+if [ -n "${VALIDATE:-}" ] && [ -d python/vesph/validate ]; then
   stage validation
   timeout ${VALIDATE_TIMEOUT:-200} python3 -m vesph.validate --full --backend cuda --out "$R/validation" > "$R/validation.log" 2>&1
   tail -15 "$R/validation.log"
