@@ -66,6 +66,12 @@ def _cmd_render(args: argparse.Namespace) -> int:
     return run_render_cli(args)
 
 
+def _cmd_mesh(args: argparse.Namespace) -> int:
+    from vesph.mesh import run_mesh_cli
+
+    return run_mesh_cli(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="vesph", description="Viscoelastic SPH fluids on CUDA GPUs and CPU cores.")
@@ -106,6 +112,16 @@ def build_parser() -> argparse.ArgumentParser:
     except ImportError:
         render.add_argument("run_dir")
     render.set_defaults(func=_cmd_render)
+
+    mesh = sub.add_parser("mesh", help="surface meshes (PLY/OBJ) of a run's frames "
+                          "(needs the optional package pysplashsurf)")
+    try:
+        from vesph.mesh import add_mesh_arguments
+
+        add_mesh_arguments(mesh)
+    except ImportError:
+        mesh.add_argument("run_dir")
+    mesh.set_defaults(func=_cmd_mesh)
     return parser
 
 
