@@ -28,11 +28,13 @@ stage dambreak-peer
 $V bench --case dambreak --backends cuda --steps 200 --warmup 20 --json "$R/bench_dambreak.json" | grep ms/step
 stage scale
 timeout 100 $V bench --backends cuda --sizes ${SCALE_SIZES:-10M,20M} --steps 20 --warmup 3 --json "$R/bench_scale.json" | grep ms/step
+if [ -z "${SKIP_NCU:-}" ]; then
 stage ncu
 timeout 60 ncu --clock-control none --section SpeedOfLight --launch-skip 60 --launch-count 13 \
   python3 scripts/profile_step.py > "$R/ncu.txt" 2>&1
 grep -E "^  [a-zA-Z_].*\(|Duration|Memory Throughput|Compute \(SM\) Throughput" "$R/ncu.txt" | \
   sed -E 's/\(unsigned int, .*//' | cut -c1-110 | paste - - - - | head -20
+fi
 stage paper-scenes
 # Full resolution on the GPU; frames at t = 0.3, 0.6, 1.2 s come back for rendering.
 for s in sphere sphere_c0.001 sphere_c0.0005 sphere_stick pyramid cube; do
