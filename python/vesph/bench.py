@@ -12,6 +12,7 @@ import argparse
 import datetime as _dt
 import json
 import math
+import os
 import platform
 import subprocess
 from pathlib import Path
@@ -69,6 +70,8 @@ def dam_break_overrides(total: int) -> dict:
 
 
 def _git_commit() -> str:
+    if os.environ.get("VESPH_COMMIT"):
+        return os.environ["VESPH_COMMIT"]  # a copied tree without .git (the GPU machine)
     try:
         return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
                               text=True, check=True, cwd=Path(__file__).parent).stdout.strip()
