@@ -10,7 +10,6 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-import numpy as np
 from PIL import Image, ImageDraw
 
 from vesph.render.run import render_run
@@ -54,7 +53,6 @@ def main(runs: Path, out: Path) -> None:
         d.rmdir()
     tmp.rmdir()
     print("wrote", *sorted(str(p) for p in out.glob("*.png")))
-    del np
 
 
 if __name__ == "__main__":
