@@ -35,6 +35,7 @@ timeout 60 ncu --clock-control none --section SpeedOfLight --launch-skip 60 --la
 grep -E "^  [a-zA-Z_].*\(|Duration|Memory Throughput|Compute \(SM\) Throughput" "$R/ncu.txt" | \
   sed -E 's/\(unsigned int, .*//' | cut -c1-110 | paste - - - - | head -20
 fi
+if [ -z "${SKIP_SCENES:-}" ]; then
 stage paper-scenes
 # Full resolution on the GPU; frames at t = 0.3, 0.6, 1.2 s come back for rendering.
 for s in sphere sphere_c0.001 sphere_c0.0005 sphere_stick pyramid cube; do
@@ -45,6 +46,7 @@ done
   sphere_c0.00*/frames/fluid_000006.vtp sphere_stick/frames/fluid_00000[34].vtp && \
   tar czf "$OUT/runs_pyramid.tar.gz" pyramid/frames/fluid_00000[036].vtp pyramid/frames/fluid_000012.vtp)
 ls -la "$OUT"/runs_*.tar.gz
+fi
 if [ -n "${VALIDATE:-}" ] && [ -d python/vesph/validate ]; then
   stage validation
   timeout ${VALIDATE_TIMEOUT:-200} python3 -m vesph.validate --full --backend cuda --out "$R/validation" > "$R/validation.log" 2>&1
