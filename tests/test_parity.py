@@ -24,6 +24,11 @@ CASES = {
     "cube": {"simulation.dp": 0.02},
     "pyramid": {"simulation.dp": 0.1},
     "dam_break": {"simulation.dp": 0.01},
+    # Connection control (issue 7): breaking, merging, plasticity, two materials.
+    "gel_tear": {"simulation.dp": 0.02},
+    "gel_merge": {"simulation.dp": 0.02},
+    "plastic_sphere": {"simulation.dp": 0.03},
+    "two_gels": {"simulation.dp": 0.02},
 }
 CHECKPOINTS = [1, 10, 100, 400, 1000]
 

@@ -36,7 +36,8 @@ GridGeometry make_grid(const Vec3& box_min, const Vec3& box_max, float radius, i
 void build_connections(InitialState& init, float radius) {
   const SphParams& p = init.params;
   bool any = false;
-  for (int m = 0; m < p.n_materials; ++m) any = any || p.materials[m].correction > 0.0f;
+  for (int m = 0; m < p.n_materials; ++m)
+    any = any || p.materials[m].correction > 0.0f || p.materials[m].merge;
   const uint32_t n_fluid = p.n_fluid;
   init.conn_stride = 0;
   init.conn_partner.clear();
@@ -70,6 +71,7 @@ void build_connections(InitialState& init, float radius) {
   }
   uint32_t stride = 0;
   for (uint32_t c : count) stride = std::max(stride, c);
+  if (p.merging) stride += kMergeSpareSlots;  // room for connections made on contact
   if (stride > 255)
     throw InputError("fluid.connection_radius gives " + std::to_string(stride) +
                      " connections per particle (at most 255)");
@@ -120,12 +122,37 @@ void initial_layout(const InitialState& init, const BoundaryLayout& layout,
   }
 }
 
+ConnectionStats count_connections(const InitialState& init, const std::vector<int32_t>& index_of_id,
+                                  uint32_t n_active, const std::vector<uint32_t>& conn_partner,
+                                  const std::vector<float>& conn_rest,
+                                  const std::vector<uint8_t>& conn_count,
+                                  const std::vector<uint8_t>& bcount) {
+  auto active = [&](uint32_t id) { return static_cast<uint32_t>(index_of_id[id]) < n_active; };
+  ConnectionStats c;
+  const size_t stride = init.conn_stride;
+  for (uint32_t id = 0; id < conn_count.size(); ++id) {
+    if (!active(id)) continue;
+    for (uint32_t k = 0; k < conn_count[id]; ++k)
+      c.fluid_connections +=
+          conn_rest[id * stride + k] >= 0.0f && active(conn_partner[id * stride + k]) ? 1 : 0;
+  }
+  for (uint8_t b : bcount) {
+    c.boundary_connections += b;
+    c.stuck_particles += b > 0 ? 1 : 0;
+  }
+  return c;
+}
+
 void check_state(const InitialState& init, const BackendState& st) {
   const uint32_t n = init.n_total(), nf = init.params.n_fluid;
   const size_t nb_conn = init.params.stick ? size_t(nf) * kMaxBoundaryConnections : 0;
   if (st.ids.size() != n || st.pos.size() != n || st.velrho.size() != n)
     throw InputError("checkpoint has " + std::to_string(st.ids.size()) + " particles, the scene " +
                      std::to_string(n));
+  if (st.conn_partner.size() != init.conn_partner.size() ||
+      st.conn_rest.size() != init.conn_rest.size() ||
+      st.conn_count.size() != init.conn_count.size())
+    throw InputError("checkpoint connections do not match the scene");
   if (st.bpartner.size() != nb_conn || st.brest.size() != nb_conn ||
       st.bcount.size() != (init.params.stick ? nf : 0) ||
       st.bbest.size() != (init.params.stick ? nf : 0))
@@ -145,7 +172,7 @@ std::size_t bytes_per_particle(const InitialState& init) {
   std::size_t b = 2 * (16 + 16 + 4) + 16 + 4 + 4 + 4 + 4 + 4;
   const double fluid_share =
       init.n_total() ? double(init.params.n_fluid) / double(init.n_total()) : 1.0;
-  std::size_t conn = init.conn_stride * (4 + 4) + 1;
+  std::size_t conn = init.conn_stride * (4 + 4) + 1 + (init.params.merging ? 1 + 4 : 0);
   if (init.params.stick) conn += kMaxBoundaryConnections * (4 + 4) + 1 + 2;
   return b + static_cast<std::size_t>(std::ceil(conn * fluid_share));
 }

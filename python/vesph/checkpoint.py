@@ -19,7 +19,8 @@ from vesph.io import atomic_open
 
 FORMAT = 1
 _SCALARS = ("time", "dt", "step", "n_active")
-_ARRAYS = ("ids", "pos", "velrho", "bpartner", "brest", "bcount", "bbest")
+_ARRAYS = ("ids", "pos", "velrho", "conn_partner", "conn_rest", "conn_count", "bpartner",
+           "brest", "bcount", "bbest")
 
 
 class CheckpointError(VesphError):

@@ -31,6 +31,15 @@ class Material:
 
     correction: float  # correction coefficient c of seed Eq. 9 (1)
     xsph_eps: float  # XSPH epsilon of seed Eq. 6 (1)
+    break_stretch: float = 0.0  # connections break beyond this multiple of r0; 0 = never
+    yield_ratio: float = 0.0  # plastic yield strain (1); 0 = elastic
+    plasticity_rate: float = 0.0  # plastic creep rate (1/s)
+    merge: bool = False  # form connections on contact
+
+    def as_tuple(self) -> tuple:
+        """The order the C++ core takes."""
+        return (self.correction, self.xsph_eps, self.break_stretch, self.yield_ratio,
+                self.plasticity_rate, self.merge)
 
 
 @dataclass(eq=False)
@@ -180,13 +189,18 @@ def _boundary_points(lattice: _Lattice) -> np.ndarray:
 
 
 def _materials(scene: Scene) -> tuple[list[Material], list[int]]:
-    """Material table (distinct (c, eps) pairs by first appearance) and each shape's index."""
+    """Material table (distinct materials by first appearance) and each shape's index."""
     table: dict[Material, int] = {}
     of_shape = []
     for shape in scene.fluid.shapes:
-        c = scene.fluid.correction if shape.correction is None else shape.correction
-        eps = scene.fluid.xsph_eps if shape.xsph_eps is None else shape.xsph_eps
-        of_shape.append(table.setdefault(Material(float(c), float(eps)), len(table)))
+        def pick(key):
+            value = getattr(shape, key)
+            return getattr(scene.fluid, key) if value is None else value
+
+        mat = Material(float(pick("correction")), float(pick("xsph_eps")),
+                       float(pick("break_stretch")), float(pick("yield_ratio")),
+                       float(pick("plasticity_rate")), bool(pick("merge")))
+        of_shape.append(table.setdefault(mat, len(table)))
     return list(table), of_shape
 
 

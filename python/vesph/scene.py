@@ -103,6 +103,7 @@ def _unique(faces: list[str]) -> list[str]:
 Positive = number(gt=0)
 NonNegative = number(ge=0)
 Fraction = number(ge=0, le=1)
+BreakStretch = number(ge=0)
 Vec3 = Annotated[tuple[float, float, float], BeforeValidator(_vec3)]
 Face = Literal["x-", "x+", "y-", "y+", "z-", "z+"]
 StrictBool = Annotated[bool, Strict()]
@@ -146,6 +147,12 @@ class _ShapeBase(_Model):
         None, "Per-shape correction coefficient c (1); unset = fluid.correction."
     )
     xsph_eps: Fraction | None = _f(None, "Per-shape XSPH epsilon (1); unset = fluid.xsph_eps.")
+    break_stretch: BreakStretch | None = _f(
+        None, "Per-shape breaking stretch (1); unset = fluid.break_stretch.")
+    yield_ratio: Fraction | None = _f(None, "Per-shape yield strain (1); unset = fluid.yield_ratio.")
+    plasticity_rate: NonNegative | None = _f(
+        None, "Per-shape plasticity rate (1/s); unset = fluid.plasticity_rate.")
+    merge: StrictBool | None = _f(None, "Per-shape merging on/off; unset = fluid.merge.")
 
 
 class SphereShape(_ShapeBase):
@@ -225,7 +232,20 @@ class FluidConfig(_Model):
         "the solver uses c_eff = 1 - (1 - c)^(dt / dt_ref), so the look survives a change of "
         "dp or CFL.",
     )
-    connection_radius: NonNegative = _f(0.0, "Radius of the initial connections (m); 0 = h.")
+    connection_radius: NonNegative = _f(
+        0.0, "Radius of the initial connections (m), at most 2h; 0 = h.")
+    break_stretch: BreakStretch = _f(
+        0.0, "A connection breaks when stretched beyond this multiple of its rest length (1); "
+        "0 = never (the paper's behaviour).")
+    yield_ratio: Fraction = _f(
+        0.0, "Plasticity (Clavet et al. 2005): strain gamma tolerated before the rest length "
+        "creeps toward the current length (1); 0 = elastic.")
+    plasticity_rate: NonNegative = _f(
+        0.0, "Plasticity: rate alpha at which the rest length creeps (1/s); 0 = elastic.")
+    merge: StrictBool = _f(
+        False, "Merging: particles that come within the connection radius of particles they "
+        "are not connected to connect to them (rest length = their distance), so touching "
+        "gels become one.")
     artificial_viscosity: NonNegative = _f(0.0, "Monaghan artificial viscosity alpha (1); 0=off.")
     density_diffusion: Fraction = _f(
         0.0, "Delta-SPH (Molteni-Colagrossi) density diffusion coefficient delta (1); 0 = off."

@@ -83,7 +83,7 @@ class Simulation:
                 boundary_pos=np.ascontiguousarray(
                     init.boundary_positions, dtype=np.float32
                 ).reshape(-1, 3),
-                materials=[(float(m.correction), float(m.xsph_eps)) for m in init.materials],
+                materials=[m.as_tuple() for m in init.materials],
                 dp=init.dp,
                 h=init.h,
                 rho0=init.rho0,

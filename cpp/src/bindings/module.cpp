@@ -66,7 +66,7 @@ Vec3 vec3_of(const std::vector<float>& v, const char* what) {
 class Solver {
  public:
   Solver(Points fluid_pos, Points fluid_vel, Scalars fluid_rho, Indices fluid_material,
-         Points boundary_pos, std::vector<std::tuple<float, float>> materials, float dp, float h,
+         Points boundary_pos, std::vector<std::tuple<float, float, float, float, float, bool>> materials, float dp, float h,
          float rho0, float c0, std::vector<float> gravity, float alpha, float delta,
          float connection_radius, float dt_ref, bool stick, std::vector<float> box_min,
          std::vector<float> box_max, double dt_fixed, double cfl, const std::string& backend,
@@ -99,8 +99,13 @@ class Solver {
     p.dt_ref = dt_ref;
     p.stick = stick ? 1 : 0;
     p.n_materials = static_cast<int>(materials.size());
-    for (size_t m = 0; m < materials.size(); ++m)
-      p.materials[m] = Material{std::get<0>(materials[m]), std::get<1>(materials[m])};
+    for (size_t m = 0; m < materials.size(); ++m) {
+      const auto& t = materials[m];
+      p.materials[m] = Material{std::get<0>(t), std::get<1>(t), std::get<2>(t),
+                                std::get<3>(t), std::get<4>(t), std::get<5>(t) ? 1 : 0};
+      p.connection_control |= (std::get<2>(t) > 0.0f || std::get<3>(t) > 0.0f) ? 1 : 0;
+      p.merging |= std::get<5>(t) ? 1 : 0;
+    }
     p.n_fluid = static_cast<uint32_t>(nf);
     p.box_min = vec3_of(box_min, "box_min");
     p.box_max = vec3_of(box_max, "box_max");
@@ -192,6 +197,10 @@ class Solver {
     d["ids"] = to_numpy(std::move(st.ids), {n});
     d["pos"] = to_numpy(flatten(st.pos), {n, 4});
     d["velrho"] = to_numpy(flatten(st.velrho), {n, 4});
+    const size_t nc_slots = st.conn_partner.size(), nc_ids = st.conn_count.size();
+    d["conn_partner"] = to_numpy(std::move(st.conn_partner), {nc_slots});
+    d["conn_rest"] = to_numpy(std::move(st.conn_rest), {nc_slots});
+    d["conn_count"] = to_numpy(std::move(st.conn_count), {nc_ids});
     const size_t nb = st.bpartner.size();
     d["bpartner"] = to_numpy(std::move(st.bpartner), {nb});
     d["brest"] = to_numpy(std::move(st.brest), {nb});
@@ -210,6 +219,9 @@ class Solver {
     st.ids = array_of<uint32_t>(d["ids"]);
     st.pos = vec4_of(array_of<float>(d["pos"]));
     st.velrho = vec4_of(array_of<float>(d["velrho"]));
+    st.conn_partner = array_of<uint32_t>(d["conn_partner"]);
+    st.conn_rest = array_of<float>(d["conn_rest"]);
+    st.conn_count = array_of<uint8_t>(d["conn_count"]);
     st.bpartner = array_of<uint32_t>(d["bpartner"]);
     st.brest = array_of<float>(d["brest"]);
     st.bcount = array_of<uint8_t>(d["bcount"]);
@@ -264,7 +276,8 @@ NB_MODULE(_core, m) {
     }
   });
   nb::class_<Solver>(m, "Solver")
-      .def(nb::init<Points, Points, Scalars, Indices, Points, std::vector<std::tuple<float, float>>,
+      .def(nb::init<Points, Points, Scalars, Indices, Points,
+                    std::vector<std::tuple<float, float, float, float, float, bool>>,
                     float, float, float, float, std::vector<float>, float, float, float, float,
                     bool, std::vector<float>, std::vector<float>, double, double,
                     const std::string&, int, int, int>(),

@@ -47,6 +47,10 @@ class CpuBackend final : public Backend {
     ids_tmp_.resize(n);
     vstar_.resize(n);
     p_over_rho2_.resize(n);
+    if (init.params.merging) {
+      free_slots_.assign(n, 0);
+      wanted_.assign(n, -1);
+    }
     dt_bound_.resize(n);
     keys_.resize(init.params.n_fluid);
     index_of_id_.assign(n, -1);
@@ -101,25 +105,13 @@ class CpuBackend final : public Backend {
   }
 
   ConnectionStats connection_stats() override {
-    ConnectionStats c;
-    const uint32_t n = init_.n_total();
-    auto active = [&](uint32_t id) {
-      return static_cast<uint32_t>(index_of_id_[id]) < st_.n_active;
-    };
-    for (uint32_t id = 0; id < init_.conn_count.size(); ++id) {
-      if (!active(id)) continue;
-      for (uint32_t k = 0; k < init_.conn_count[id]; ++k)
-        c.fluid_connections += active(init_.conn_partner[id * init_.conn_stride + k]) ? 1 : 0;
-    }
-    for (uint32_t id = 0; id < bcount_.size(); ++id) {
-      c.boundary_connections += bcount_[id];
-      c.stuck_particles += bcount_[id] > 0 ? 1 : 0;
-    }
-    return c;
+    return count_connections(init_, index_of_id_, st_.n_active, init_.conn_partner,
+                             init_.conn_rest, init_.conn_count, bcount_);
   }
 
   BackendState save_state() override {
-    return BackendState{st_, ids_, state_pos_, state_velrho_, bpartner_, brest_, bcount_, bbest_};
+    return BackendState{st_,           ids_,     state_pos_, state_velrho_, init_.conn_partner,
+                        init_.conn_rest, init_.conn_count, bpartner_, brest_, bcount_, bbest_};
   }
 
   void load_state(const BackendState& s) override {
@@ -128,6 +120,9 @@ class CpuBackend final : public Backend {
     ids_ = s.ids;
     state_pos_ = s.pos;
     state_velrho_ = s.velrho;
+    init_.conn_partner = s.conn_partner;
+    init_.conn_rest = s.conn_rest;
+    init_.conn_count = s.conn_count;
     bpartner_ = s.bpartner;
     brest_ = s.brest;
     bcount_ = s.bcount;
@@ -184,6 +179,7 @@ class CpuBackend final : public Backend {
                             init_.conn_stride};
     v.bconn = BoundaryConnectionView{bpartner_.data(), brest_.data(), bcount_.data(),
                                      bbest_.data()};
+    v.merge = MergeView{free_slots_.data(), wanted_.data()};
     const StepGrids grids{GridView{geo, fluid_start_.data()},
                           GridView{geo, boundary_start_.data()}};
 
@@ -197,6 +193,11 @@ class CpuBackend final : public Backend {
       min_bound = std::min(min_bound, dt_bound_[i]);
     // 4-5. XSPH, connection correction, position update.
     parallel_for(threads_, n, [&](uint32_t i) { correct_particle(i, p, kernel_, grids, v, dt); });
+    // 6. Merging: requests, then the mutual ones connect.
+    if (p.merging) {
+      parallel_for(threads_, n, [&](uint32_t i) { merge_select(i, p, grids, v); });
+      parallel_for(threads_, n, [&](uint32_t i) { merge_apply(i, v); });
+    }
 
     st_.time += st_.dt;
     st_.step += 1;
@@ -216,7 +217,8 @@ class CpuBackend final : public Backend {
   std::vector<uint32_t> ids_tmp_, keys_, perm_, fluid_start_, boundary_start_;
   uint32_t n_boundary_ = 0;
   std::vector<float> dt_bound_, p_over_rho2_;
-  std::vector<int32_t> index_of_id_;
+  std::vector<int32_t> index_of_id_, wanted_;
+  std::vector<uint8_t> free_slots_;
   // Boundary connections by fluid id (stick).
   std::vector<uint32_t> bpartner_;
   std::vector<float> brest_;

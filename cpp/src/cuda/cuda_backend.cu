@@ -169,28 +169,17 @@ class CudaBackend final : public Backend {
   }
 
   ConnectionStats connection_stats() override {
-    const uint32_t n = init_.n_total();
-    const uint32_t nf = init_.params.n_fluid;
-    std::vector<int32_t> where(n);
-    std::vector<uint8_t> bcount(init_.params.stick ? nf : 0);
     VESPH_CUDA_CHECK(cudaStreamSynchronize(stream_));
-    VESPH_CUDA_CHECK(
-        cudaMemcpy(where.data(), index_of_id_.data(), n * 4, cudaMemcpyDeviceToHost));
-    if (!bcount.empty())
-      VESPH_CUDA_CHECK(cudaMemcpy(bcount.data(), bcount_.data(), nf, cudaMemcpyDeviceToHost));
-    const uint32_t n_active = host_ctrl_[0].n_active;
-    auto active = [&](uint32_t id) { return static_cast<uint32_t>(where[id]) < n_active; };
-    ConnectionStats c;
-    for (uint32_t id = 0; id < init_.conn_count.size(); ++id) {
-      if (!active(id)) continue;
-      for (uint32_t k = 0; k < init_.conn_count[id]; ++k)
-        c.fluid_connections += active(init_.conn_partner[id * init_.conn_stride + k]) ? 1 : 0;
-    }
-    for (uint8_t b : bcount) {
-      c.boundary_connections += b;
-      c.stuck_particles += b > 0 ? 1 : 0;
-    }
-    return c;
+    std::vector<int32_t> where;
+    std::vector<uint32_t> partner;
+    std::vector<float> rest;
+    std::vector<uint8_t> count, bcount;
+    download(where, index_of_id_);
+    download(partner, conn_partner_);
+    download(rest, conn_rest_);
+    download(count, conn_count_);
+    if (init_.params.stick) download(bcount, bcount_);
+    return count_connections(init_, where, host_ctrl_[0].n_active, partner, rest, count, bcount);
   }
 
   BackendState save_state() override {
@@ -204,6 +193,9 @@ class CudaBackend final : public Backend {
     download(s.ids, ids_);
     download(s.pos, state_pos_);
     download(s.velrho, state_velrho_);
+    download(s.conn_partner, conn_partner_);
+    download(s.conn_rest, conn_rest_);
+    download(s.conn_count, conn_count_);
     if (init_.params.stick) {
       download(s.bpartner, bpartner_);
       download(s.brest, brest_);
@@ -220,6 +212,11 @@ class CudaBackend final : public Backend {
     ids_.upload(s.ids.data(), n, stream_);
     state_pos_.upload(s.pos.data(), n, stream_);
     state_velrho_.upload(s.velrho.data(), n, stream_);
+    if (!s.conn_partner.empty()) {
+      conn_partner_.upload(s.conn_partner.data(), s.conn_partner.size(), stream_);
+      conn_rest_.upload(s.conn_rest.data(), s.conn_rest.size(), stream_);
+    }
+    if (!s.conn_count.empty()) conn_count_.upload(s.conn_count.data(), s.conn_count.size(), stream_);
     if (init_.params.stick) {
       bpartner_.upload(s.bpartner.data(), s.bpartner.size(), stream_);
       brest_.upload(s.brest.data(), s.brest.size(), stream_);
@@ -314,6 +311,7 @@ class CudaBackend final : public Backend {
                             init_.conn_stride};
     v.bconn = BoundaryConnectionView{bpartner_.data(), brest_.data(), bcount_.data(),
                                      bbest_.data()};
+    v.merge = MergeView{free_slots_.data(), wanted_.data()};
     const StepGrids grids{GridView{geo, cell_start_.data()},
                           GridView{geo, boundary_start_.data()}};
     const uint32_t* n_active_ptr = cell_start_.data() + n_cells;
@@ -347,6 +345,21 @@ class CudaBackend final : public Backend {
         s.n_active = *n_active_ptr;
         correct_particle(i, p, k, grids, s, static_cast<float>(ctrl->dt));
         ids[i] = ids_sorted[i];
+      });
+      VESPH_CUDA_CHECK(cudaGetLastError());
+    }
+    // 6. Merging: requests, then the mutual ones connect.
+    if (p.merging) {
+      stage_kernel<<<grid_blocks(n), kBlock, 0, stream_>>>(n, ctrl, [=] __device__(uint32_t i) {
+        StepViews s = v;
+        s.n_active = *n_active_ptr;
+        merge_select(i, p, grids, s);
+      });
+      VESPH_CUDA_CHECK(cudaGetLastError());
+      stage_kernel<<<grid_blocks(n), kBlock, 0, stream_>>>(n, ctrl, [=] __device__(uint32_t i) {
+        StepViews s = v;
+        s.n_active = *n_active_ptr;
+        merge_apply(i, s);
       });
       VESPH_CUDA_CHECK(cudaGetLastError());
     }
@@ -418,6 +431,10 @@ class CudaBackend final : public Backend {
     alloc(vstar_, n);
     alloc(dt_bound_, n);
     alloc(p_over_rho2_, n);
+    if (init_.params.merging) {
+      alloc(free_slots_, n);
+      alloc(wanted_, n);
+    }
     alloc(keys_, nf);
     alloc(keys_sorted_, nf);
     alloc(iota_, nf);
@@ -491,7 +508,8 @@ class CudaBackend final : public Backend {
   DeviceBuffer<uint32_t> ids_, ids_sorted_, keys_, keys_sorted_, iota_, perm_, cell_start_,
       boundary_start_;
   uint32_t n_boundary_ = 0;
-  DeviceBuffer<int32_t> index_of_id_;
+  DeviceBuffer<int32_t> index_of_id_, wanted_;
+  DeviceBuffer<uint8_t> free_slots_;
   DeviceBuffer<float> dt_bound_, min_bound_, p_over_rho2_;
   DeviceBuffer<DeviceControl> ctrl_;
   DeviceBuffer<uint32_t> conn_partner_;

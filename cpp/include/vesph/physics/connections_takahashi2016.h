@@ -31,6 +31,42 @@ VESPH_HD VESPH_INLINE Vec3 connection_correction(const Vec3& p_ij, float r0, flo
   return (-inv_dt * coef * stretch / d) * p_ij;
 }
 
+// Connection control (the seed paper's future work), on the predicted length L = |p_ij|:
+// - breaking: L > break_stretch r0 ends the connection (break_stretch 0: never);
+// - plasticity (Clavet, Beaudoin and Poulin 2005): beyond the yield strain gamma the rest
+//   length creeps toward L at rate alpha:
+//     L > (1 + gamma) r0:  r0 += dt alpha (L - (1 + gamma) r0)
+//     L < (1 - gamma) r0:  r0 -= dt alpha ((1 - gamma) r0 - L)
+// Both ends of a connection see the same L and r0, so both copies stay equal.
+struct ConnectionControl {
+  float break_stretch, yield_ratio, plasticity_rate;
+};
+
+// Coefficients of a connection between two materials: the means; a breaking stretch set on
+// one side only applies as set (0 means never, not 0).
+VESPH_HD VESPH_INLINE ConnectionControl pair_control(const Material& a, const Material& b) {
+  ConnectionControl c;
+  c.break_stretch = a.break_stretch > 0.0f && b.break_stretch > 0.0f
+                        ? 0.5f * (a.break_stretch + b.break_stretch)
+                        : (a.break_stretch > 0.0f ? a.break_stretch : b.break_stretch);
+  c.yield_ratio = 0.5f * (a.yield_ratio + b.yield_ratio);
+  c.plasticity_rate = 0.5f * (a.plasticity_rate + b.plasticity_rate);
+  return c;
+}
+
+VESPH_HD VESPH_INLINE bool connection_breaks(const ConnectionControl& m, float length, float r0) {
+  return m.break_stretch > 0.0f && length > m.break_stretch * r0;
+}
+
+VESPH_HD VESPH_INLINE float plastic_rest_length(const ConnectionControl& m, float length, float r0,
+                                                float dt) {
+  if (m.yield_ratio <= 0.0f || m.plasticity_rate <= 0.0f) return r0;
+  const float hi = (1.0f + m.yield_ratio) * r0, lo = (1.0f - m.yield_ratio) * r0;
+  if (length > hi) return r0 + dt * m.plasticity_rate * (length - hi);
+  if (length < lo) return r0 - dt * m.plasticity_rate * (lo - length);
+  return r0;
+}
+
 // m_j / (m_i + m_j): 1/2 for two fluid particles of equal mass.
 VESPH_HD VESPH_INLINE float fluid_mass_factor(float m_i, float m_j) { return m_j / (m_i + m_j); }
 

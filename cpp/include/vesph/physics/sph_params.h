@@ -12,12 +12,18 @@ namespace vesph {
 constexpr int kMaxMaterials = 16;
 // Capacity of a fluid particle's boundary ("stick") connection list.
 constexpr int kMaxBoundaryConnections = 16;
+// Slots beyond the initial connections kept free for merging.
+constexpr unsigned kMergeSpareSlots = 12;
 
-// A fluid material: the connection stiffness c of Takahashi et al. 2016 (Eq. 9) and the
-// XSPH coefficient eps (Eq. 6).
+// A fluid material: the connection stiffness c of Takahashi et al. 2016 (Eq. 9), the XSPH
+// coefficient eps (Eq. 6), and connection control (0 = off for each).
 struct Material {
-  float correction;  // c in [0, 1]: fraction of a connection's stretch removed per step
-  float xsph_eps;    // eps in [0, 1]
+  float correction;       // c in [0, 1]: fraction of a connection's stretch removed per step
+  float xsph_eps;         // eps in [0, 1]
+  float break_stretch;    // a connection breaks beyond this multiple of its rest length
+  float yield_ratio;      // plasticity: strain tolerated before the rest length creeps
+  float plasticity_rate;  // plasticity: creep rate alpha (1/s)
+  int merge;              // 1: new connections form with particles that come within reach
 };
 
 struct SphParams {
@@ -37,6 +43,8 @@ struct SphParams {
   float connection_radius;  // (m), at most 2h
   float dt_ref;             // reference step of c (s); 0 = c applies per step as is
   int stick;                // 1 = fluid-boundary connections rebuilt (seed Eq. 10)
+  int connection_control;   // 1 = some material breaks or yields connections
+  int merging;              // 1 = some material forms new connections
   int n_materials;
   Material materials[kMaxMaterials];
   // Particles with id < n_fluid are fluid, the rest boundary.

@@ -65,6 +65,10 @@ struct BackendState {
   StepState step;
   std::vector<uint32_t> ids;  // particle id at each index of the state order
   std::vector<Vec4> pos, velrho;
+  // Fluid connections by id (they change when connections break, yield or merge).
+  std::vector<uint32_t> conn_partner;
+  std::vector<float> conn_rest;
+  std::vector<uint8_t> conn_count;
   // Boundary connections by fluid id (stick only; empty otherwise).
   std::vector<uint32_t> bpartner;
   std::vector<float> brest;
@@ -73,7 +77,7 @@ struct BackendState {
 };
 
 struct ConnectionStats {
-  uint64_t fluid_connections = 0;     // fluid-fluid slots in use (each pair counted twice)
+  uint64_t fluid_connections = 0;     // fluid-fluid connections (each pair counted twice)
   uint64_t boundary_connections = 0;  // fluid-boundary connections in use
   uint64_t stuck_particles = 0;       // fluid particles with at least one boundary connection
 };
@@ -101,6 +105,13 @@ bool cuda_compiled();
 int cuda_device_count();  // 0 when not compiled or no GPU
 std::string cuda_device_name(int device);
 std::unique_ptr<Backend> make_cuda_backend(const InitialState& init, int device);
+
+// Counts of connections alive between particles still in the run.
+ConnectionStats count_connections(const InitialState& init, const std::vector<int32_t>& index_of_id,
+                                  uint32_t n_active, const std::vector<uint32_t>& conn_partner,
+                                  const std::vector<float>& conn_rest,
+                                  const std::vector<uint8_t>& conn_count,
+                                  const std::vector<uint8_t>& bcount);
 
 // Throws InputError unless `state` fits `init` (sizes, a permutation of the ids).
 void check_state(const InitialState& init, const BackendState& state);

@@ -16,11 +16,19 @@ VESPH_HD VESPH_INLINE bool is_fluid(const Vec4& pos) { return pos.w >= 0.0f; }
 VESPH_HD VESPH_INLINE int material_of(const Vec4& pos) { return static_cast<int>(pos.w); }
 
 // Fluid-fluid connections of Takahashi et al. 2016: at most `stride` per particle, by id.
+// A particle's row is written only by that particle (breaking, plasticity, merging).
 struct ConnectionView {
-  const uint32_t* partner;  // [id * stride + k]: partner particle id
-  const float* rest;        // [id * stride + k]: rest length r0 (m)
-  const uint8_t* count;     // [id]: connections in use
+  uint32_t* partner;  // [id * stride + k]: partner particle id
+  float* rest;        // [id * stride + k]: rest length r0 (m); < 0: broken (a free slot)
+  uint8_t* count;     // [id]: slots used (broken ones included)
   uint32_t stride;
+};
+
+// Merging scratch, by sorted index: free slots after this step's breaking, and the
+// partner each particle asks for (mutual requests become connections).
+struct MergeView {
+  uint8_t* free_slots;
+  int32_t* wanted;
 };
 
 // Fluid-boundary connections (seed Eq. 10), rebuilt in the first sweep when stick is on.
@@ -52,6 +60,7 @@ struct StepViews {
   Vec4* velrho_out;
   ConnectionView conn;
   BoundaryConnectionView bconn;
+  MergeView merge;
 };
 
 }  // namespace vesph

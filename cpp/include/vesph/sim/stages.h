@@ -161,18 +161,36 @@ VESPH_HD VESPH_INLINE void correct_particle(uint32_t i, const SphParams& p, cons
   const float half_mass = fluid_mass_factor(p.mass, p.mass);
   Vec3 dv{0.0f, 0.0f, 0.0f};
   const uint32_t n_conn = s.conn.count ? s.conn.count[id_i] : 0u;
+  uint32_t free_slots = s.conn.stride - n_conn;
   for (uint32_t c = 0; c < n_conn; ++c) {
-    const int32_t j = s.index_of_id[s.conn.partner[id_i * s.conn.stride + c]];
+    const uint32_t slot = id_i * s.conn.stride + c;
+    float r0 = s.conn.rest[slot];
+    if (r0 < 0.0f) {  // broken earlier: a free slot
+      ++free_slots;
+      continue;
+    }
+    const int32_t j = s.index_of_id[s.conn.partner[slot]];
     if (j < 0 || static_cast<uint32_t>(j) >= s.n_active) continue;  // partner removed
     const Vec4 pos_j = s.pos[j];
     const int mat_j = material_of(pos_j);
     const float c_j = mat_j == material_of(pos_i)
                           ? c_i
                           : effective_correction(p, p.materials[mat_j].correction, dt);
-    const Vec3 pred_j = xyz(pos_j) + dt * xyz(s.vstar[j]);
-    dv += connection_correction(pred_i - pred_j, s.conn.rest[id_i * s.conn.stride + c],
-                                0.5f * (c_i + c_j) * half_mass, inv_dt);
+    const Vec3 p_ij = pred_i - (xyz(pos_j) + dt * xyz(s.vstar[j]));
+    if (p.connection_control) {
+      const ConnectionControl cc = pair_control(mat_i, p.materials[mat_j]);
+      const float length = norm(p_ij);
+      if (connection_breaks(cc, length, r0)) {
+        s.conn.rest[slot] = -1.0f;
+        ++free_slots;
+        continue;
+      }
+      r0 = plastic_rest_length(cc, length, r0, dt);
+      s.conn.rest[slot] = r0;
+    }
+    dv += connection_correction(p_ij, r0, 0.5f * (c_i + c_j) * half_mass, inv_dt);
   }
+  if (p.merging) s.merge.free_slots[i] = static_cast<uint8_t>(free_slots);
   if (p.stick) {
     const uint32_t n_b = s.bconn.count[id_i];
     for (uint32_t c = 0; c < n_b; ++c) {
@@ -185,6 +203,52 @@ VESPH_HD VESPH_INLINE void correct_particle(uint32_t i, const SphParams& p, cons
   v += dv;
   s.velrho_out[i] = make_vec4(v, vs_i.w);
   s.pos_out[i] = make_vec4(x_i + dt * v, pos_i.w);
+}
+
+// Stage 6a, merging on: the partner particle i asks for — its nearest fluid neighbour within
+// the connection radius that it is not connected to, both with merging on and a free slot.
+VESPH_HD VESPH_INLINE void merge_select(uint32_t i, const SphParams& p, const StepGrids& grids,
+                                        const StepViews& s) {
+  if (i < s.n_boundary || i >= s.n_active) return;
+  s.merge.wanted[i] = -1;
+  const Vec4 pos_i = s.pos[i];
+  if (!p.materials[material_of(pos_i)].merge || s.merge.free_slots[i] == 0) return;
+  const uint32_t id_i = s.id[i];
+  const uint32_t* row = s.conn.partner + size_t(id_i) * s.conn.stride;
+  const float* rest = s.conn.rest + size_t(id_i) * s.conn.stride;
+  const uint32_t n_conn = s.conn.count[id_i];
+  float best_r2 = p.connection_radius * p.connection_radius;
+  int32_t best = -1;
+  grids.fluid.for_each_neighbor(
+      i, xyz(pos_i), s.pos, best_r2, [&](uint32_t j, const Vec4& pos_j, const Vec3&, float r2) {
+        if (r2 >= best_r2 || !p.materials[material_of(pos_j)].merge || s.merge.free_slots[j] == 0)
+          return;
+        const uint32_t id_j = s.id[j];
+        for (uint32_t c = 0; c < n_conn; ++c)
+          if (row[c] == id_j && rest[c] >= 0.0f) return;  // already connected
+        best_r2 = r2;
+        best = static_cast<int32_t>(j);
+      });
+  s.merge.wanted[i] = best;
+}
+
+// Stage 6b: a mutual request becomes a connection at the current distance; both ends add
+// it to their own rows, in a broken slot or at the end.
+VESPH_HD VESPH_INLINE void merge_apply(uint32_t i, const StepViews& s) {
+  if (i < s.n_boundary || i >= s.n_active) return;
+  const int32_t j = s.merge.wanted[i];
+  if (j < 0 || s.merge.wanted[j] != static_cast<int32_t>(i)) return;
+  const uint32_t id_i = s.id[i];
+  const size_t base = size_t(id_i) * s.conn.stride;
+  uint32_t slot = s.conn.count[id_i];
+  for (uint32_t c = 0; c < s.conn.count[id_i]; ++c)
+    if (s.conn.rest[base + c] < 0.0f) {
+      slot = c;
+      break;
+    }
+  if (slot == s.conn.count[id_i]) s.conn.count[id_i] = static_cast<uint8_t>(slot + 1);
+  s.conn.partner[base + slot] = s.id[j];
+  s.conn.rest[base + slot] = norm(xyz(s.pos[i]) - xyz(s.pos[j]));
 }
 
 }  // namespace vesph
