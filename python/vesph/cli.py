@@ -66,6 +66,13 @@ def _cmd_render(args: argparse.Namespace) -> int:
     return run_render_cli(args)
 
 
+def _cmd_validate(args: argparse.Namespace) -> int:
+    from vesph.validate.__main__ import main as validate_main
+
+    rest = args.validate_args
+    return int(validate_main(rest[1:] if rest[:1] == ["--"] else rest) or 0)
+
+
 def _cmd_mesh(args: argparse.Namespace) -> int:
     from vesph.mesh import run_mesh_cli
 
@@ -113,6 +120,11 @@ def build_parser() -> argparse.ArgumentParser:
         render.add_argument("run_dir")
     render.set_defaults(func=_cmd_render)
 
+    validate = sub.add_parser("validate", help="the validation suite (docs/VALIDATION.md); "
+                              "options as python -m vesph.validate --help")
+    validate.add_argument("validate_args", nargs=argparse.REMAINDER)
+    validate.set_defaults(func=_cmd_validate)
+
     mesh = sub.add_parser("mesh", help="surface meshes (PLY/OBJ) of a run's frames "
                           "(needs the optional package pysplashsurf)")
     try:
@@ -126,6 +138,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["validate"]:  # its own options: hand them over untouched
+        argv = ["validate", "--", *argv[1:]] if argv[1:2] != ["--"] else argv
     parser = build_parser()
     args = parser.parse_args(argv)
     from vesph.run import RunInterrupted

@@ -1,7 +1,9 @@
 // XSPH velocity smoothing (Schechter and Bridson 2012; seed Eq. 6 with the sign of its
 // CUDA listing, the printed equation's sign is wrong):
 //   v_i = v*_i - eps sum_j (m_j / rho_j) (v*_i - v*_j) W_ij     over fluid neighbours j.
-// The sum is antisymmetric in (i, j), so it conserves linear momentum.
+// With the m_j / rho_j weight the pair terms are antisymmetric only where rho_i = rho_j,
+// so linear momentum is conserved up to the density differences (measured: 2.5e-7 of
+// sum |m v| over a collision, docs/VALIDATION.md); XSPH does damp angular momentum.
 #pragma once
 
 #include "vesph/core/vec.h"

@@ -1,0 +1,144 @@
+"""Dam break (c = 0) against Martin & Moyce (1952): surge-front position Z = front/a
+against T = t sqrt(2 g / a) up to T = 3.4, at several resolutions a/dp.
+
+Front: the largest x of a fluid particle with at least 3 other fluid particles within 2h
+(the connected liquid; a detached droplet ahead of the surge has fewer), plus dp/2 because
+a particle stands for the cube of side dp around it (so Z = 1 exactly at t = 0). A
+percentile of x was not used: the fraction of particles in the front changes with the
+resolution, so a percentile moves the front back by a resolution-dependent amount.
+
+Two configurations run on the same scene (scenes/dam_break.toml):
+- "core": the Newtonian WCSPH core as DualSPHysics runs a dam break: XSPH off, Monaghan
+  artificial viscosity alpha = 0.01, delta-SPH 0.1, hydrostatic initial density;
+- "scene": the scene as shipped (XSPH eps = 0.5 applied to the velocity, as the seed paper
+  does for gels), which acts as a strong viscosity on a Newtonian fluid.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import common
+from .reference import MARTIN_MOYCE_T, MARTIN_MOYCE_Z
+
+NAME = "dam_break"
+TITLE = "Dam break against Martin & Moyce (1952)"
+A = 0.1  # column width a of scenes/dam_break.toml (m); its height is 2a
+T_END = 3.4
+T_SAMPLE = 0.05
+TEST_WINDOW = (1.0, 2.5)  # T range of the quick test (after the acceleration phase)
+
+CONFIGS = {
+    "core": {
+        "fluid.xsph_eps": 0.0,
+        "fluid.artificial_viscosity": 0.01,
+        "fluid.density_diffusion": 0.1,
+        "fluid.hydrostatic_init": True,
+    },
+    "scene": {},
+}
+CONFIG_TEXT = {
+    "core": "XSPH off, alpha = 0.01, delta-SPH 0.1, hydrostatic start",
+    "scene": "scenes/dam_break.toml as shipped (XSPH eps = 0.5)",
+}
+RESOLUTIONS = {  # a/dp per mode and configuration
+    "quick": {"core": (6, 8, 10), "scene": (6, 8, 10)},
+    "full": {"core": (10, 20, 40, 80), "scene": (10, 20, 40)},
+}
+
+
+def time_scale() -> float:
+    """T / t = sqrt(2 g / a)."""
+    return math.sqrt(2.0 * common.G / A)
+
+
+def run_one(config: str, a_over_dp: int, settings: common.Settings) -> dict:
+    dp = A / a_over_dp
+    sc = common.scene("dam_break", {"simulation.dp": dp, **CONFIGS[config]})
+    ts = time_scale()
+    with common.Timer() as timer:
+        sim = common.simulation(sc, settings)
+        radius = 2.0 * sim.initial.h
+
+        def measure(s):
+            x = s.positions()
+            return {"front": common.connected_front(x, radius) + dp / 2,
+                    "xmax": float(x[:, 0].max()) + dp / 2}
+
+        times = np.arange(0.0, T_END + 1e-9, T_SAMPLE) / ts
+        series, stopped = common.sample(sim, times, measure)
+    T = np.array(series["t"]) * ts
+    Z = np.array(series["front"]) / A
+    Z_ref = common.interp_at(MARTIN_MOYCE_T, T, Z)
+    err = (Z_ref - MARTIN_MOYCE_Z) / MARTIN_MOYCE_Z
+    window = (MARTIN_MOYCE_T >= TEST_WINDOW[0]) & (MARTIN_MOYCE_T <= TEST_WINDOW[1])
+    info = common.run_info(sim, timer.s)
+    settings.log(f"  dam break {config} a/dp={a_over_dp}: N={info['fluid']}, "
+                 f"max|err|={np.nanmax(np.abs(err)):.3f}, {timer.s:.1f} s")
+    return {
+        "config": config,
+        "a_over_dp": a_over_dp,
+        **info,
+        "stopped": stopped,
+        "T": common.round_series(T.tolist()),
+        "Z": common.round_series(Z.tolist()),
+        "Z_max": common.round_series((np.array(series["xmax"]) / A).tolist()),
+        "Z_at_data": common.round_series(Z_ref.tolist()),
+        "rel_error": common.round_series(err.tolist(), 4),
+        "max_abs_error": float(np.nanmax(np.abs(err))),
+        "mean_abs_error": float(np.nanmean(np.abs(err))),
+        "max_abs_error_window": float(np.nanmax(np.abs(err[window]))),
+        "mean_error_window": float(np.nanmean(err[window])),
+        "max_abs_error_T_ge_1": float(np.nanmax(np.abs(err[MARTIN_MOYCE_T >= 1.0]))),
+    }
+
+
+def run(settings: common.Settings) -> dict:
+    runs = []
+    with common.Timer() as timer:
+        for config, resolutions in RESOLUTIONS[settings.mode].items():
+            for n in resolutions:
+                runs.append(run_one(config, n, settings))
+    device = runs[0]["device"] if runs else ""
+    result = {
+        **common.result_header(NAME, settings, timer.s, device),
+        "reference": {"T": MARTIN_MOYCE_T.tolist(), "Z": MARTIN_MOYCE_Z.tolist()},
+        "a": A,
+        "configs": CONFIG_TEXT,
+        "test_window": TEST_WINDOW,
+        "front_definition": "max x of fluid particles with >= 3 fluid neighbours within 2h, "
+        "+ dp/2",
+        "runs": runs,
+    }
+    if settings.plots:
+        result["plots"] = plot(result, settings)
+    return result
+
+
+def plot(result: dict, settings: common.Settings) -> list[str]:
+    plt = common.pyplot()
+    configs = list(result["configs"])
+    fig, axes = plt.subplots(1, len(configs), figsize=(5.2 * len(configs), 4.0), sharey=True)
+    fig2, axes2 = plt.subplots(1, len(configs), figsize=(5.2 * len(configs), 3.2), sharey=True)
+    axes, axes2 = np.atleast_1d(axes), np.atleast_1d(axes2)
+    for ax, ax2, config in zip(axes, axes2, configs):
+        runs = [r for r in result["runs"] if r["config"] == config]
+        for r in runs:
+            ax.plot(r["T"], r["Z"], label=f"a/dp = {r['a_over_dp']}")
+            ax2.plot(MARTIN_MOYCE_T, 100 * np.array(r["rel_error"], dtype=float), "o-", ms=3,
+                     label=f"a/dp = {r['a_over_dp']}")
+        ax.plot(MARTIN_MOYCE_T, MARTIN_MOYCE_Z, "ks", mfc="none", label="Martin & Moyce 1952")
+        ax.set(title=f"{config}: {result['configs'][config]}", xlabel="T = t sqrt(2g/a)",
+               xlim=(0, T_END))
+        ax.title.set_fontsize(8)
+        ax2.axhspan(-5, 5, color="g", alpha=0.1)
+        ax2.axvspan(*TEST_WINDOW, color="b", alpha=0.05)
+        ax2.set(title=config, xlabel="T", xlim=(0, T_END))
+        ax.legend(fontsize=7)
+        ax2.legend(fontsize=7)
+    axes[0].set_ylabel("Z = front / a")
+    axes2[0].set_ylabel("(Z - Z_MM) / Z_MM  (%)")
+    return [common.save_figure(fig, settings, "dam_break_front"),
+            common.save_figure(fig2, settings, "dam_break_error")]

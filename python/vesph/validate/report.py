@@ -1,0 +1,468 @@
+"""docs/VALIDATION.md, generated from the results JSON of every case (never edited by hand):
+what ran where (mode, backend, device, commit), tables of the measured numbers, the plots,
+and what the numbers say."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from . import CASES, common, conservation, dam_break, drops, pyramid, still_water
+
+
+def _pct(v, digits: int = 1, sign: bool = False) -> str:
+    if v is None:
+        return "n/a"
+    return f"{100 * v:+.{digits}f}%" if sign else f"{100 * v:.{digits}f}%"
+
+
+def _num(v, fmt: str = ".3f") -> str:
+    return "n/a" if v is None else format(v, fmt)
+
+
+def _table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def _images(result: dict, rel: str) -> str:
+    return "\n".join(f"![{p}]({rel}/{p})" for p in result.get("plots", []) if p)
+
+
+def _provenance(results: dict[str, dict]) -> str:
+    rows = []
+    for name in CASES:
+        r = results.get(name)
+        if r is None:
+            rows.append([f"`{name}`", "not run", "", "", "", "", ""])
+            continue
+        rows.append([f"`{name}`", f"**{r['mode']}**", r["backend"], r.get("device", ""),
+                     r.get("commit", ""), r.get("date", ""), f"{r.get('wall_s', 0):.0f} s"])
+    return _table(["case", "mode", "backend", "device", "commit", "date", "wall time"], rows)
+
+
+def _stopped(r: dict) -> str:
+    return f" (stopped early: {r['stopped']})" if r.get("stopped") else ""
+
+
+# ----------------------------------------------------------------------------- sections
+
+
+def _dam_break(r: dict, rel: str) -> str:
+    runs = r["runs"]
+    rows = [[f"{x['config']}", x["a_over_dp"], x["fluid"], _pct(x["max_abs_error"]),
+             _pct(x["mean_abs_error"]), _pct(x["max_abs_error_window"]),
+             _pct(x["mean_error_window"], sign=True), _pct(x["max_abs_error_T_ge_1"]),
+             f"{x['wall_s']:.0f} s" + _stopped(x)] for x in runs]
+    finest = {}
+    for x in runs:
+        if x["config"] not in finest or x["a_over_dp"] > finest[x["config"]]["a_over_dp"]:
+            finest[x["config"]] = x
+    ref_t, ref_z = r["reference"]["T"], r["reference"]["Z"]
+    zrows = [[f"{t:.2f}", f"{z:.2f}"] + [
+        f"{_num(f['Z_at_data'][k], '.2f')} ({_pct(f['rel_error'][k], 0, True)})"
+        for f in finest.values()] for k, (t, z) in enumerate(zip(ref_t, ref_z))]
+    core = finest.get("core")
+    scene = finest.get("scene")
+    lo, hi = r["test_window"]
+    lines = [
+        "## 1. Dam break (c = 0) against Martin & Moyce (1952)",
+        "",
+        f"A water column a = {r['a']} m wide and 2a high, spanning the tank's width "
+        "(0.1 m, walls on both sides), is released in a 0.6 m tank "
+        "(`scenes/dam_break.toml`); the surge front Z = front / a is compared with Martin & "
+        "Moyce's data (SPEC §6) against T = t sqrt(2 g / a) up to T = 3.4.",
+        "",
+        "- **Front**: the largest x of a fluid particle that has at least 3 other fluid "
+        "particles within 2h, plus dp/2 (a particle stands for the cube of side dp around it, "
+        "so Z = 1 at t = 0). Requiring neighbours skips droplets thrown ahead of the surge; a "
+        "percentile of x was not used because the share of particles in the front changes "
+        "with resolution, which would bias the front by a resolution-dependent amount.",
+        "- **Error**: (Z_sim - Z_MM) / Z_MM at the table's 15 T values, the simulated curve "
+        "(sampled every dT = 0.05) interpolated linearly. Max and mean of |error| over all "
+        f"points, over the test window T in [{lo}, {hi}] (after the acceleration phase "
+        "T < 1, where the experiment's gate release dominates), and over T >= 1.",
+        "- **Configurations**: " + "; ".join(f"`{k}`: {v}" for k, v in r["configs"].items())
+        + ". `core` is the Newtonian WCSPH core as DualSPHysics runs this case; `scene` "
+        "shows what the seed paper's XSPH (eps = 0.5 applied to the velocity every step) "
+        "does to a Newtonian fluid.",
+        "",
+        _table(["config", "a/dp", "fluid particles", "max abs err", "mean abs err",
+                f"max abs err T in [{lo}, {hi}]", f"mean err T in [{lo}, {hi}]",
+                "max abs err T >= 1", "wall"], rows),
+        "",
+        "Z at the data points for the finest run of each configuration (error in brackets):",
+        "",
+        _table(["T", "Z (Martin & Moyce)"] + [f"Z {k}, a/dp = {f['a_over_dp']}"
+                                              for k, f in finest.items()], zrows),
+        "",
+        _images(r, rel),
+        "",
+    ]
+    if core:
+        met = core["max_abs_error_T_ge_1"] is not None and core["max_abs_error_T_ge_1"] <= 0.05
+        series = sorted((x for x in runs if x["config"] == "core"), key=lambda x: x["a_over_dp"])
+        trend = ", ".join(f"{_pct(x['max_abs_error_window'], 0)} at a/dp = {x['a_over_dp']}"
+                          for x in series)
+        ahead = core["mean_error_window"] > 0
+        errs = [abs(e) if e is not None else -1.0 for e in core["rel_error"]]
+        k_peak = max(range(len(errs)), key=errs.__getitem__)
+        peak_t, peak_e = ref_t[k_peak], core["rel_error"][k_peak]
+        lines += [
+            f"**What it shows.** The `core` front at the finest resolution run here "
+            f"(a/dp = {core['a_over_dp']}) is within {_pct(core['max_abs_error_T_ge_1'])} of "
+            f"the data for T >= 1 (mean {_pct(core['mean_abs_error'])} over all points): the "
+            f"5% target is **{'met' if met else 'not met'}** at this resolution. Largest error "
+            f"in the test window by resolution: {trend}. The simulated front runs "
+            f"{'*ahead* of' if ahead else 'behind'} the data in the test window. "
+            + ("An inviscid front is expected to run ahead of the experiment, whose early "
+               "phase is slowed by the gate's release and by friction on the floor, which "
+               "SPH with free-slip dynamic boundaries does not have (numerical dam breaks "
+               "commonly run ahead of these data). " if ahead else "")
+            + f"The error is largest at T = {peak_t:.2f} ({_pct(peak_e, 0, True)}) and "
+            f"{_pct(core['rel_error'][-1], 0, True)} at T = {ref_t[-1]:.2f}.",
+        ]
+    if scene:
+        lines += [
+            "",
+            f"The `scene` configuration (XSPH eps = 0.5) lags far behind the data "
+            f"({_pct(scene['mean_error_window'], sign=True)} mean error in the test window at "
+            f"a/dp = {scene['a_over_dp']}): XSPH applied to the velocity every step removes "
+            "about eps of each particle's velocity difference to its neighbours per step, an "
+            "effective kinematic viscosity of order eps h^2 / dt ~ eps h c0 / CFL, some 10^4 "
+            "times water's at these resolutions (it shrinks only in proportion to h). That "
+            "suits gels but makes the shipped Newtonian dam break a very viscous fluid; "
+            "`dam_break.toml` should turn XSPH off and use the `core` settings to be the "
+            "Newtonian check SPEC §3 asks for.",
+        ]
+    return "\n".join(lines)
+
+
+def _still_water(r: dict, rel: str) -> str:
+    rows = [[x["config"], f"{x['dp']:g}", x["fluid"], _pct(x["max_abs_error"], 2),
+             _pct(x["rms_error"], 2), _pct(x["layer_max_abs_error"], 1),
+             f"{x['speed_max']:.2e}", f"{x['speed_p95']:.2e}",
+             f"{x['speed_max'] / x['v_free_fall']:.1e}", f"{x['wall_s']:.0f} s" + _stopped(x)]
+            for x in r["runs"]]
+    scene = [x for x in r["runs"] if x["config"] == "scene"]
+    delta = [x for x in r["runs"] if x["config"] == "delta"]
+    lines = [
+        "## 2. Still water: hydrostatic pressure and residual speeds",
+        "",
+        "A 0.2 m column (`scenes/still_water.toml`, c = 0, hydrostatic initial density) in "
+        "a 0.1 x 0.1 m box, run for 1 s; then the pressure against rho0 g (H - z), errors "
+        "relative to the bottom pressure rho0 g H. **Probes**: the Shepard-interpolated "
+        "pressure sum V_j P_j W / sum V_j W of the fluid at points on the column's vertical "
+        "centre line every dp/2 from z = h to H - h (what an SPH pressure gauge reads). "
+        "**Layers**: the mean pressure of each particle layer (thickness dp), which shows "
+        "what the kernel averages over.",
+        "",
+        _table(["config", "dp", "fluid", "max abs err, probes", "rms err, probes",
+                "max abs err, layer means", "max speed (m/s)", "95th pct speed (m/s)",
+                "max speed / sqrt(2gH)", "wall"], rows),
+        "",
+        _images(r, rel),
+        "",
+    ]
+    if scene and scene[-1]["layer_max_abs_error"] > 2 * scene[-1]["max_abs_error"]:
+        f = scene[-1]
+        lines += [
+            f"**What it shows.** As shipped, the gauge profile is within "
+            f"{_pct(f['max_abs_error'], 1)} of hydrostatic at dp = {f['dp']:g} and the "
+            f"particles are at rest (max speed {f['speed_max']:.1e} m/s after 1 s). The "
+            f"particles' own pressures are not: the layer means near the floor alternate "
+            f"from layer to layer by up to {_pct(f['layer_max_abs_error'], 0)} of rho0 g H. "
+            "The start-up transient (the wall particles start at rho0, i.e. zero pressure, "
+            "under a fluid at hydrostatic pressure, so the bottom layers first sink into the "
+            "floor and rebound) leaves a layered pressure pattern that exerts no net force on "
+            "the lattice (an odd-even mode of the collocated scheme), so nothing damps it: "
+            "XSPH smooths velocities, not densities. Starting the wall particles at the "
+            "hydrostatic density of their depth would avoid the transient.",
+        ]
+    if delta:
+        f = delta[-1]
+        lines += [
+            "",
+            f"With delta-SPH (0.1) the layering is gone, but the gauge profile drifts low "
+            f"near the floor (max {_pct(f['max_abs_error'], 1)} at dp = {f['dp']:g}): the "
+            "Molteni-Colagrossi term diffuses the hydrostatic density gradient itself and "
+            "its sum is one-sided at the wall (the known defect that Fourtakas et al. 2019 "
+            "correct by diffusing only the departure from hydrostatic).",
+        ]
+    return "\n".join(lines)
+
+
+def _drops(r: dict, rel: str) -> str:
+    rows = [[x["label"], x["fluid"], f"{x['t_landing']:.2f}", f"{1000 * x['bounce']:.1f}",
+             f"{x['lift_off_dp']:.2f}", f"{x['min_height'] / x['initial_height']:.2f}",
+             f"{x['max_width'] / x['initial_width']:.2f}", f"{x['final_height']:.3f}",
+             f"{x['final_width']:.3f}", f"{x['final_aspect']:.2f}",
+             x["connections"].get("stuck_particles", 0), f"{x['wall_s']:.0f} s" + _stopped(x)]
+            for x in r["runs"]]
+    by = {x["label"]: x for x in r["runs"]}
+    lines = [
+        "## 3. The paper's drops: sphere (c = 0.01, 0.001, 0.0005, stick off and on), cube",
+        "",
+        f"The sphere r = 0.2 m falls 0.1 m onto the floor (`scenes/sphere*.toml`), the cube "
+        f"of side 0.3 m falls 0.3 m (`scenes/cube.toml`); dp = {r['dp']:g}. Height = z "
+        "extent + dp, width = x extent + dp. First landing: the first minimum of the centre "
+        "of mass z_cm; bounce: how far z_cm rises after it; lift-off: how far the lowest "
+        "particle rises after it (in dp: 0 when the blob stays on the floor); final: means "
+        f"over the last {drops.FINAL_WINDOW} s.",
+        "",
+        _table(["run", "fluid", "first landing (s)", "bounce of z_cm (mm)", "lift-off (dp)",
+                "min height / initial", "max width / initial", "final height (m)",
+                "final width (m)", "final height/width", "stuck particles", "wall"], rows),
+        "",
+        _images(r, rel),
+        "",
+    ]
+    need = ("sphere c=0.01", "sphere c=0.001", "sphere c=0.0005", "sphere c=0.01 stick")
+    if all(k in by for k in need):
+        a, b, c, s = (by[k] for k in need)
+        flatter = a["final_aspect"] > b["final_aspect"] > c["final_aspect"]
+        lines += [
+            "**What it shows** (the paper's claims, SPEC §6):",
+            f"- with stick off the c = 0.01 sphere bounces (z_cm rises "
+            f"{1000 * a['bounce']:.0f} mm after the first landing, its lowest particle lifts "
+            f"{a['lift_off_dp']:.1f} dp off the floor) and keeps its shape (final "
+            f"height/width {a['final_aspect']:.2f});",
+            f"- lower c spreads flatter: final height/width {a['final_aspect']:.2f} (c = "
+            f"0.01), {b['final_aspect']:.2f} (0.001), {c['final_aspect']:.2f} (0.0005)"
+            f" - {'monotonic in c, as in Fig. 8' if flatter else 'NOT monotonic in c'}; the "
+            f"softer gels also bounce less ({1000 * b['bounce']:.0f} and "
+            f"{1000 * c['bounce']:.0f} mm);",
+            f"- with stick on the sphere does not rebound: its lowest particles stay on the "
+            f"floor (lift-off {s['lift_off_dp']:.2f} dp against {a['lift_off_dp']:.2f} dp "
+            f"without stick) while the body above still springs back (z_cm rises "
+            f"{1000 * s['bounce']:.0f} mm, against {1000 * a['bounce']:.0f} mm); "
+            f"{s['connections'].get('stuck_particles', 0)} particles hold boundary "
+            "connections at the end.",
+        ]
+    if "cube c=0.01" in by:
+        q = by["cube c=0.01"]
+        lines += [f"- the cube bounces (z_cm rises {1000 * q['bounce']:.0f} mm, lift-off "
+                  f"{q['lift_off_dp']:.1f} dp) and ends at height/width "
+                  f"{q['final_aspect']:.2f}."]
+    return "\n".join(lines)
+
+
+def _pyramid(r: dict, rel: str) -> str:
+    rows = [["on" if x["stick"] else "off", x["fluid"], f"{x['t_contact']:.2f}",
+             f"{x['tip_z_start']:.3f}", f"{x['tip_z_contact']:.3f}", f"{x['tip_z_end']:.3f}",
+             f"{x['tip_sag']:.3f}", f"{x['tip_bend']:.3f}", f"{x['z_cm_contact']:.3f}",
+             f"{x['z_cm_end']:.3f}",
+             f"{x['x_cm_end']:.3f}", x["stuck_end"], f"{x['wall_s']:.0f} s" + _stopped(x)]
+            for x in r["runs"]]
+    on = [x for x in r["runs"] if x["stick"]]
+    off = [x for x in r["runs"] if not x["stick"]]
+    lines = [
+        "## 4. The pyramid thrown against the wall (stick on)",
+        "",
+        f"The tetrahedron of `scenes/pyramid.toml` (c = 0.01, v0 = 10 m/s along x, dp = "
+        f"{r['dp']:g}) hits the wall at x = 5. Tip: the mean of the "
+        f"{on[0]['tip_particles'] if on else '?'} "
+        f"particles that start within {pyramid.TIP_DEPTH} m of the apex (2, 2, 4). Contact: "
+        "the first stuck particle (stick on) or the front within 3 dp of the wall (stick off); "
+        "sag: tip height at contact - tip height at the end; bend: the same for the tip's "
+        "height above the centre of mass (the sag that is not the whole body hanging lower).",
+        "",
+        _table(["stick", "fluid", "contact (s)", "tip z at start", "tip z at contact",
+                "tip z at end", "tip sag (m)", "tip bend (m)", "z_cm at contact", "z_cm at end",
+                "x_cm at end",
+                "stuck particles at end", "wall"], rows),
+        "",
+        _images(r, rel),
+        "",
+    ]
+    if on and off and off[0]["z_cm_end"] < on[0]["z_cm_end"] - 0.5:
+        a, b = on[0], off[0]
+        lines += [
+            f"**What it shows.** With stick on the body stays on the wall (centre of mass at "
+            f"z = {a['z_cm_end']:.2f} m at the end, {a['stuck_end']} particles stuck) and its "
+            f"tip sags {a['tip_sag']:.2f} m under gravity after the contact, as in the paper's "
+            f"Fig. 10; with stick off it slides down the wall to the floor (centre of mass at "
+            f"z = {b['z_cm_end']:.2f} m). "
+            + (f"Most of the sag is the whole body hanging lower on its stretched wall and "
+               f"internal connections (its centre of mass sinks "
+               f"{a['z_cm_contact'] - a['z_cm_end']:.2f} m); relative to the body the tip "
+               f"hardly bends ({abs(a['tip_bend']):.3f} m) at this resolution."
+               if abs(a["tip_bend"]) < 0.5 * abs(a["tip_sag"]) else
+               f"The tip bends down relative to the body by {a['tip_bend']:.2f} m.")
+        ]
+    return "\n".join(lines)
+
+
+def _conservation(r: dict, rel: str) -> str:
+    mrows = [[x["label"], x["fluid"], f"{x['max_dP']:.1e}", f"{x['max_dL']:.2f}",
+              f"{x['L_z_end']:.3f}", x["steps"], f"{x['wall_s']:.0f} s" + _stopped(x)]
+             for x in r["momentum"]]
+    erows = [[x["label"], x["fluid"], f"{x['max_KE_PE_minus_E0']:+.1e}",
+              f"{x['max_total_minus_E0']:+.3f}", f"{x['max_total_rise']:.3f}",
+              f"{x['total_end']:.3f}", f"{x['dissipated_end']:.3f}",
+              f"{x['wall_s']:.0f} s" + _stopped(x)] for x in r["energy"]]
+    ms, es = r["momentum_setup"], r["energy_setup"]
+    lines = [
+        "## 5. Conservation: momentum, energy budget of a drop",
+        "",
+        f"**Momentum.** Two spheres (r = 0.05 m, dp = {ms['dp']:g}, 0.04 m apart: no "
+        f"connection joins them) collide off-centre (offset 0.03 m) at 2 m/s relative speed, "
+        f"run for {ms['t_end']} s, no walls, no gravity. Linear momentum "
+        "error |P - P0| (largest component) relative to sum |m v0|, the float32 round-off "
+        "scale; angular momentum L about the origin relative to sum |m (x - x_cm) x v0|.",
+        "",
+        _table(["variant", "fluid", "max abs dP (rel.)", "max abs dL (rel.)", "L_z end / L_z0",
+                "steps", "wall"], mrows),
+        "",
+        f"**Energy budget.** The sphere drop (dp = {es['dp']:g}, {es['t_end']} s), E0 = the "
+        "initial potential energy sum m g z. Tracked: kinetic, potential (from the floor), "
+        "compression energy of the Tait fluid sum m e(rho) with e = (B/rho0)((x^6 - 1)/6 + "
+        "1/x - 1), x = rho/rho0, and the energy held by stretched connections sum k s^2/2 "
+        "with k = c m / (2 dt^2) (the correction removes the fraction c of a stretch s per "
+        "step: a spring of that stiffness on each particle of an equal-mass pair). "
+        "Dissipated = E0 - the sum. All in units of E0; 'max rise' is the largest increase "
+        "of the total between two samples (0.005 s apart).",
+        "",
+        _table(["variant", "fluid", "max (KE+PE)/E0 - 1, t > 0", "max total/E0 - 1",
+                "max rise of total", "total at end", "dissipated at end", "wall"], erows),
+        "",
+        _images(r, rel),
+        "",
+    ]
+    mom = {x["label"]: x for x in r["momentum"]}
+    en = {x["label"]: x for x in r["energy"]}
+    paper = en.get("c=0.01, eps=0.5 (paper)")
+    low = en.get("c=0.01, eps=0.1")
+    quarter = en.get("c=0.01, eps=0.25")
+    newton = en.get("c=0, eps=0.5 (Newtonian)")
+    if mom and paper:
+        base = mom.get("c=0.01, eps=0.5")
+        noxsph = mom.get("c=0.01, eps=0, dt=0.02 h/c0")
+        lines += [
+            "**What it shows.**",
+            f"- Linear momentum is conserved to round-off (max "
+            f"{max(x['max_dP'] for x in r['momentum']):.0e}"
+            " of sum |m v|) in every variant: pressure, XSPH and connection terms are "
+            "antisymmetric pair terms. (XSPH's m_j/rho_j weight is antisymmetric only for "
+            "rho_i = rho_j; the error is second order and below round-off here.)",
+        ]
+        liquid = mom.get("c=0, eps=0.5")
+        if base and noxsph and liquid:
+            lines += [
+                f"- Angular momentum is not conserved with XSPH on: after the off-centre hit "
+                f"{base['L_z_end']:.0%} of L_z is left for the gels (c = 0.01, they bounce "
+                f"apart) and {liquid['L_z_end']:.0%} for the liquid blobs (c = 0, they merge "
+                f"into one blob that should keep spinning), against {noxsph['L_z_end']:.1%} "
+                "with XSPH off (central pressure and connection forces only). XSPH pulls each "
+                "velocity toward its neighbours' kernel average, which is not a central "
+                "force and damps rigid rotation at free surfaces. Like c, its strength is "
+                "per step: at half the time step it acts twice as often. XSPH off, the gels' "
+                f"bounce is nearly elastic (kinetic energy after the hit "
+                f"{noxsph['series']['KE'][-1] / noxsph['series']['KE'][0]:.0%} of before, "
+                f"{base['series']['KE'][-1] / base['series']['KE'][0]:.0%} with eps = 0.5).",
+            ]
+        lines += [
+            f"- The paper's drop never gains energy: kinetic + potential stays below E0 after "
+            f"t = 0 (max {paper['max_KE_PE_minus_E0']:+.1e} E0), and the total including compression "
+            f"and connection energy only falls (largest rise between samples "
+            f"{paper['max_total_rise']:.3f} E0, within the approximation of the connection "
+            "energy). The plot shows where the energy goes: at each impact kinetic energy is "
+            "stored as connection stretch and compression, most of it comes back in the "
+            "bounce, and a step is dissipated (XSPH smoothing the velocity differences and "
+            "the inelastic position-based corrections). "
+            + (f"With eps = 0.25 less is dissipated ({quarter['dissipated_end']:.0%} of E0 "
+               f"against {paper['dissipated_end']:.0%}), but its total rises by up to "
+               f"{quarter['max_total_rise']:.3f} E0 between samples: it is near the stability "
+               "limit (below). " if quarter else "")
+            + (f"The Newtonian drop (c = 0) keeps no elastic store and dissipates "
+               f"{newton['dissipated_end']:.0%} of E0." if newton else ""),
+        ]
+        if low:
+            lines += [
+                f"- **The scheme is stable only with strong XSPH.** With eps = 0.1 the drop "
+                f"*gains* energy (total up to {1 + low['max_total_minus_E0']:.1f} E0"
+                f"{'; ' + low['stopped'] if low['stopped'] else ''}), and so does eps = 0 "
+                "at the default CFL (not run here: it blows up). This is consistent with the "
+                "update of SPEC §1/§2: drho/dt is taken from the old velocity and a from the "
+                "old density and both are applied at once, a forward-Euler step for the "
+                "acoustic (density-velocity) oscillation, which amplifies it by "
+                "sqrt(1 + (omega dt)^2) per step at any time step unless something damps it "
+                "(XSPH at eps ~ 0.5, or a much smaller step: the eps = 0 momentum run above "
+                "at CFL 0.02 is stable). Updating rho with the new velocity v* (symplectic "
+                "Euler, e.g. in the second sweep) should remove the growth.",
+            ]
+    return "\n".join(line for line in lines if line is not None)
+
+
+SECTIONS = {
+    dam_break.NAME: _dam_break,
+    still_water.NAME: _still_water,
+    drops.NAME: _drops,
+    pyramid.NAME: _pyramid,
+    conservation.NAME: _conservation,
+}
+
+
+def _tests_section() -> str:
+    return "\n".join([
+        "## Tests",
+        "",
+        "`tests/test_validation.py` runs the quick versions of the checks above in `make "
+        "test` (CPU, 2 threads, under 25 s each) with tolerances set from the measured "
+        "numbers: the dam-break front at a/dp = 10 (`core`) within 20% of Martin & Moyce for "
+        "T in [1, 2.5] (measured about 15%: a coarse front runs ahead of the data, and the "
+        "XSPH-on `scene` configuration, 35% behind, fails it); the still-water gauge "
+        "profile within 4% of hydrostatic at dp = 0.01 (measured about 2%); kinetic + "
+        "potential energy of the paper's drop never above E0 by more than float32 "
+        "round-off; linear momentum of the free collision conserved to 1e-6 of sum |m v| "
+        "(measured 2.5e-7). The paper's drop behaviours (bounce, stick, spreading with c) "
+        "are asserted in `tests/test_physics.py` and not repeated.",
+    ])
+
+
+def write(out: Path, doc: Path) -> None:
+    """Regenerate `doc` from the `<case>.json` files in `out` (cases not run: marked so)."""
+    results = {name: r for name in CASES
+               if (r := common.read_json(out / f"{name}.json")) is not None}
+    rel = os.path.relpath(out, doc.parent)
+    parts = [
+        "# Validation",
+        "",
+        "The physics measured against reference data (issue 5): the dam break against "
+        "Martin & Moyce, still water against hydrostatics, the paper's behaviours as "
+        "numbers, conservation and the energy budget. **Generated** by `make validate` "
+        "(`python -m vesph.validate`) from the JSON results in "
+        f"[`{rel}/`]({rel}/) (one file per case, every measured series included); do not "
+        "edit by hand.",
+        "",
+        "```sh",
+        "make validate                                    # full on a CUDA GPU, quick on CPU",
+        "python -m vesph.validate --full --backend cuda   # the paper's resolutions (GPU)",
+        "python -m vesph.validate --quick --backend cpu   # coarse, minutes on 2 cores",
+        "python -m vesph.validate --cases dam_break       # one case; the report keeps the others",
+        "python -m vesph.validate --report-only           # rebuild this file from the JSON",
+        "```",
+        "",
+        "Which results came from where (**quick** = coarse resolutions, **full** = the "
+        "paper's; each section names its resolution):",
+        "",
+        _provenance(results),
+        "",
+    ]
+    if any(r["mode"] == "quick" for r in results.values()):
+        parts += ["Cases marked **quick** hold the coarse CPU versions; "
+                  "`python -m vesph.validate --full --backend cuda` on a GPU machine replaces "
+                  "them with the paper's resolutions (a few minutes on an H100).", ""]
+    for name, section in SECTIONS.items():
+        if name in results:
+            parts += [section(results[name], rel), ""]
+        else:
+            parts += [f"## {CASES[name].TITLE}", "", "Not run yet.", ""]
+    parts.append(_tests_section())
+    doc.parent.mkdir(parents=True, exist_ok=True)
+    tmp = doc.with_name(doc.name + ".tmp")
+    tmp.write_text("\n".join(parts) + "\n")
+    os.replace(tmp, doc)
+
+

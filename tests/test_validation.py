@@ -1,0 +1,143 @@
+"""Quick versions of the validation cases (vesph.validate --quick, docs/VALIDATION.md):
+measured against reference data with tolerances set from what the quick runs measure, each
+able to fail. The paper's drop behaviours (bounce, stick, spreading with c) and the
+momentum of translating and colliding boxes are in test_physics.py and not repeated."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import vesph
+from vesph.validate import common, conservation, dam_break, still_water
+
+QUICK = common.Settings(mode="quick", backend="cpu", threads=2, out=None, plots=False)
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def test_connected_front_ignores_detached_droplets():
+    # A block of particles on a lattice plus one droplet ahead: the front is the block's.
+    dp, h = 0.01, 0.015
+    g = np.arange(10) * dp
+    block = np.stack(np.meshgrid(g, g[:4], g[:4], indexing="ij"), -1).reshape(-1, 3)
+    drop = np.array([[0.2, 0.0, 0.0], [0.205, 0.0, 0.0]])  # two particles: < 3 neighbours
+    x = np.vstack([block, drop])
+    assert common.connected_front(x, 2 * h) == pytest.approx(0.09)
+    assert common.connected_front(x, 2 * h, min_neighbours=1) == pytest.approx(0.205)
+
+
+def test_neighbour_counts_match_brute_force():
+    rng = np.random.default_rng(3)
+    x = rng.uniform(0.0, 0.1, size=(400, 3))
+    d = np.linalg.norm(x[:, None] - x[None], axis=2)
+    expected = (d < 0.02).sum(axis=1) - 1
+    np.testing.assert_array_equal(common.neighbour_counts(x, 0.02), expected)
+
+
+def test_lattice_pairs_are_the_solver_connections():
+    # The energy budget recomputes the connections from the initial lattice (SPEC §1);
+    # they must be exactly the solver's fluid-fluid connections (counted both ways).
+    sim = vesph.Simulation(common.scene("sphere", {"simulation.dp": 0.04}), backend="cpu",
+                           threads=1)
+    init = sim.initial
+    i, j = common.lattice_pairs(init.fluid_positions.astype(np.float64), init.dp,
+                                init.connection_radius)
+    assert 2 * len(i) == sim.connection_stats()["fluid_connections"]
+    r = np.linalg.norm(init.fluid_positions[i] - init.fluid_positions[j], axis=1)
+    assert r.max() < init.connection_radius and np.all(i != j)
+
+
+def test_compression_energy_is_the_work_of_the_tait_pressure():
+    # e(rho) = int P / rho^2 drho: its derivative must be P(rho) / rho^2.
+    rho0, B, rho = 1000.0, 2.8e5, np.array([980.0, 1000.0, 1020.0])
+    e = [common.compression_energy(np.array([r]), rho0, B, 1.0) for r in rho]
+    p = B * ((rho / rho0) ** 7 - 1)
+    assert e[1] == 0.0 and min(e) >= 0.0
+    for r, p_r in zip(rho, p):
+        de = (common.compression_energy(np.array([r + 0.01]), rho0, B, 1.0)
+              - common.compression_energy(np.array([r - 0.01]), rho0, B, 1.0)) / 0.02
+        assert de == pytest.approx(p_r / r**2, rel=1e-4, abs=1e-9)
+
+
+# ----------------------------------------------------------------------------- validation
+
+
+def test_dam_break_front_follows_martin_moyce():
+    # a/dp = 10 (2000 particles), the WCSPH core (XSPH off, alpha 0.01, delta-SPH 0.1).
+    # Measured: max |error| 15% for T in [1, 2.5], the simulated front ahead of the data
+    # (the experiment's gate slows its early phase); 20% leaves room for round-off-level
+    # changes but fails a front 35% behind, which the seed's XSPH eps = 0.5 gives.
+    r = dam_break.run_one("core", 10, QUICK)
+    assert r["stopped"] is None and r["removed"] == 0
+    assert r["max_abs_error_window"] < 0.20, r["rel_error"]
+    # The front moves: Z = 1 at rest, about 3 by T = 2.5.
+    z = np.array(r["Z"])
+    assert z[0] == pytest.approx(1.0, abs=1e-3) and z[-1] > 3.5
+
+
+def test_still_water_pressure_is_hydrostatic_after_settling():
+    # dp = 0.01, 1 s: gauge pressures on the centre line within 4% of rho0 g H of
+    # rho0 g (H - z) (measured 2.2%), at rest (measured max speed 5e-4 sqrt(2 g H)).
+    r = still_water.run_one("scene", 0.01, QUICK)
+    assert r["stopped"] is None and r["removed"] == 0
+    assert r["max_abs_error"] < 0.04, r["probe_rel_error"]
+    assert r["rms_error"] < 0.02
+    assert r["speed_max"] < 3e-3 * r["v_free_fall"]
+    # It settled: the residual speed fell by more than 10x from the start-up transient.
+    v_max = np.array(r["series"]["v_max"])
+    assert v_max[-5:].max() < 0.1 * v_max.max()
+
+
+def test_drop_never_gains_energy():
+    # The paper's drop (c = 0.01, eps = 0.5), dp = 0.03, 1 s. Kinetic + potential never
+    # exceeds E0 beyond float32 round-off (the scheme only dissipates; semi-implicit Euler
+    # even loses g^2 dt^2 / 2 per step in free fall). The total including compression and
+    # connection energy only falls, up to the approximation of the connection energy
+    # (measured largest rise 0.0015 E0 between samples); about a third is dissipated.
+    r = conservation.energy_run("c=0.01, eps=0.5 (paper)", QUICK)
+    assert r["stopped"] is None and r["removed"] == 0
+    assert r["max_KE_PE_minus_E0"] <= 1e-6
+    assert r["max_total_rise"] < 0.01
+    assert 0.5 < r["total_end"] < 0.9
+
+
+@pytest.mark.xfail(strict=True, reason="forward-Euler acoustic coupling (drho/dt from the old "
+                   "velocity) grows without strong XSPH damping; see docs/VALIDATION.md §5")
+def test_weakly_damped_drop_never_gains_energy():
+    r = conservation.energy_run("c=0.01, eps=0.1", QUICK, t_end=0.6)
+    assert r["max_total_minus_E0"] <= 1e-3
+
+
+def test_momentum_conserved_in_free_collision():
+    # Two gel spheres hit off-centre, no walls, no gravity (c = 0.01, eps = 0.5): linear
+    # momentum stays at its initial value to float32 round-off (measured 2.5e-7 of
+    # sum |m v| over 1000 steps; the tolerance is 4x that round-off).
+    r = conservation.momentum_run("c=0.01, eps=0.5", QUICK)
+    assert r["stopped"] is None and r["removed"] == 0
+    assert r["max_dP"] < 1e-6
+    ke = r["series"]["KE"]
+    assert ke[-1] < 0.5 * ke[0]  # they really collided (XSPH damps the bounce)
+
+
+def test_results_file_and_report(tmp_path):
+    # The JSON of a case is valid and the report names the mode and backend it came from.
+    from vesph.validate import CASES, report
+
+    assert set(CASES) == {"dam_break", "still_water", "drops", "pyramid", "conservation"}
+    settings = common.Settings(mode="quick", backend="cpu", threads=1, out=tmp_path / "v",
+                               plots=False)
+    result = conservation.momentum_run("c=0, eps=0.5", settings, t_end=0.02)
+    common.write_json(tmp_path / "v" / "conservation.json", {
+        **common.result_header("conservation", settings, 0.0, result["device"]),
+        "momentum": [result], "energy": [], "momentum_setup": conservation.MOMENTUM["quick"],
+        "energy_setup": conservation.ENERGY["quick"]})
+    data = json.loads((tmp_path / "v" / "conservation.json").read_text())
+    assert data["mode"] == "quick" and data["momentum"][0]["max_dP"] < 1e-6
+    report.write(tmp_path / "v", tmp_path / "VALIDATION.md")
+    text = (tmp_path / "VALIDATION.md").read_text()
+    assert "| `conservation` | **quick** | cpu |" in text
+    assert "Not run yet." in text  # the other cases
