@@ -72,6 +72,7 @@ class InitialState:
     fluid_positions: np.ndarray  # (N, 3) float32 (m)
     fluid_velocities: np.ndarray  # (N, 3) float32 (m/s)
     fluid_densities: np.ndarray  # (N,) float32 (kg/m^3)
+    boundary_densities: np.ndarray  # (M,) float32 (kg/m^3): rho0, or hydrostatic under water
     fluid_material: np.ndarray  # (N,) int32, index into materials
     materials: list[Material]
     boundary_positions: np.ndarray  # (M, 3) float32 (m)
@@ -277,6 +278,16 @@ def build_initial_state(scene: Scene) -> InitialState:
 
     layers = wall_layers(sim.h_factor)
     walled = [[f"{a}-" in domain.walls for a in _AXES], [f"{a}+" in domain.walls for a in _AXES]]
+    boundary = lattice.positions(_boundary_points(lattice))
+    boundary_rho = np.full(len(boundary), fluid.rho0, dtype=np.float64)
+    if fluid.hydrostatic_init and len(boundary):
+        # Walls under the water start at the water's hydrostatic density (else they start
+        # at zero pressure and the column sinks into them, then rings): those within the
+        # kernel reach (horizontally) of a fluid column.
+        near = _near_fluid_columns(positions, boundary, dp, layers)
+        depth = np.maximum(fluid_top - boundary[:, 2].astype(np.float64), 0.0) * near
+        g = float(np.linalg.norm(gravity))
+        boundary_rho = fluid.rho0 * (1.0 + fluid.rho0 * g * depth / B) ** (1.0 / GAMMA)
     return InitialState(
         dp=dp,
         h=h,
@@ -306,8 +317,26 @@ def build_initial_state(scene: Scene) -> InitialState:
         fluid_densities=densities.astype(np.float32),
         fluid_material=material,
         materials=materials,
-        boundary_positions=lattice.positions(_boundary_points(lattice)),
+        boundary_positions=boundary,
+        boundary_densities=boundary_rho.astype(np.float32),
     )
+
+
+def _near_fluid_columns(fluid: np.ndarray, points: np.ndarray, dp: float, reach: int) -> np.ndarray:
+    """For each point, whether a fluid particle lies within `reach` lattice cells of it in x
+    and y (a 2D occupancy grid of the fluid's columns, dilated)."""
+    lo = np.minimum(fluid[:, :2].min(axis=0), points[:, :2].min(axis=0)) - (reach + 1) * dp
+    def cells(p):
+        return np.floor((p[:, :2] - lo) / dp).astype(np.int64)
+    fc, pc = cells(fluid), cells(points)
+    shape = np.maximum(fc.max(axis=0), pc.max(axis=0)) + reach + 2
+    occ = np.zeros(shape, dtype=bool)
+    occ[fc[:, 0], fc[:, 1]] = True
+    grown = occ.copy()
+    for dx in range(-reach, reach + 1):
+        for dy in range(-reach, reach + 1):
+            grown |= np.roll(np.roll(occ, dx, axis=0), dy, axis=1)
+    return grown[pc[:, 0], pc[:, 1]]
 
 
 def estimate_counts(scene: Scene) -> tuple[int, int]:

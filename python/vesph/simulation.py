@@ -83,6 +83,7 @@ class Simulation:
                 boundary_pos=np.ascontiguousarray(
                     init.boundary_positions, dtype=np.float32
                 ).reshape(-1, 3),
+                boundary_rho=np.ascontiguousarray(init.boundary_densities, dtype=np.float32),
                 materials=[m.as_tuple() for m in init.materials],
                 dp=init.dp,
                 h=init.h,

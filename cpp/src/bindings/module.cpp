@@ -66,7 +66,9 @@ Vec3 vec3_of(const std::vector<float>& v, const char* what) {
 class Solver {
  public:
   Solver(Points fluid_pos, Points fluid_vel, Scalars fluid_rho, Indices fluid_material,
-         Points boundary_pos, std::vector<std::tuple<float, float, float, float, float, bool>> materials, float dp, float h,
+         Points boundary_pos, Scalars boundary_rho,
+         std::vector<std::tuple<float, float, float, float, float, bool>> materials, float dp,
+         float h,
          float rho0, float c0, std::vector<float> gravity, float alpha, float delta,
          float connection_radius, float dt_ref, bool stick, std::vector<float> box_min,
          std::vector<float> box_max, double dt_fixed, double cfl, const std::string& backend,
@@ -75,6 +77,7 @@ class Solver {
     if (fluid_vel.shape(0) != nf || fluid_rho.shape(0) != nf || fluid_material.shape(0) != nf)
       throw InputError("fluid arrays must all have the same length");
     if (nf == 0) throw InputError("the scene has no fluid particles");
+    if (boundary_rho.shape(0) != nb_) throw InputError("boundary arrays must have the same length");
     if (nf + nb_ >= (1ull << 31)) throw InputError("at most 2^31 particles");
     if (materials.empty() || materials.size() > kMaxMaterials)
       throw InputError("between 1 and " + std::to_string(kMaxMaterials) + " materials");
@@ -121,7 +124,7 @@ class Solver {
     }
     for (size_t b = 0; b < nb_; ++b) {
       s.pos[nf + b] = Vec4{boundary_pos(b, 0), boundary_pos(b, 1), boundary_pos(b, 2), -1.0f};
-      s.velrho[nf + b] = Vec4{0.0f, 0.0f, 0.0f, rho0};
+      s.velrho[nf + b] = Vec4{0.0f, 0.0f, 0.0f, std::max(boundary_rho(b), rho0)};
     }
     // The grid covers the box and every boundary particle.
     Vec3 lo = p.box_min, hi = p.box_max;
@@ -276,12 +279,12 @@ NB_MODULE(_core, m) {
     }
   });
   nb::class_<Solver>(m, "Solver")
-      .def(nb::init<Points, Points, Scalars, Indices, Points,
+      .def(nb::init<Points, Points, Scalars, Indices, Points, Scalars,
                     std::vector<std::tuple<float, float, float, float, float, bool>>,
                     float, float, float, float, std::vector<float>, float, float, float, float,
                     bool, std::vector<float>, std::vector<float>, double, double,
                     const std::string&, int, int, int>(),
-           "fluid_pos"_a, "fluid_vel"_a, "fluid_rho"_a, "fluid_material"_a, "boundary_pos"_a,
+           "fluid_pos"_a, "fluid_vel"_a, "fluid_rho"_a, "fluid_material"_a, "boundary_pos"_a, "boundary_rho"_a,
            "materials"_a, "dp"_a, "h"_a, "rho0"_a, "c0"_a, "gravity"_a, "alpha"_a, "delta"_a,
            "connection_radius"_a, "dt_ref"_a, "stick"_a, "box_min"_a, "box_max"_a, "dt_fixed"_a,
            "cfl"_a, "backend"_a = "cpu", "threads"_a = 0, "device"_a = 0, "grid_reach"_a = 1)
