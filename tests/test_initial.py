@@ -280,8 +280,12 @@ def test_material_table_with_shape_overrides():
 
 def test_every_scene_builds():
     for path in sorted(SCENES.glob("*.toml")):
-        state = build_initial_state(load_scene(path))
-        assert state.fluid_count > 0 and state.boundary_count > 0
+        scene = load_scene(path)
+        state = build_initial_state(scene)
+        assert state.fluid_count > 0
+        assert (state.boundary_count > 0) == bool(scene.domain.walls)
+        assert len(state.boundary_densities) == state.boundary_count
+        assert np.all(state.boundary_densities >= state.rho0)
         assert np.all(state.fluid_positions > state.domain_min)
         assert np.all(state.fluid_positions < state.domain_max)
 
