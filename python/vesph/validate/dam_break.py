@@ -31,17 +31,20 @@ T_SAMPLE = 0.05
 TEST_WINDOW = (1.0, 2.5)  # T range of the quick test (after the acceleration phase)
 
 CONFIGS = {
-    "core": {
-        "fluid.xsph_eps": 0.0,
-        "fluid.artificial_viscosity": 0.01,
-        "fluid.density_diffusion": 0.1,
-        "fluid.hydrostatic_init": True,
+    # scenes/dam_break.toml as shipped: XSPH off, alpha 0.01, delta-SPH 0.1, hydrostatic.
+    "core": {},
+    # The gel-style setting (XSPH eps = 0.5, nothing else), to show what XSPH costs water.
+    "scene": {
+        "fluid.xsph_eps": 0.5,
+        "fluid.artificial_viscosity": 0.0,
+        "fluid.density_diffusion": 0.0,
+        "fluid.hydrostatic_init": False,
     },
-    "scene": {},
 }
 CONFIG_TEXT = {
-    "core": "XSPH off, alpha = 0.01, delta-SPH 0.1, hydrostatic start",
-    "scene": "scenes/dam_break.toml as shipped (XSPH eps = 0.5)",
+    "core": "scenes/dam_break.toml as shipped: XSPH off, alpha = 0.01, delta-SPH 0.1, "
+            "hydrostatic start",
+    "scene": "XSPH eps = 0.5 (the gel default), no alpha, no delta-SPH",
 }
 RESOLUTIONS = {  # a/dp per mode and configuration
     "quick": {"core": (6, 8, 10), "scene": (6, 8, 10)},

@@ -84,9 +84,9 @@ def _dam_break(r: dict, rel: str) -> str:
         f"points, over the test window T in [{lo}, {hi}] (after the acceleration phase "
         "T < 1, where the experiment's gate release dominates), and over T >= 1.",
         "- **Configurations**: " + "; ".join(f"`{k}`: {v}" for k, v in r["configs"].items())
-        + ". `core` is the Newtonian WCSPH core as DualSPHysics runs this case; `scene` "
-        "shows what the seed paper's XSPH (eps = 0.5 applied to the velocity every step) "
-        "does to a Newtonian fluid.",
+        + ". `core` is the Newtonian WCSPH core as DualSPHysics runs this case (and as "
+        "`scenes/dam_break.toml` ships); `scene` shows what the seed paper's XSPH "
+        "(eps = 0.5 applied to the velocity every step) does to a Newtonian fluid.",
         "",
         _table(["config", "a/dp", "fluid particles", "max abs err", "mean abs err",
                 f"max abs err T in [{lo}, {hi}]", f"mean err T in [{lo}, {hi}]",
@@ -132,9 +132,8 @@ def _dam_break(r: dict, rel: str) -> str:
             "about eps of each particle's velocity difference to its neighbours per step, an "
             "effective kinematic viscosity of order eps h^2 / dt ~ eps h c0 / CFL, some 10^4 "
             "times water's at these resolutions (it shrinks only in proportion to h). That "
-            "suits gels but makes the shipped Newtonian dam break a very viscous fluid; "
-            "`dam_break.toml` should turn XSPH off and use the `core` settings to be the "
-            "Newtonian check SPEC §3 asks for.",
+            "suits gels but makes a Newtonian dam break a very viscous fluid, which is why "
+            "`dam_break.toml` ships the `core` settings.",
         ]
     return "\n".join(lines)
 
