@@ -44,7 +44,8 @@ def _size(text: str) -> int:
 
 
 def dam_break_overrides(total: int) -> dict:
-    """The peer case: DualSPHysics' 3D dam break style, c = 0, h = 2 dp, ~`total` particles.
+    """The peer case: DualSPHysics' 3D dam break style (scenes/dam_break.toml's settings:
+    XSPH off, artificial viscosity 0.01, delta-SPH 0.1), c = 0, h = 2 dp, ~`total` particles.
 
     A column 0.4 x 0.67 x 0.3 m (x, y, z) in a 1.6 x 0.67 x 0.4 m tank walled on five faces;
     dp is chosen so fluid + boundary is about `total`.
@@ -63,7 +64,7 @@ def dam_break_overrides(total: int) -> dict:
     return {
         "name": "dam_break_peer",
         "simulation.dp": float(dp), "simulation.h_factor": 2.0,
-        "fluid.correction": 0.0, "fluid.xsph_eps": 0.5,
+        "fluid.correction": 0.0,  # the scene's DualSPHysics-like settings: alpha, delta-SPH
         "fluid.shapes.0.min": [0.0, 0.0, 0.0], "fluid.shapes.0.max": col.tolist(),
         "domain.min": [0.0, 0.0, 0.0], "domain.max": tank.tolist(),
     }
