@@ -190,7 +190,7 @@ class Simulation:
         """None if every fluid particle is finite and slower than `speed_limit` (default
         c0: WCSPH flows stay far below Mach 1); else a one-line description of the first
         offending particle by id."""
-        snap = self._solver.snapshot()
+        snap = self._snapshot()  # shared with the frame written at the same step
         nf = self.initial_fluid_count
         x, v = snap["position"][:nf], snap["velocity"][:nf]
         bad = ~(np.isfinite(x).all(axis=1) & np.isfinite(v).all(axis=1))
@@ -199,7 +199,7 @@ class Simulation:
             return f"particle {pid} has a non-finite position or velocity"
         limit = float(speed_limit if speed_limit is not None else self.initial.c0)
         speed = np.linalg.norm(v, axis=1)
-        speed[~snap["active"][:nf].astype(bool)] = 0.0
+        speed[~snap["fluid_active"]] = 0.0
         pid = int(np.argmax(speed))
         if speed[pid] > limit:
             return (f"particle {pid} moves at {speed[pid]:.3g} m/s, faster than "
