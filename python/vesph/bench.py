@@ -12,13 +12,12 @@ import argparse
 import datetime as _dt
 import json
 import math
-import os
 import platform
-import subprocess
 from pathlib import Path
 
 import numpy as np
 
+from vesph.provenance import git_commit
 from vesph.scene import builtin_scene_path, load_scene
 from vesph.simulation import Simulation, available_backends
 
@@ -68,16 +67,6 @@ def dam_break_overrides(total: int) -> dict:
         "fluid.shapes.0.min": [0.0, 0.0, 0.0], "fluid.shapes.0.max": col.tolist(),
         "domain.min": [0.0, 0.0, 0.0], "domain.max": tank.tolist(),
     }
-
-
-def _git_commit() -> str:
-    if os.environ.get("VESPH_COMMIT"):
-        return os.environ["VESPH_COMMIT"]  # a copied tree without .git (the GPU machine)
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                              text=True, check=True, cwd=Path(__file__).parent).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def measure(scene, backend: str, steps: int, warmup: int, threads: int | None = None) -> dict:
@@ -157,7 +146,7 @@ def run_bench_cli(args: argparse.Namespace) -> int:
     out = Path(args.json or "bench.json")
     out.write_text(json.dumps({
         "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "commit": _git_commit(), "host": platform.node(), "cpu": platform.processor(),
+        "commit": git_commit(), "host": platform.node(), "cpu": platform.processor(),
         "results": rows}, indent=2))
     console.print(f"wrote {out}")
     return 0

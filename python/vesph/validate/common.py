@@ -7,7 +7,6 @@ import datetime as _dt
 import json
 import math
 import os
-import subprocess
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -16,6 +15,7 @@ from typing import Any, Callable
 import numpy as np
 
 import vesph
+from vesph.provenance import git_commit
 from vesph.scene import Scene, builtin_scene_path, load_scene
 
 G = 9.81  # |gravity| of every validation scene (m/s^2)
@@ -197,20 +197,6 @@ def interp_at(t_ref: np.ndarray, t: np.ndarray, y: np.ndarray) -> np.ndarray:
 # ----------------------------------------------------------------------------- results
 
 
-def git_commit() -> str:
-    """Short commit of the source tree (with "+dirty" when it has changes), or "unknown"."""
-    here = Path(__file__).resolve().parent
-    try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                              text=True, check=True, cwd=here, timeout=10).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, check=True, cwd=here,
-                               timeout=10).stdout.strip()
-        return head + ("+dirty" if dirty else "")
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-
-
 def result_header(case: str, settings: Settings, wall_s: float, device: str) -> dict[str, Any]:
     return {
         "case": case,
@@ -223,6 +209,14 @@ def result_header(case: str, settings: Settings, wall_s: float, device: str) -> 
         "date": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
         "wall_s": round(wall_s, 2),
     }
+
+
+def finish(case: str, settings: Settings, wall_s: float, device: str, plot, **fields) -> dict:
+    """A case's result: the header, its fields, and (plots on) the plot files."""
+    result = {**result_header(case, settings, wall_s, device), **fields}
+    if settings.plots:
+        result["plots"] = plot(result, settings)
+    return result
 
 
 def _clean(obj: Any) -> Any:

@@ -145,12 +145,10 @@ def run(settings: common.Settings) -> dict:
     with common.Timer() as timer:
         momentum = [momentum_run(label, settings) for label in MOMENTUM_VARIANTS]
         energy = [energy_run(label, settings) for label in ENERGY_VARIANTS]
-    result = {**common.result_header(NAME, settings, timer.s, momentum[0]["device"]),
-              "momentum": momentum, "energy": energy,
-              "momentum_setup": MOMENTUM[settings.mode], "energy_setup": ENERGY[settings.mode]}
-    if settings.plots:
-        result["plots"] = plot(result, settings)
-    return result
+    return common.finish(NAME, settings, timer.s, momentum[0]["device"], plot,
+                         momentum=momentum, energy=energy,
+                         momentum_setup=MOMENTUM[settings.mode],
+                         energy_setup=ENERGY[settings.mode])
 
 
 def plot(result: dict, settings: common.Settings) -> list[str]:

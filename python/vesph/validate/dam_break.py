@@ -105,19 +105,16 @@ def run(settings: common.Settings) -> dict:
             for n in resolutions:
                 runs.append(run_one(config, n, settings))
     device = runs[0]["device"] if runs else ""
-    result = {
-        **common.result_header(NAME, settings, timer.s, device),
-        "reference": {"T": MARTIN_MOYCE_T.tolist(), "Z": MARTIN_MOYCE_Z.tolist()},
-        "a": A,
-        "configs": CONFIG_TEXT,
-        "test_window": TEST_WINDOW,
-        "front_definition": "max x of fluid particles with >= 3 fluid neighbours within 2h, "
+    return common.finish(
+        NAME, settings, timer.s, device, plot,
+        reference={"T": MARTIN_MOYCE_T.tolist(), "Z": MARTIN_MOYCE_Z.tolist()},
+        a=A,
+        configs=CONFIG_TEXT,
+        test_window=TEST_WINDOW,
+        front_definition="max x of fluid particles with >= 3 fluid neighbours within 2h, "
         "+ dp/2",
-        "runs": runs,
-    }
-    if settings.plots:
-        result["plots"] = plot(result, settings)
-    return result
+        runs=runs,
+    )
 
 
 def plot(result: dict, settings: common.Settings) -> list[str]:

@@ -98,11 +98,8 @@ def run_one(label: str, settings: common.Settings) -> dict:
 def run(settings: common.Settings) -> dict:
     with common.Timer() as timer:
         runs = [run_one(label, settings) for label in CASES]
-    result = {**common.result_header(NAME, settings, timer.s, runs[0]["device"]),
-              "dp": DP[settings.mode], "runs": runs}
-    if settings.plots:
-        result["plots"] = plot(result, settings)
-    return result
+    return common.finish(NAME, settings, timer.s, runs[0]["device"], plot,
+                         dp=DP[settings.mode], runs=runs)
 
 
 def plot(result: dict, settings: common.Settings) -> list[str]:

@@ -70,11 +70,8 @@ def run_one(stick: bool, settings: common.Settings) -> dict:
 def run(settings: common.Settings) -> dict:
     with common.Timer() as timer:
         runs = [run_one(stick, settings) for stick in (True, False)]
-    result = {**common.result_header(NAME, settings, timer.s, runs[0]["device"]),
-              "dp": DP[settings.mode], "runs": runs}
-    if settings.plots:
-        result["plots"] = plot(result, settings)
-    return result
+    return common.finish(NAME, settings, timer.s, runs[0]["device"], plot,
+                         dp=DP[settings.mode], runs=runs)
 
 
 def plot(result: dict, settings: common.Settings) -> list[str]:

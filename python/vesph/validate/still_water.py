@@ -109,11 +109,8 @@ def run(settings: common.Settings) -> dict:
     with common.Timer() as timer:
         runs = [run_one(config, dp, settings) for config in CONFIGS
                 for dp in RESOLUTIONS[settings.mode]]
-    result = {**common.result_header(NAME, settings, timer.s, runs[0]["device"]),
-              "configs": CONFIG_TEXT, "runs": runs}
-    if settings.plots:
-        result["plots"] = plot(result, settings)
-    return result
+    return common.finish(NAME, settings, timer.s, runs[0]["device"], plot,
+                         configs=CONFIG_TEXT, runs=runs)
 
 
 def plot(result: dict, settings: common.Settings) -> list[str]:

@@ -1,0 +1,24 @@
+"""Where a result came from: the source commit, for benchmark and validation records."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+from pathlib import Path
+
+
+def git_commit() -> str:
+    """Short commit of the source tree ("+dirty" with uncommitted changes); VESPH_COMMIT
+    when set (a copied tree without .git, as on the GPU machine); else "unknown"."""
+    if os.environ.get("VESPH_COMMIT"):
+        return os.environ["VESPH_COMMIT"]
+    here = Path(__file__).resolve().parent
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, check=True, cwd=here, timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, check=True, cwd=here,
+                               timeout=10).stdout.strip()
+        return head + ("+dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
