@@ -24,6 +24,12 @@ stage table1-gpu
 $V bench --backends cuda --steps ${BENCH_STEPS:-200} --warmup 20 --json "$R/bench_cuda.json" | grep ms/step
 stage table1-cpu16
 $V bench --backends cpu --sizes 100k,1M --steps 5 --warmup 2 --json "$R/bench_cpu16.json" | grep ms/step
+stage connection-control-cost
+# Issue 7: the same spheres with breaking, plasticity and merging on, against table1-gpu.
+$V bench --case control --backends cuda --sizes 100k,1M --steps ${BENCH_STEPS:-200} --warmup 20 \
+  --json "$R/bench_control_cuda.json" | grep ms/step
+$V bench --case control --backends cpu --sizes 100k --steps 5 --warmup 2 \
+  --json "$R/bench_control_cpu16.json" | grep ms/step
 stage dambreak-peer
 $V bench --case dambreak --backends cuda --steps 200 --warmup 20 --json "$R/bench_dambreak.json" | grep ms/step
 stage scale

@@ -28,6 +28,12 @@ PAPER_GPU = {"100k": 64.0, "1M": 670.0}
 PAPER_CPU = {"100k": 461.0, "1M": 5368.0}
 
 
+# Issue 7's cost case: every connection-control feature on (breaking, Clavet plasticity,
+# merging); the sphere stays whole at these values, so the cost is the checks themselves.
+CONTROL_OVERRIDES = {"fluid.break_stretch": 3.0, "fluid.yield_ratio": 0.1,
+                     "fluid.plasticity_rate": 1.0, "fluid.merge": True}
+
+
 def sphere_dp(n: int) -> float:
     return 0.2 * (4.0 * math.pi / (3.0 * n)) ** (1.0 / 3.0)
 
@@ -96,8 +102,10 @@ def add_bench_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cpu-steps", type=int, default=None,
                    help="timed steps on the CPU backend (default: --steps)")
     p.add_argument("--threads", type=int, default=None, help="CPU threads")
-    p.add_argument("--case", default="sphere", choices=["sphere", "dambreak"],
-                   help="sphere: the paper's Table 1; dambreak: the peer case (c = 0, h = 2dp)")
+    p.add_argument("--case", default="sphere", choices=["sphere", "control", "dambreak"],
+                   help="sphere: the paper's Table 1; control: the same spheres with connection "
+                        "control on (breaking, plasticity, merging); dambreak: the peer case "
+                        "(c = 0, h = 2dp)")
     p.add_argument("--dambreak-particles", default="1.37M")
     p.add_argument("--json", default=None, help="write results here (default bench.json)")
 
@@ -108,10 +116,11 @@ def run_bench_cli(args: argparse.Namespace) -> int:
 
     backends = args.backends.split(",") if args.backends else available_backends()
     rows = []
-    if args.case == "sphere":
+    if args.case in ("sphere", "control"):
         base = builtin_scene_path("sphere")
+        extra = CONTROL_OVERRIDES if args.case == "control" else {}
         cases = [(label, load_scene(base, overrides={"simulation.dp": sphere_dp(_size(label)),
-                                                     "fluid.correction": 0.01}))
+                                                     "fluid.correction": 0.01, **extra}))
                  for label in args.sizes.split(",")]
     else:
         total = _size(args.dambreak_particles)
