@@ -18,8 +18,10 @@ commit=$(git rev-parse --short HEAD 2>/dev/null || echo unknown)
 echo "commit $commit" > "$R/commit.txt"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$R/gpu.txt"
 
+if [ -z "${SKIP_TESTS:-}" ]; then
 stage tests
 VESPH_PARITY_OUT=$R/parity.json python3 -m pytest -q -m gpu tests/ > "$R/tests.log" 2>&1; tail -3 "$R/tests.log"
+fi
 stage table1-gpu
 $V bench --backends cuda --steps ${BENCH_STEPS:-200} --warmup 20 --json "$R/bench_cuda.json" | grep ms/step
 stage table1-cpu16
@@ -32,8 +34,10 @@ $V bench --case control --backends cpu --sizes 100k --steps 5 --warmup 2 \
   --json "$R/bench_control_cpu16.json" | grep ms/step
 stage dambreak-peer
 $V bench --case dambreak --backends cuda --steps 200 --warmup 20 --json "$R/bench_dambreak.json" | grep ms/step
+if [ -z "${SKIP_SCALE:-}" ]; then
 stage scale
 timeout 100 $V bench --backends cuda --sizes ${SCALE_SIZES:-10M,20M} --steps 10 --warmup 3 --json "$R/bench_scale.json" | grep ms/step
+fi
 if [ -z "${SKIP_NCU:-}" ]; then
 stage ncu
 timeout 60 ncu --clock-control none --section SpeedOfLight --launch-skip 60 --launch-count 13 \
