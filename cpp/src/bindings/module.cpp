@@ -2,6 +2,7 @@
 // (scene, lattice, walls); this module turns it into a backend and exposes the run.
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
+#include <nanobind/stl/optional.h>
 #include <nanobind/stl/string.h>
 #include <nanobind/stl/tuple.h>
 #include <nanobind/stl/vector.h>
@@ -72,7 +73,7 @@ class Solver {
          float rho0, float c0, std::vector<float> gravity, float alpha, float delta,
          float connection_radius, float dt_ref, bool stick, std::vector<float> box_min,
          std::vector<float> box_max, double dt_fixed, double cfl, const std::string& backend,
-         int threads, int device, int grid_reach) {
+         int threads, int device, int grid_reach, std::optional<nb::dict> local) {
     const size_t nf = fluid_pos.shape(0), nb_ = boundary_pos.shape(0);
     if (fluid_vel.shape(0) != nf || fluid_rho.shape(0) != nf || fluid_material.shape(0) != nf)
       throw InputError("fluid arrays must all have the same length");
@@ -110,6 +111,7 @@ class Solver {
       p.merging |= std::get<5>(t) ? 1 : 0;
     }
     p.n_fluid = static_cast<uint32_t>(nf);
+    p.n_owned = p.n_fluid;
     p.box_min = vec3_of(box_min, "box_min");
     p.box_max = vec3_of(box_max, "box_max");
     s.time_step = TimeStepRule{dt_fixed, cfl};
@@ -133,8 +135,12 @@ class Solver {
       lo = Vec3{std::min(lo.x, x.x), std::min(lo.y, x.y), std::min(lo.z, x.z)};
       hi = Vec3{std::max(hi.x, x.x), std::max(hi.y, x.y), std::max(hi.z, x.z)};
     }
+    if (local) {
+      apply_local(*local, lo, hi);
+    } else {
+      build_connections(s, p.connection_radius);
+    }
     s.grid = make_grid(lo, hi, 2.0f * h, grid_reach);
-    build_connections(s, p.connection_radius);
 
     if (backend == "cpu") {
       backend_ = make_cpu_backend(s, threads);
@@ -242,6 +248,11 @@ class Solver {
     return d;
   }
 
+  void set_time_step(double dt) {
+    if (!(dt > 0.0)) throw InputError("the time step must be > 0");
+    backend_->set_time_step(dt);
+  }
+
   std::string backend_name() const { return backend_->name(); }
   std::string device() const { return backend_->device(); }
   size_t bytes_allocated() const { return backend_->bytes_allocated(); }
@@ -251,6 +262,36 @@ class Solver {
   size_t bytes_per_particle() const { return vesph::bytes_per_particle(init_); }
 
  private:
+  // A rank-local solver of a decomposed run (vesph.distributed): connections given, not
+  // built (conn_partner/conn_rest [n_fluid * conn_stride], conn_count [n_fluid]), the grid
+  // over grid_min..grid_max (particles beyond it clamp into its edge cells, which keeps the
+  // search exact), and fluid ids >= n_owned are ghosts that do not bound the time step.
+  void apply_local(nb::dict d, Vec3& lo, Vec3& hi) {
+    InitialState& s = init_;
+    const uint32_t nf = s.params.n_fluid;
+    const int64_t n_owned = nb::cast<int64_t>(d["n_owned"]);
+    if (n_owned < 0 || n_owned > nf) throw InputError("n_owned must be in [0, n_fluid]");
+    s.params.n_owned = static_cast<uint32_t>(n_owned);
+    lo = vec3_of(nb::cast<std::vector<float>>(d["grid_min"]), "grid_min");
+    hi = vec3_of(nb::cast<std::vector<float>>(d["grid_max"]), "grid_max");
+    const int64_t stride = nb::cast<int64_t>(d["conn_stride"]);
+    if (stride < 0 || stride > 255) throw InputError("conn_stride must be in [0, 255]");
+    s.conn_stride = static_cast<uint32_t>(stride);
+    s.conn_partner = array_of<uint32_t>(d["conn_partner"]);
+    s.conn_rest = array_of<float>(d["conn_rest"]);
+    s.conn_count = array_of<uint8_t>(d["conn_count"]);
+    const size_t slots = size_t(nf) * s.conn_stride;
+    if (s.conn_partner.size() != slots || s.conn_rest.size() != slots ||
+        (s.conn_count.size() != nf && !s.conn_count.empty()))
+      throw InputError("local connection arrays do not match n_fluid * conn_stride");
+    for (uint32_t i = 0; i < s.conn_count.size(); ++i) {
+      if (s.conn_count[i] > s.conn_stride) throw InputError("conn_count above conn_stride");
+      for (uint32_t c = 0; c < s.conn_count[i]; ++c)
+        if (s.conn_partner[size_t(i) * s.conn_stride + c] >= nf)
+          throw InputError("a local connection partner is not a fluid id");
+    }
+  }
+
   InitialState init_;
   std::unique_ptr<Backend> backend_;
 };
@@ -283,11 +324,14 @@ NB_MODULE(_core, m) {
                     std::vector<std::tuple<float, float, float, float, float, bool>>,
                     float, float, float, float, std::vector<float>, float, float, float, float,
                     bool, std::vector<float>, std::vector<float>, double, double,
-                    const std::string&, int, int, int>(),
+                    const std::string&, int, int, int, std::optional<nb::dict>>(),
            "fluid_pos"_a, "fluid_vel"_a, "fluid_rho"_a, "fluid_material"_a, "boundary_pos"_a, "boundary_rho"_a,
            "materials"_a, "dp"_a, "h"_a, "rho0"_a, "c0"_a, "gravity"_a, "alpha"_a, "delta"_a,
            "connection_radius"_a, "dt_ref"_a, "stick"_a, "box_min"_a, "box_max"_a, "dt_fixed"_a,
-           "cfl"_a, "backend"_a = "cpu", "threads"_a = 0, "device"_a = 0, "grid_reach"_a = 1)
+           "cfl"_a, "backend"_a = "cpu", "threads"_a = 0, "device"_a = 0, "grid_reach"_a = 1,
+           "local"_a = nb::none())
+      .def("set_time_step", &Solver::set_time_step, "dt"_a,
+           "Replace the step the next advance takes (s).")
       .def("advance", &Solver::advance, "t_stop"_a, "max_steps"_a,
            "Step while time < t_stop, at most max_steps steps (releases the GIL).")
       .def("timed_steps", &Solver::timed_steps, "n"_a,

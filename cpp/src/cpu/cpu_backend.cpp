@@ -87,6 +87,7 @@ class CpuBackend final : public Backend {
   }
 
   StepState state() override { return st_; }
+  void set_time_step(double dt) override { st_.dt = dt; }
 
   Snapshot snapshot() override {
     const uint32_t n = init_.n_total();

@@ -233,6 +233,13 @@ class CudaBackend final : public Backend {
 
   std::size_t bytes_allocated() const override { return allocated_; }
 
+  void set_time_step(double dt) override {
+    read_control();
+    host_ctrl_[0].dt = dt;
+    ctrl_.upload(host_ctrl_.data(), 1, stream_);
+    VESPH_CUDA_CHECK(cudaStreamSynchronize(stream_));
+  }
+
   // Public only because nvcc's extended lambdas need a public enclosing function.
   void enqueue_step() {
     const uint32_t n = init_.n_total();

@@ -93,6 +93,8 @@ class Backend {
   // clock on the CPU. For benchmarks.
   virtual std::vector<double> timed_steps(int n) = 0;
   virtual StepState state() = 0;
+  // Replaces the step the next advance takes (a decomposed run sets the ranks' minimum).
+  virtual void set_time_step(double dt) = 0;
   virtual Snapshot snapshot() = 0;
   virtual ConnectionStats connection_stats() = 0;
   virtual BackendState save_state() = 0;

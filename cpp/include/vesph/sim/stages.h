@@ -94,7 +94,7 @@ VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, con
   // v*_i = v_i + (a_i + g) dt                                               (seed Eq. 5)
   const Vec3 vstar = v_i + (f.acc + p.gravity) * dt;
   s.vstar[i] = make_vec4(vstar, rho_i + f.drho_dt * dt);
-  s.dt_bound[i] = particle_time_step(p, f.acc, f.mu_max);
+  s.dt_bound[i] = s.id[i] < p.n_owned ? particle_time_step(p, f.acc, f.mu_max) : 1e30f;
 
 }
 
