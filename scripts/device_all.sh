@@ -24,6 +24,10 @@ VESPH_PARITY_OUT=$R/parity.json python3 -m pytest -q -m gpu tests/ > "$R/tests.l
 fi
 stage table1-gpu
 $V bench --backends cuda --steps ${BENCH_STEPS:-200} --warmup 20 --json "$R/bench_cuda.json" | grep ms/step
+stage grid-reach
+# The same sizes with 2h cells (reach 1, the SPEC's) and 2h/3 cells (reach 3).
+for r in 1 3; do VESPH_GRID_REACH=$r $V bench --backends cuda --sizes 100k,1M --steps ${BENCH_STEPS:-200} \
+  --warmup 20 --json "$R/bench_cuda_reach$r.json" | grep ms/step | sed "s/^/reach $r: /"; done
 stage table1-cpu16
 $V bench --backends cpu --sizes 100k,1M --steps 5 --warmup 2 --json "$R/bench_cpu16.json" | grep ms/step
 stage connection-control-cost
