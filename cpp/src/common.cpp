@@ -1,6 +1,7 @@
 // Parts of a run shared by every backend: grid geometry, initial connections, time step.
 #include <algorithm>
 #include <cmath>
+#include <cstdlib>
 #include <string>
 
 #include "cpu/counting_sort.h"
@@ -17,6 +18,10 @@ GridGeometry make_grid(const Vec3& box_min, const Vec3& box_max, float radius, i
   const float cell = radius / static_cast<float>(reach);
   GridGeometry g;
   g.reach = reach;
+  // VESPH_GRID_CLIP=0 searches the whole (2 reach + 1)^3 stencil (for benchmarks; the
+  // neighbours and results are the same).
+  const char* clip = std::getenv("VESPH_GRID_CLIP");
+  g.clip = (clip && clip[0] == '0') ? 0 : 1;
   g.cell = cell;
   g.inv_cell = 1.0f / cell;
   // One cell of margin on every side keeps clamped particles in real cells.
@@ -168,8 +173,9 @@ void check_state(const InitialState& init, const BackendState& st) {
 }
 
 std::size_t bytes_per_particle(const InitialState& init) {
-  // Double-buffered pos, velrho, id; v*, dt bound, P/rho^2, index_of_id, key, permutation.
-  std::size_t b = 2 * (16 + 16 + 4) + 16 + 4 + 4 + 4 + 4 + 4;
+  // Double-buffered pos, velrho, id; v*, its m / rho, dt bound, P/rho^2, index_of_id, key,
+  // permutation.
+  std::size_t b = 2 * (16 + 16 + 4) + 16 + 4 + 4 + 4 + 4 + 4 + 4;
   const double fluid_share =
       init.n_total() ? double(init.params.n_fluid) / double(init.n_total()) : 1.0;
   std::size_t conn = init.conn_stride * (4 + 4) + 1 + (init.params.merging ? 1 + 4 : 0);

@@ -19,10 +19,15 @@ TEST(CountingSort, StableAndOffsets) {
   EXPECT_EQ(start, (std::vector<uint32_t>{0, 1, 3, 3, 6, 7}));
 }
 
-TEST(CellGrid, NeighboursEqualBruteForce) {
-  std::mt19937 rng(7);
+// Every reach, with and without row clipping, over points in the box, on its faces and
+// beyond the grid (clamped into edge cells, as a rank's ghosts are): the neighbours are the
+// brute-force set, visited in ascending sorted order (the order every backend sums in).
+void check_against_brute_force(int reach, bool clip, bool outside) {
+  std::mt19937 rng(7 + reach);
   const Vec3 lo{0.0f, 0.0f, 0.0f}, hi{0.3f, 0.2f, 0.25f};
-  std::uniform_real_distribution<float> ux(lo.x, hi.x), uy(lo.y, hi.y), uz(lo.z, hi.z);
+  const float pad = outside ? 0.08f : 0.0f;
+  std::uniform_real_distribution<float> ux(lo.x - pad, hi.x + pad), uy(lo.y - pad, hi.y + pad),
+      uz(lo.z - pad, hi.z + pad);
   std::vector<Vec4> pts;
   for (int i = 0; i < 4000; ++i) pts.push_back(Vec4{ux(rng), uy(rng), uz(rng), 0.0f});
   // Points exactly on the box faces and corners.
@@ -31,7 +36,8 @@ TEST(CellGrid, NeighboursEqualBruteForce) {
   pts.push_back(Vec4{hi.x, lo.y, 0.1f, 0.0f});
   pts.push_back(Vec4{0.15f, hi.y, lo.z, 0.0f});
   const float radius = 0.03f;
-  const GridGeometry geo = make_grid(lo, hi, radius);
+  GridGeometry geo = make_grid(lo, hi, radius, reach);
+  geo.clip = clip ? 1 : 0;
   std::vector<uint32_t> keys(pts.size()), perm, start;
   for (size_t i = 0; i < pts.size(); ++i) {
     int cx, cy, cz;
@@ -49,11 +55,20 @@ TEST(CellGrid, NeighboursEqualBruteForce) {
                            [&](uint32_t j, const Vec4&, const Vec3&, float) { got.push_back(j); });
     for (uint32_t j = 0; j < sorted.size(); ++j)
       if (j != s && norm2(xyz(sorted[s]) - xyz(sorted[j])) < radius * radius) want.push_back(j);
-    std::sort(got.begin(), got.end());
-    ASSERT_EQ(got, want) << "particle " << s;
+    ASSERT_EQ(got, want) << "particle " << s << " reach " << reach << " clip " << clip;
     checked += want.size();
   }
-  EXPECT_GT(checked, 10000u);
+  EXPECT_GT(checked, 5000u);
+}
+
+TEST(CellGrid, NeighboursEqualBruteForce) {
+  for (int reach = 1; reach <= 3; ++reach)
+    for (bool clip : {false, true}) check_against_brute_force(reach, clip, false);
+}
+
+TEST(CellGrid, ClampedParticlesBeyondTheGrid) {
+  for (int reach = 1; reach <= 3; ++reach)
+    for (bool clip : {false, true}) check_against_brute_force(reach, clip, true);
 }
 
 TEST(CellGrid, InsideBoxRejectsNaN) {

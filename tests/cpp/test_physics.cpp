@@ -113,13 +113,13 @@ TEST(Xsph, UniformFieldUnchangedAndSmoothsTowardNeighbour) {
   const SphParams p = water();
   const WendlandC2 k = WendlandC2::make(p.h);
   const Vec3 v{0.3f, -0.2f, 1.0f};
-  const Vec3 term = xsph_term(p, k, 0.01f, v - v, 1000.0f);
+  const Vec3 term = xsph_term(k, 0.01f, v - v, xsph_volume(p, 1000.0f));
   const Vec3 out = xsph_apply(0.5f, v, term);
   EXPECT_FLOAT_EQ(out.x, v.x);
   EXPECT_FLOAT_EQ(out.z, v.z);
   // A faster particle is slowed toward its slower neighbour.
   const Vec3 fast{1.0f, 0.0f, 0.0f};
-  const Vec3 t2 = xsph_term(p, k, 0.01f, fast - Vec3{0.0f, 0.0f, 0.0f}, 1000.0f);
+  const Vec3 t2 = xsph_term(k, 0.01f, fast - Vec3{0.0f, 0.0f, 0.0f}, xsph_volume(p, 1000.0f));
   EXPECT_LT(xsph_apply(0.5f, fast, t2).x, 1.0f);
   EXPECT_GT(xsph_apply(0.5f, fast, t2).x, 0.0f);
 }

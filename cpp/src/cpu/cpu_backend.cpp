@@ -47,6 +47,7 @@ class CpuBackend final : public Backend {
     ids_tmp_.resize(n);
     vstar_.resize(n);
     p_over_rho2_.resize(n);
+    vstar_volume_.resize(n);
     if (init.params.merging) {
       free_slots_.assign(n, 0);
       wanted_.assign(n, -1);
@@ -134,7 +135,7 @@ class CpuBackend final : public Backend {
   std::size_t bytes_allocated() const override {
     auto b = [](const auto& v) { return v.capacity() * sizeof(v[0]); };
     return b(state_pos_) + b(state_velrho_) + b(ids_) + b(pos_) + b(velrho_) + b(ids_tmp_) +
-           b(vstar_) + b(dt_bound_) + b(p_over_rho2_) + b(keys_) + b(index_of_id_) + b(perm_) + b(fluid_start_) +
+           b(vstar_) + b(vstar_volume_) + b(dt_bound_) + b(p_over_rho2_) + b(keys_) + b(index_of_id_) + b(perm_) + b(fluid_start_) +
            b(init_.conn_partner) + b(init_.conn_rest) + b(init_.conn_count) + b(bpartner_) +
            b(brest_) + b(bcount_) + b(bbest_) + b(boundary_start_);
   }
@@ -172,6 +173,7 @@ class CpuBackend final : public Backend {
     v.p_over_rho2 = p_over_rho2_.data();
     v.index_of_id = index_of_id_.data();
     v.vstar = vstar_.data();
+    v.vstar_volume = vstar_volume_.data();
     v.dt_bound = dt_bound_.data();
     v.pos_out = state_pos_.data();
     v.velrho_out = state_velrho_.data();
@@ -217,7 +219,7 @@ class CpuBackend final : public Backend {
   std::vector<Vec4> pos_, velrho_, vstar_;
   std::vector<uint32_t> ids_tmp_, keys_, perm_, fluid_start_, boundary_start_;
   uint32_t n_boundary_ = 0;
-  std::vector<float> dt_bound_, p_over_rho2_;
+  std::vector<float> dt_bound_, p_over_rho2_, vstar_volume_;
   std::vector<int32_t> index_of_id_, wanted_;
   std::vector<uint8_t> free_slots_;
   // Boundary connections by fluid id (stick).

@@ -311,6 +311,7 @@ class CudaBackend final : public Backend {
     v.index_of_id = index_of_id_.data();
     v.vstar = vstar_.data();
     v.dt_bound = dt_bound_.data();
+    v.vstar_volume = vstar_volume_.data();
     v.pos_out = state_pos_.data();
     v.velrho_out = state_velrho_.data();
     v.conn = ConnectionView{conn_partner_.data(), conn_rest_.data(),
@@ -438,6 +439,7 @@ class CudaBackend final : public Backend {
     alloc(vstar_, n);
     alloc(dt_bound_, n);
     alloc(p_over_rho2_, n);
+    alloc(vstar_volume_, n);
     if (init_.params.merging) {
       alloc(free_slots_, n);
       alloc(wanted_, n);
@@ -517,7 +519,7 @@ class CudaBackend final : public Backend {
   uint32_t n_boundary_ = 0;
   DeviceBuffer<int32_t> index_of_id_, wanted_;
   DeviceBuffer<uint8_t> free_slots_;
-  DeviceBuffer<float> dt_bound_, min_bound_, p_over_rho2_;
+  DeviceBuffer<float> dt_bound_, min_bound_, p_over_rho2_, vstar_volume_;
   DeviceBuffer<DeviceControl> ctrl_;
   DeviceBuffer<uint32_t> conn_partner_;
   DeviceBuffer<float> conn_rest_;

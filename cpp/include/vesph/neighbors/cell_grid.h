@@ -19,6 +19,7 @@ struct GridGeometry {
   float inv_cell;
   int nx, ny, nz;
   int reach;       // cells searched on each side of the particle's cell
+  int clip;        // 1: skip rows and cells of the stencil farther than the radius
 
   VESPH_HD VESPH_INLINE uint32_t n_cells() const {
     return static_cast<uint32_t>(nx) * static_cast<uint32_t>(ny) * static_cast<uint32_t>(nz);
@@ -34,6 +35,16 @@ struct GridGeometry {
     *cx = clamp_axis((x.x - origin.x) * inv_cell, nx);
     *cy = clamp_axis((x.y - origin.y) * inv_cell, ny);
     *cz = clamp_axis((x.z - origin.z) * inv_cell, nz);
+  }
+
+  // A lower bound of the distance from coordinate u (axis origin o) to cell k of n along
+  // that axis, shrunk by a margin that covers cell_of's rounding. Edge cells hold the
+  // particles clamped into them, so they are unbounded on their outer side.
+  VESPH_HD VESPH_INLINE float gap(float u, float o, int k, int n) const {
+    const float lo = o + static_cast<float>(k) * cell, hi = lo + cell;
+    const float g = (k > 0 && u < lo) ? lo - u : ((k < n - 1 && u > hi) ? u - hi : 0.0f);
+    const float margin = cell * (1.0f / 1024.0f) + fabsf(u - o) * (1.0f / 1048576.0f);
+    return g > margin ? g - margin : 0.0f;
   }
 
   VESPH_HD VESPH_INLINE uint32_t index(int cx, int cy, int cz) const {
@@ -67,10 +78,33 @@ struct GridView {
     const int x1 = cx + R < geo.nx ? cx + R : geo.nx - 1;
     const int z0 = cz - R > 0 ? cz - R : 0, z1 = cz + R < geo.nz ? cz + R : geo.nz - 1;
     const int y0 = cy - R > 0 ? cy - R : 0, y1 = cy + R < geo.ny ? cy + R : geo.ny - 1;
+    // Row clipping: the stencil's rows (y, z) whose cells are all farther than the radius
+    // are skipped, and each row's x range is cut to the sphere's chord there (about a third
+    // fewer candidates at reach 2). Only cells that cannot hold a neighbour are dropped, so
+    // the neighbours and their order are those of the full stencil.
+    float gy2[7];
+    for (int y = y0; y <= y1; ++y) {
+      const float g = geo.clip ? geo.gap(x_i.y, geo.origin.y, y, geo.ny) : 0.0f;
+      gy2[y - y0] = g * g;
+    }
+    const float x_margin = geo.cell * (1.0f / 1024.0f) + fabsf(x_i.x - geo.origin.x) * (1.0f / 1048576.0f);
     for (int z = z0; z <= z1; ++z) {
+      const float gz = geo.clip ? geo.gap(x_i.z, geo.origin.z, z, geo.nz) : 0.0f;
+      const float rem_z = radius2 - gz * gz;
+      if (rem_z < 0.0f) continue;
       for (int y = y0; y <= y1; ++y) {
-        const uint32_t begin = cell_start[geo.index(x0, y, z)];
-        const uint32_t end = cell_start[geo.index(x1, y, z) + 1];
+        const float rem = rem_z - gy2[y - y0];
+        if (rem < 0.0f) continue;
+        int xa = x0, xb = x1;
+        if (geo.clip) {
+          const float w = sqrtf(rem) + x_margin;
+          const int a = geo.clamp_axis((x_i.x - w - geo.origin.x) * geo.inv_cell, geo.nx);
+          const int b = geo.clamp_axis((x_i.x + w - geo.origin.x) * geo.inv_cell, geo.nx);
+          xa = a > x0 ? a : x0;
+          xb = b < x1 ? b : x1;
+        }
+        const uint32_t begin = cell_start[geo.index(xa, y, z)];
+        const uint32_t end = cell_start[geo.index(xb, y, z) + 1];
         // Candidates in chunks of 32: a bit mask of the hits first (branch-free, unrolled),
         // then fn on the hits in ascending order. On the GPU this keeps a warp from running
         // the pair physics for every candidate where any one lane has a hit (about 1 in 8

@@ -12,10 +12,13 @@
 
 namespace vesph {
 
-// One neighbour's share of sum_j (m_j / rho_j) (v*_i - v*_j) W_ij.
-VESPH_HD VESPH_INLINE Vec3 xsph_term(const SphParams& p, const WendlandC2& k, float r,
-                                     const Vec3& vstar_ij, float rho_j) {
-  return (p.mass / rho_j * k.w(r)) * vstar_ij;
+// m_j / rho_j, once per particle (the first sweep writes it beside v*).
+VESPH_HD VESPH_INLINE float xsph_volume(const SphParams& p, float rho_j) { return p.mass / rho_j; }
+
+// One neighbour's share of sum_j (m_j / rho_j) (v*_i - v*_j) W_ij, volume_j = m_j / rho_j.
+VESPH_HD VESPH_INLINE Vec3 xsph_term(const WendlandC2& k, float r, const Vec3& vstar_ij,
+                                     float volume_j) {
+  return (volume_j * k.w(r)) * vstar_ij;
 }
 
 // v_i from v*_i and the gathered sum.

@@ -54,6 +54,7 @@ struct StepViews {
   const int32_t* index_of_id;  // id -> sorted index
   // First sweep's outputs.
   Vec4* vstar;        // v*, rho at the end of the step
+  float* vstar_volume;  // m / rho of v*'s density: a neighbour's XSPH weight, once per particle
   float* dt_bound;    // per-particle time step bound (fluid), 1e30 otherwise
   // Second sweep's outputs: the next step's state (still in this step's order).
   Vec4* pos_out;

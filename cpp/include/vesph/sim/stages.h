@@ -48,6 +48,7 @@ VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, con
                                              float dt) {
   if (i >= s.n_active) {  // removed particles keep their last state
     s.vstar[i] = s.velrho[i];
+    s.vstar_volume[i] = xsph_volume(p, s.velrho[i].w);
     s.dt_bound[i] = 1e30f;
     return;
   }
@@ -65,7 +66,9 @@ VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, con
                                     const PairGeometry g = make_pair(k, x_ij, r2);
                                     drho_dt += continuity_term(p, g, v_i - xyz(s.velrho[j]));
                                   });
-    s.vstar[i] = Vec4{0.0f, 0.0f, 0.0f, clamp_boundary_density(p, rho_i + drho_dt * dt)};
+    const float rho_new = clamp_boundary_density(p, rho_i + drho_dt * dt);
+    s.vstar[i] = Vec4{0.0f, 0.0f, 0.0f, rho_new};
+    s.vstar_volume[i] = xsph_volume(p, rho_new);
     s.dt_bound[i] = 1e30f;
     return;
   }
@@ -93,7 +96,9 @@ VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, con
 
   // v*_i = v_i + (a_i + g) dt                                               (seed Eq. 5)
   const Vec3 vstar = v_i + (f.acc + p.gravity) * dt;
-  s.vstar[i] = make_vec4(vstar, rho_i + f.drho_dt * dt);
+  const float rho_new = rho_i + f.drho_dt * dt;
+  s.vstar[i] = make_vec4(vstar, rho_new);
+  s.vstar_volume[i] = xsph_volume(p, rho_new);
   s.dt_bound[i] = s.id[i] < p.n_owned ? particle_time_step(p, f.acc, f.mu_max) : 1e30f;
 
 }
@@ -146,9 +151,8 @@ VESPH_HD VESPH_INLINE void correct_particle(uint32_t i, const SphParams& p, cons
   if (mat_i.xsph_eps > 0.0f) {
     grids.fluid.for_each_neighbor(i, x_i, s.pos, k.support2,
                                   [&](uint32_t j, const Vec4&, const Vec3&, float r2) {
-                                    const Vec4 vs_j = s.vstar[j];
-                                    xsph += xsph_term(p, k, sqrtf(r2), vstar_i - xyz(vs_j),
-                                                      vs_j.w);
+                                    xsph += xsph_term(k, sqrtf(r2), vstar_i - xyz(s.vstar[j]),
+                                                      s.vstar_volume[j]);
                                   });
   }
   Vec3 v = xsph_apply(mat_i.xsph_eps, vstar_i, xsph);
