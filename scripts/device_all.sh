@@ -28,6 +28,9 @@ stage grid-reach
 # The same sizes with 2h cells (reach 1, the SPEC's) and 2h/3 cells (reach 3).
 for r in 1 3; do VESPH_GRID_REACH=$r $V bench --backends cuda --sizes 100k,1M --steps ${BENCH_STEPS:-200} \
   --warmup 20 --json "$R/bench_cuda_reach$r.json" | grep ms/step | sed "s/^/reach $r: /"; done
+# The default reach without row clipping (the whole 5^3 stencil).
+VESPH_GRID_CLIP=0 $V bench --backends cuda --sizes 100k,1M --steps ${BENCH_STEPS:-200} --warmup 20 \
+  --json "$R/bench_cuda_noclip.json" | grep ms/step | sed "s/^/no clip: /"
 stage table1-cpu16
 $V bench --backends cpu --sizes 100k,1M --steps 5 --warmup 2 --json "$R/bench_cpu16.json" | grep ms/step
 stage connection-control-cost
