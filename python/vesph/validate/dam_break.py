@@ -52,6 +52,25 @@ RESOLUTIONS = {  # a/dp per mode and configuration
 }
 
 
+def release_delay_fit(T: np.ndarray, Z: np.ndarray) -> dict:
+    """The constant delay dT that best aligns the simulated front with the data
+    (Z_MM(T) against Z_sim(T - dT), least max |error| over T >= 1), and the front speeds
+    dZ/dT over T in [2, 3.4] of both. A separate diagnostic, not the error above: it tells
+    an offset set up early (the experiment's gate release) from a wrong front speed."""
+    late = MARTIN_MOYCE_T >= 1.0
+    best = (math.inf, 0.0)
+    for shift in np.arange(0.0, 0.61, 0.01):
+        z = common.interp_at(MARTIN_MOYCE_T[late] - shift, T, Z)
+        err = float(np.nanmax(np.abs((z - MARTIN_MOYCE_Z[late]) / MARTIN_MOYCE_Z[late])))
+        best = min(best, (err, float(shift)))
+    fast = (T >= 2.0) & np.isfinite(Z)
+    ref = MARTIN_MOYCE_T >= 2.0
+    speed = float(np.polyfit(T[fast], Z[fast], 1)[0]) if fast.sum() >= 2 else float("nan")
+    speed_ref = float(np.polyfit(MARTIN_MOYCE_T[ref], MARTIN_MOYCE_Z[ref], 1)[0])
+    return {"delay_T": round(best[1], 2), "max_abs_error_delayed": best[0],
+            "front_speed": speed, "front_speed_ref": speed_ref}
+
+
 def time_scale() -> float:
     """T / t = sqrt(2 g / a)."""
     return math.sqrt(2.0 * common.G / A)
@@ -95,6 +114,7 @@ def run_one(config: str, a_over_dp: int, settings: common.Settings) -> dict:
         "max_abs_error_window": float(np.nanmax(np.abs(err[window]))),
         "mean_error_window": float(np.nanmean(err[window])),
         "max_abs_error_T_ge_1": float(np.nanmax(np.abs(err[MARTIN_MOYCE_T >= 1.0]))),
+        **release_delay_fit(T, Z),
     }
 
 

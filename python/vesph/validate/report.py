@@ -4,6 +4,8 @@ and what the numbers say."""
 
 from __future__ import annotations
 
+import math
+
 import os
 from pathlib import Path
 
@@ -123,6 +125,26 @@ def _dam_break(r: dict, rel: str) -> str:
             + f"The error is largest at T = {peak_t:.2f} ({_pct(peak_e, 0, True)}) and "
             f"{_pct(core['rel_error'][-1], 0, True)} at T = {ref_t[-1]:.2f}.",
         ]
+        if "delay_T" in core:
+            drows = [[x["a_over_dp"], f"{x['delay_T']:.2f}",
+                      f"{x['delay_T'] / math.sqrt(2 * 9.81 / r['a']) * 1e3:.0f} ms",
+                      _pct(x["max_abs_error_delayed"]), f"{x['front_speed']:.2f}",
+                      f"{x['front_speed_ref']:.2f}"] for x in series]
+            lines += [
+                "",
+                "**Offset or speed?** A diagnostic beside the error, not a replacement for it: "
+                "the constant delay dT that best aligns the simulated front with the data "
+                "(Z_MM(T) against Z_sim(T - dT), least max |error| over T >= 1), and the front "
+                "speed dZ/dT over T in [2, 3.4] (least squares) of the simulation and of the "
+                "data:",
+                "",
+                _table(["a/dp", "best delay dT", "as time", "max abs err T >= 1, delayed",
+                        "front speed dZ/dT", "Martin & Moyce dZ/dT"], drows),
+                "",
+                "When a delay of a few milliseconds aligns the curves to within a few percent, "
+                "most of the difference is set up during the release (T < 1) and carried "
+                "along; the difference of the late front speeds is the propagation part.",
+            ]
     if scene:
         lines += [
             "",
