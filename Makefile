@@ -16,7 +16,7 @@ $(VENV)/.deps: pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(PIP) install -q --upgrade pip
 	$(PIP) install -q "scikit-build-core>=0.10" "nanobind>=2.0" numpy pydantic rich \
-	    pytest hypothesis moderngl pillow imageio imageio-ffmpeg matplotlib
+	    pytest hypothesis moderngl pillow imageio imageio-ffmpeg matplotlib mpi4py mpich
 	touch $@
 
 venv: $(VENV)/.deps

@@ -2,7 +2,9 @@
 
 A checkpoint holds the backend's state arrays in its own order (so a resumed CPU run is
 bitwise identical to one never stopped), the step clock, and the scene as JSON. zip's
-per-member CRC catches a damaged file; any problem names the file.
+per-member CRC catches a damaged file; any problem names the file. A decomposed run
+(vesph.distributed) writes the global state by particle id instead (`BY_ID_FORMAT`), which
+any number of ranks resumes.
 """
 
 from __future__ import annotations
@@ -21,18 +23,26 @@ FORMAT = 1
 _SCALARS = ("time", "dt", "step", "n_active")
 _ARRAYS = ("ids", "pos", "velrho", "conn_partner", "conn_rest", "conn_count", "bpartner",
            "brest", "bcount", "bbest")
+# A decomposed run's checkpoint (vesph.distributed): the global state by particle id, which
+# any number of ranks resumes. Its own tag, so a reader never mistakes one for the other.
+BY_ID_FORMAT = "by-id/1"
+_BY_ID_SCALARS = ("time", "dt", "step", "n_fluid", "stride", "stick")
+_BY_ID_ARRAYS = ("gid", "pos", "velrho", "conn_partner", "conn_rest", "conn_count", "bpartner",
+                 "brest", "bcount", "bbest", "boundary_rho", "removed")
 
 
 class CheckpointError(VesphError):
     """A checkpoint that is missing, damaged or does not fit the scene."""
 
 
-def write_checkpoint(path: str | Path, state: dict, header: dict) -> None:
-    """Writes `state` (Simulation.save_state()) and a JSON header atomically to `path`."""
+def write_checkpoint(path: str | Path, state: dict, header: dict, by_id: bool = False) -> None:
+    """Writes `state` (Simulation.save_state(), or with `by_id` a decomposed run's global
+    state, DistributedSimulation.save_state()) and a JSON header atomically to `path`."""
     buf = _io.BytesIO()
-    arrays = {k: np.asarray(state[k]) for k in _ARRAYS}
-    scalars = {k: np.asarray(state[k]) for k in _SCALARS}
-    head = {**header, "checkpoint_format": FORMAT}
+    names, scalar_names = (_BY_ID_ARRAYS, _BY_ID_SCALARS) if by_id else (_ARRAYS, _SCALARS)
+    arrays = {k: np.asarray(state[k]) for k in names}
+    scalars = {k: np.asarray(state[k]) for k in scalar_names}
+    head = {**header, "checkpoint_format": BY_ID_FORMAT if by_id else FORMAT}
     np.savez(buf, header=np.frombuffer(json.dumps(head).encode(), dtype=np.uint8),
              **arrays, **scalars)
     with atomic_open(Path(path)) as f:
@@ -40,18 +50,22 @@ def write_checkpoint(path: str | Path, state: dict, header: dict) -> None:
 
 
 def read_checkpoint(path: str | Path) -> tuple[dict, dict]:
-    """(state, header) from a checkpoint file; CheckpointError naming it if anything is off."""
+    """(state, header) from a checkpoint file; CheckpointError naming it if anything is off.
+    `header["checkpoint_format"]` tells a single-rank state (FORMAT) from a global state by
+    id (BY_ID_FORMAT)."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: no checkpoint found")
     try:
         with np.load(path, allow_pickle=False) as z:
             header = json.loads(bytes(z["header"]).decode())
-            state = {k: z[k] for k in _ARRAYS}
-            state.update({k: z[k].item() for k in _SCALARS})
+            version = header.get("checkpoint_format")
+            if version not in (FORMAT, BY_ID_FORMAT):
+                raise CheckpointError(f"{path}: unknown checkpoint format {version!r}")
+            names, scalar_names = ((_BY_ID_ARRAYS, _BY_ID_SCALARS) if version == BY_ID_FORMAT
+                                   else (_ARRAYS, _SCALARS))
+            state = {k: z[k] for k in names}
+            state.update({k: z[k].item() for k in scalar_names})
     except (OSError, ValueError, KeyError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
         raise CheckpointError(f"{path}: damaged checkpoint ({exc})") from exc
-    if header.get("checkpoint_format") != FORMAT:
-        version = header.get("checkpoint_format")
-        raise CheckpointError(f"{path}: unknown checkpoint format {version!r}")
     return state, header

@@ -10,27 +10,52 @@ from vesph.errors import VesphError
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from vesph.distributed import make_ranks
     from vesph.run import run_scene
     from vesph.scene import builtin_scene_path, load_scene, parse_override
 
-    if args.resume:
-        if args.scene or args.set:
-            raise VesphError("--resume continues a run as it was: give no SCENE or --set")
-        meta = run_scene(out_dir=args.resume, backend=args.backend, end_time=args.end_time,
-                         fmt=args.format, progress=not args.quiet, threads=args.threads,
-                         resume=True)
-    else:
-        overrides = dict(parse_override(s) for s in args.set)
-        path = args.scene if args.scene is not None else builtin_scene_path("sphere")
-        scene = load_scene(path, overrides=overrides)
-        meta = run_scene(scene, out_dir=args.out, backend=args.backend,
-                         end_time=args.end_time, fmt=args.format, progress=not args.quiet,
-                         threads=args.threads)
-    print(f"{meta['scene']['name']}: {meta['steps']} steps to t={meta['time']:.4f} s on {meta['backend']} "
-          f"({meta['device']}), {meta['ms_per_step']:.2f} ms/step, "
-          f"{len(meta['frames'])} frames, {meta['removed_count']} particles removed -> "
-          f"{meta['out_dir']}")
+    # Under mpirun -n K (or with --mpi) the run is decomposed over the ranks; mpi4py is
+    # imported only then.
+    ranks = make_ranks(force_mpi=args.mpi)
+    try:
+        if args.resume:
+            if args.scene or args.set:
+                raise VesphError("--resume continues a run as it was: give no SCENE or --set")
+            meta = run_scene(out_dir=args.resume, backend=args.backend, end_time=args.end_time,
+                             fmt=args.format, progress=not args.quiet, threads=args.threads,
+                             resume=True, ranks=ranks)
+        else:
+            overrides = dict(parse_override(s) for s in args.set)
+            path = args.scene if args.scene is not None else builtin_scene_path("sphere")
+            scene = load_scene(path, overrides=overrides)
+            meta = run_scene(scene, out_dir=args.out, backend=args.backend,
+                             end_time=args.end_time, fmt=args.format, progress=not args.quiet,
+                             threads=args.threads, ranks=ranks)
+    except Exception as exc:
+        if ranks.size == 1:
+            raise
+        if getattr(exc, "all_ranks", False) or isinstance(exc, VesphError) and _same_everywhere(
+                exc):
+            if ranks.rank == 0:
+                raise  # every rank stops alike; rank 0 says why
+            return getattr(exc, "exit_code", 2)
+        # Raised on this rank only: the others wait in a collective, so end them all.
+        print(f"vesph: error on rank {ranks.rank}: {exc}", file=sys.stderr, flush=True)
+        ranks.abort(getattr(exc, "exit_code", 2))
+        raise
+    if ranks.rank == 0:
+        print(f"{meta['scene']['name']}: {meta['steps']} steps to t={meta['time']:.4f} s on "
+              f"{meta['backend']} ({meta['device']}), "
+              f"{meta['ms_per_step']:.2f} ms/step, {len(meta['frames'])} frames, "
+              f"{meta['removed_count']} particles removed -> {meta['out_dir']}")
     return 0
+
+
+def _same_everywhere(exc: VesphError) -> bool:
+    """Errors of bad input, found by every rank before the run starts."""
+    from vesph.errors import SceneError
+
+    return isinstance(exc, SceneError)
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
@@ -96,6 +121,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.add_argument("--resume", metavar="RUN_DIR",
                      help="continue the run in RUN_DIR from its last checkpoint")
+    run.add_argument("--mpi", action="store_true",
+                     help="use MPI even if no launcher variable says so (normally found "
+                          "alone under mpirun -n K; needs mpi4py: pip install 'vesph[mpi]')")
     run.set_defaults(func=_cmd_run)
 
     info = sub.add_parser("info", help="version, backends, GPUs, CPU threads")

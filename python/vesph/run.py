@@ -7,6 +7,10 @@ from the last checkpoint (on the CPU bitwise as if never stopped). Ctrl-C / SIGT
 the current step, write the frame and a checkpoint, and exit 130 / 143. A numerical
 blow-up (non-finite values or a particle faster than c0) stops the run at the next frame,
 keeping the last good frame and checkpoint.
+
+Under `mpirun -n K` (`ranks` of vesph.distributed) the run is a `DistributedSimulation`:
+every rank steps its slab, rank 0 writes the files and shows the bar, and the decisions that
+end a run (a signal, a blow-up) are taken on every rank alike, so none is left waiting.
 """
 
 from __future__ import annotations
@@ -24,7 +28,8 @@ from pathlib import Path
 import numpy as np
 
 from vesph import io
-from vesph.checkpoint import CheckpointError, read_checkpoint, write_checkpoint
+from vesph.checkpoint import BY_ID_FORMAT, CheckpointError, read_checkpoint, write_checkpoint
+from vesph.distributed import DistributedSimulation, SerialRanks
 from vesph.errors import VesphError
 from vesph.scene import Scene, scene_from_dict
 from vesph.simulation import Simulation
@@ -35,6 +40,7 @@ CHECKPOINT = "checkpoint.npz"
 class RunInterrupted(VesphError):
     """The run stopped on a signal after saving; `exit_code` is 128 + the signal."""
 
+    all_ranks = True  # every rank of a decomposed run raises it
     def __init__(self, message: str, exit_code: int):
         super().__init__(message)
         self.exit_code = exit_code
@@ -43,6 +49,7 @@ class RunInterrupted(VesphError):
 class InstabilityError(VesphError):
     """The simulation blew up; the last good frame and checkpoint are kept."""
 
+    all_ranks = True
 
 def _version() -> str:
     from vesph import __version__
@@ -50,7 +57,7 @@ def _version() -> str:
     return __version__
 
 
-def run_metadata(sim: Simulation) -> dict:
+def run_metadata(sim: Simulation | DistributedSimulation) -> dict:
     """Everything about a run that does not change as it steps."""
     init = sim.initial
     return {
@@ -68,6 +75,7 @@ def run_metadata(sim: Simulation) -> dict:
         "fluid_count_initial": sim.initial_fluid_count,
         "boundary_count": sim.boundary_count,
         "bytes_allocated": sim.bytes_allocated,
+        "ranks": getattr(getattr(sim, "ranks", None), "size", 1),
     }
 
 
@@ -161,28 +169,47 @@ class _Signals:
             signal.signal(sig, old)
 
 
+def _read_resume(out: Path) -> tuple[dict, dict, dict]:
+    state, header = read_checkpoint(out / CHECKPOINT)
+    try:
+        meta = json.loads((out / "run.json").read_text())
+    except (OSError, ValueError):
+        meta = {}  # run.json lost or damaged: the checkpoint alone is enough
+    return state, header, meta
+
+
 def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
               backend: str = "auto", end_time: float | None = None, fmt: str | None = None,
               progress: bool = True, threads: int | None = None,
-              resume: bool = False) -> dict:
+              resume: bool = False, ranks: SerialRanks | None = None) -> dict:
     """Simulates `scene` to its end time (or, with resume, continues the run in
-    `out_dir` from its checkpoint); returns the run.json contents."""
+    `out_dir` from its checkpoint); returns the run.json contents.
+
+    `ranks` (vesph.distributed.make_ranks()) with more than one rank decomposes the run;
+    call it on every rank. A checkpoint of a decomposed run resumes on any number of ranks,
+    one included."""
     t_wall0 = time.perf_counter()
+    ranks = ranks if ranks is not None else SerialRanks()
+    root = ranks.rank == 0
+    state = None
     if resume:
         out = Path(out_dir)
-        state, header = read_checkpoint(out / CHECKPOINT)
-        try:
-            meta = json.loads((out / "run.json").read_text())
-        except (OSError, ValueError):
-            meta = {}  # run.json lost or damaged: the checkpoint alone is enough
+        loaded = ranks.root_call(lambda: _read_resume(out))
+        state = loaded[0] if root else None
+        header, meta = ranks.bcast(loaded[1:] if root else None)
         scene = scene_from_dict(header["scene"], source=header.get("scene_file", str(out)))
         end_time = end_time if end_time is not None else header.get("end_time")
         fmt = fmt or header.get("format")
     else:
         out = Path(out_dir) if out_dir is not None else Path("runs") / scene.name
-    probe_output_dir(out)
-    check_memory(scene, backend)
-    sim = Simulation(scene, backend=backend, threads=threads)
+    ranks.root_call(lambda: probe_output_dir(out))
+    ranks.root_call(lambda: check_memory(scene, backend))
+    by_id = ranks.size > 1 or (resume and header.get("checkpoint_format") == BY_ID_FORMAT)
+    if by_id:
+        sim = DistributedSimulation(scene, backend=backend, threads=threads, ranks=ranks,
+                                    state=state if resume else None)
+    else:
+        sim = Simulation(scene, backend=backend, threads=threads)
     init = sim.initial
     t_end = float(end_time if end_time is not None else init.end_time)
     fmt = fmt or scene.output.format
@@ -190,10 +217,11 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
     every = scene.output.checkpoint_every
 
     if resume:
-        try:
-            sim.load_state(state)
-        except VesphError as exc:
-            raise CheckpointError(f"{out / CHECKPOINT}: {exc}") from exc
+        if not by_id:
+            try:
+                sim.load_state(state)
+            except VesphError as exc:
+                raise CheckpointError(f"{out / CHECKPOINT}: {exc}") from exc
         frames = [f for f in meta.get("frames", []) if f["step"] <= sim.step_count]
         meta = {**run_metadata(sim), **{k: v for k, v in meta.items() if k in ("boundary_file",)}}
         meta["frames"] = frames
@@ -205,14 +233,20 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
             name = f"frames/boundary.{fmt}"
             nf = sim.initial_fluid_count
             ids = np.arange(nf, nf + sim.boundary_count, dtype=np.int32)
-            io.write_frame(out / name, sim.boundary_positions(), {"id": ids}, fmt)
+            if root:
+                io.write_frame(out / name, sim.boundary_positions(), {"id": ids}, fmt)
             meta["boundary_file"] = name
     meta.update({"end_time": t_end, "format": fmt, "status": "running"})
-    io.write_json_atomic(out / "run.json", meta)
+
+    def write_json(record: dict) -> None:
+        if root:  # a decomposed run: rank 0 writes every file
+            io.write_json_atomic(out / "run.json", record)
+
+    write_json(meta)
 
     writer = ThreadPoolExecutor(max_workers=1)
     pending: list[Future] = []
-    bar = _Progress(sim.time, t_end, progress, scene.name)
+    bar = _Progress(sim.time, t_end, progress and root, scene.name)
 
     def wait_writes() -> None:
         while pending:
@@ -222,10 +256,12 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
         wait_writes()
         header = {"scene": scene.to_dict(), "scene_file": str(scene.source), "end_time": t_end,
                   "format": fmt, "time": sim.time, "step": sim.step_count,
-                  "backend": sim.backend}
-        write_checkpoint(out / CHECKPOINT, sim.save_state(), header)
+                  "backend": sim.backend, "ranks": ranks.size}
+        state = sim.save_state()  # collective in a decomposed run: the global state on rank 0
+        if root:
+            write_checkpoint(out / CHECKPOINT, state, header, by_id=by_id)
         meta["checkpoint"] = {"file": CHECKPOINT, "time": sim.time, "step": sim.step_count}
-        io.write_json_atomic(out / "run.json", meta)
+        write_json(meta)
 
     def emit_frame(force_checkpoint: bool = False) -> None:
         problem = sim.health()
@@ -238,19 +274,20 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
                 f"(try a smaller simulation.cfl or simulation.dt)")
         index = len(meta["frames"])
         name = f"frames/fluid_{index:06d}.{fmt}"
-        positions = sim.positions()
+        positions = sim.positions()  # a decomposed run gathers them on rank 0
         fields = {"velocity": sim.velocities(), "density": sim.densities(),
                   "pressure": sim.pressures(), "id": sim.ids().astype(np.int32)}
         wait_writes()  # one frame in flight at a time
         meta["frames"].append({"index": index, "time": sim.time, "step": sim.step_count,
-                               "file": name, "fluid_count": int(len(positions))})
+                               "file": name, "fluid_count": int(sim.fluid_count)})
         record = {**meta, "frames": list(meta["frames"])}
 
         def write() -> None:
             io.write_frame(out / name, positions, fields, fmt)
             io.write_json_atomic(out / "run.json", record)
 
-        pending.append(writer.submit(write))
+        if root:
+            pending.append(writer.submit(write))
         if force_checkpoint or (every > 0 and index % every == 0):
             save_checkpoint()
 
@@ -263,28 +300,31 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
             next_out = (interval * (math.floor(sim.time / interval + 1e-9) + 1)
                         if interval > 0 else math.inf)
             slice_steps = 4
+            stop: int | None = None  # the signal, once every rank knows of it
             while sim.time < t_end:
                 target = min(next_out, t_end)
                 t0 = time.perf_counter()
                 s0 = sim.step_count
                 # Slices of about 0.3 s of wall time: the bar moves and signals are seen.
-                while sim.time < target and sigs.received is None:
+                while sim.time < target and stop is None:
                     ts = time.perf_counter()
                     sim.advance_to(target, max_steps=slice_steps)
                     took = time.perf_counter() - ts
                     slice_steps = int(min(max(slice_steps * 0.3 / max(took, 1e-4), 1), 10_000))
+                    # Ranks agree on both: a signal seen by any, rank 0's slice length.
+                    stop, slice_steps = ranks.agree_stop(sigs.received, slice_steps)
                     bar.update(sim.time, sim.step_count,
                                (sim.step_count - s0) / max(time.perf_counter() - t0, 1e-9))
                     if interval <= 0 and (problem := sim.health()):
                         raise InstabilityError(f"numerical blow-up at t={sim.time:.6g} s, "
                                                f"step {sim.step_count}: {problem}")
                 step_wall += time.perf_counter() - t0
-                if sigs.received is not None:
+                if stop is not None:
                     emit_frame(force_checkpoint=True) if interval > 0 else save_checkpoint()
-                    sig = sigs.received
+                    sig = stop
                     meta["status"] = "interrupted"
                     wait_writes()
-                    io.write_json_atomic(out / "run.json", meta)
+                    write_json(meta)
                     raise RunInterrupted(
                         f"interrupted by {signal.Signals(sig).name} at t={sim.time:.6g} s "
                         f"(step {sim.step_count}); resume with: vesph run --resume {out}",
@@ -298,7 +338,7 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
     except InstabilityError:
         meta["status"] = "unstable"
         wait_writes()
-        io.write_json_atomic(out / "run.json", meta)
+        write_json(meta)
         raise
     finally:
         bar.close()
@@ -312,6 +352,8 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
         "wall_time_s": time.perf_counter() - t_wall0, "step_time_s": step_wall,
         "ms_per_step": 1e3 * step_wall / max(steps, 1),
     })
-    io.write_json_atomic(out / "run.json", meta)
+    if by_id:
+        meta["decomposition"] = sim.decomposition_stats()
+    write_json(meta)
     meta["out_dir"] = str(out)
     return meta
