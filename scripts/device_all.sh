@@ -47,10 +47,10 @@ timeout 100 $V bench --backends cuda --sizes ${SCALE_SIZES:-10M,20M} --steps 10 
 fi
 if [ -z "${SKIP_NCU:-}" ]; then
 stage ncu
-timeout 60 ncu --clock-control none --section SpeedOfLight --launch-skip 60 --launch-count 13 \
-  python3 scripts/profile_step.py > "$R/ncu.txt" 2>&1
-grep -E "^  [a-zA-Z_].*\(|Duration|Memory Throughput|Compute \(SM\) Throughput" "$R/ncu.txt" | \
-  sed -E 's/\(unsigned int, .*//' | cut -c1-110 | paste - - - - | head -20
+timeout 90 ncu --clock-control none --section SpeedOfLight --section LaunchStats --section Occupancy \
+  --launch-skip 60 --launch-count 13 python3 scripts/profile_step.py > "$R/ncu.txt" 2>&1
+grep -E "^  [a-zA-Z_].*\(|Duration|Memory Throughput|Compute \(SM\) Throughput|Registers Per|Achieved Occupancy" "$R/ncu.txt" | \
+  sed -E 's/\(unsigned int, .*//' | cut -c1-110 | paste - - - - - - | head -20
 fi
 if [ -z "${SKIP_SCENES:-}" ]; then
 stage paper-scenes
