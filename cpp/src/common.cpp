@@ -110,6 +110,17 @@ BoundaryLayout sort_boundary(const InitialState& init) {
   CountingSort().sort(keys, geo.n_cells(), perm, out.cell_start);
   out.order.resize(nb);
   for (uint32_t s = 0; s < nb; ++s) out.order[s] = nf + perm[s];
+  // Cells whose (2 reach + 1)^3 stencil holds a boundary particle.
+  out.near.assign(geo.n_cells(), 0);
+  const int R = geo.reach;
+  for (uint32_t b = 0; b < nb; ++b) {
+    int cx, cy, cz;
+    geo.cell_of(xyz(init.pos[nf + b]), &cx, &cy, &cz);
+    for (int z = std::max(cz - R, 0); z <= std::min(cz + R, geo.nz - 1); ++z)
+      for (int y = std::max(cy - R, 0); y <= std::min(cy + R, geo.ny - 1); ++y)
+        for (int x = std::max(cx - R, 0); x <= std::min(cx + R, geo.nx - 1); ++x)
+          out.near[geo.index(x, y, z)] = 1;
+  }
   return out;
 }
 

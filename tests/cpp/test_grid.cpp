@@ -77,3 +77,39 @@ TEST(CellGrid, InsideBoxRejectsNaN) {
   EXPECT_FALSE(inside_box(Vec3{0.5f, 1.01f, 0.5f}, lo, hi));
   EXPECT_FALSE(inside_box(Vec3{NAN, 0.5f, 0.5f}, lo, hi));
 }
+
+// The boundary grid's near flags only skip queries that would find nothing: every fluid
+// point's boundary neighbours through the flagged grid equal a brute-force search.
+TEST(CellGrid, BoundaryNearFlagsSkipOnlyEmptyQueries) {
+  std::mt19937 rng(11);
+  std::uniform_real_distribution<float> u(0.0f, 0.4f), wall(0.0f, 0.02f);
+  InitialState init;
+  const uint32_t nf = 3000, nb = 1500;
+  for (uint32_t i = 0; i < nf; ++i) init.pos.push_back(Vec4{u(rng), u(rng), u(rng), 0.0f});
+  for (uint32_t b = 0; b < nb; ++b) init.pos.push_back(Vec4{u(rng), u(rng), wall(rng), -1.0f});
+  init.params.n_fluid = nf;
+  const float radius = 0.03f;
+  for (int reach = 1; reach <= 3; ++reach) {
+    init.grid = make_grid(Vec3{0, 0, 0}, Vec3{0.4f, 0.4f, 0.4f}, radius, reach);
+    const BoundaryLayout layout = sort_boundary(init);
+    std::vector<Vec4> sorted(nb);
+    for (uint32_t s = 0; s < nb; ++s) sorted[s] = init.pos[layout.order[s]];
+    const GridView grid{init.grid, layout.cell_start.data(), layout.near.data()};
+    size_t skipped = 0, found = 0;
+    for (uint32_t i = 0; i < nf; ++i) {
+      const Vec3 x = xyz(init.pos[i]);
+      std::vector<uint32_t> got, want;
+      grid.for_each_neighbor(nb, x, sorted.data(), radius * radius,
+                             [&](uint32_t j, const Vec4&, const Vec3&, float) { got.push_back(j); });
+      for (uint32_t j = 0; j < nb; ++j)
+        if (norm2(x - xyz(sorted[j])) < radius * radius) want.push_back(j);
+      ASSERT_EQ(got, want) << "fluid point " << i << " reach " << reach;
+      int cx, cy, cz;
+      init.grid.cell_of(x, &cx, &cy, &cz);
+      skipped += layout.near[init.grid.index(cx, cy, cz)] ? 0 : 1;
+      found += want.size();
+    }
+    EXPECT_GT(skipped, nf / 2);  // most of the fluid is far from the wall layer
+    EXPECT_GT(found, 1000u);
+  }
+}

@@ -41,6 +41,7 @@ class CpuBackend final : public Backend {
     n_boundary_ = n - init.params.n_fluid;
     BoundaryLayout layout = sort_boundary(init);
     boundary_start_ = std::move(layout.cell_start);
+    boundary_near_ = std::move(layout.near);
     initial_layout(init, layout, ids_, state_pos_, state_velrho_);
     pos_.resize(n);
     velrho_.resize(n);
@@ -137,7 +138,7 @@ class CpuBackend final : public Backend {
     return b(state_pos_) + b(state_velrho_) + b(ids_) + b(pos_) + b(velrho_) + b(ids_tmp_) +
            b(vstar_) + b(vstar_volume_) + b(dt_bound_) + b(p_over_rho2_) + b(keys_) + b(index_of_id_) + b(perm_) + b(fluid_start_) +
            b(init_.conn_partner) + b(init_.conn_rest) + b(init_.conn_count) + b(bpartner_) +
-           b(brest_) + b(bcount_) + b(bbest_) + b(boundary_start_);
+           b(brest_) + b(bcount_) + b(bbest_) + b(boundary_start_) + b(boundary_near_);
   }
 
  private:
@@ -184,7 +185,7 @@ class CpuBackend final : public Backend {
                                      bbest_.data()};
     v.merge = MergeView{free_slots_.data(), wanted_.data()};
     const StepGrids grids{GridView{geo, fluid_start_.data()},
-                          GridView{geo, boundary_start_.data()}};
+                          GridView{geo, boundary_start_.data(), boundary_near_.data()}};
 
     // 2-3. Density, forces, v*, and the particles' step bounds.
     parallel_for(threads_, n, [&](uint32_t i) { interact_particle(i, p, kernel_, grids, v, dt); });
@@ -221,7 +222,7 @@ class CpuBackend final : public Backend {
   uint32_t n_boundary_ = 0;
   std::vector<float> dt_bound_, p_over_rho2_, vstar_volume_;
   std::vector<int32_t> index_of_id_, wanted_;
-  std::vector<uint8_t> free_slots_;
+  std::vector<uint8_t> free_slots_, boundary_near_;
   // Boundary connections by fluid id (stick).
   std::vector<uint32_t> bpartner_;
   std::vector<float> brest_;

@@ -321,7 +321,7 @@ class CudaBackend final : public Backend {
                                      bbest_.data()};
     v.merge = MergeView{free_slots_.data(), wanted_.data()};
     const StepGrids grids{GridView{geo, cell_start_.data()},
-                          GridView{geo, boundary_start_.data()}};
+                          GridView{geo, boundary_start_.data(), boundary_near_.data()}};
     const uint32_t* n_active_ptr = cell_start_.data() + n_cells;
 
     // 2-3. Density, forces, v*, per-particle dt bounds (and stick rebuilds).
@@ -404,8 +404,9 @@ class CudaBackend final : public Backend {
   // Refuses, before allocating, a run that cannot fit in the GPU's free memory.
   void check_memory() {
     const uint32_t n = init_.n_total();
+    // Particles, then the fluid and boundary cell offsets and the boundary's near flags.
     const size_t need = bytes_per_particle(init_) * size_t(n) +
-                        size_t(init_.grid.n_cells() + 2) * 4 + cub_temp_bytes(n) + (64u << 20);
+                        size_t(init_.grid.n_cells() + 2) * (4 + 4 + 1) + cub_temp_bytes(n) + (64u << 20);
     size_t free_b = 0, total_b = 0;
     VESPH_CUDA_CHECK(cudaMemGetInfo(&free_b, &total_b));
     if (need > free_b) {
@@ -451,6 +452,7 @@ class CudaBackend final : public Backend {
     alloc(index_of_id_, n);
     alloc(cell_start_, size_t(n_cells_) + 2);
     alloc(boundary_start_, size_t(n_cells_) + 2);
+    alloc(boundary_near_, size_t(n_cells_));
     alloc(min_bound_, 1);
     alloc(ctrl_, 1);
     alloc(conn_partner_, init_.conn_partner.size());
@@ -483,6 +485,7 @@ class CudaBackend final : public Backend {
     iota_.upload(iota.data(), nf, stream_);
     index_of_id_.upload(index_of_id.data(), n, stream_);
     boundary_start_.upload(layout.cell_start.data(), layout.cell_start.size(), stream_);
+    boundary_near_.upload(layout.near.data(), layout.near.size(), stream_);
     if (!init_.conn_partner.empty()) {
       conn_partner_.upload(init_.conn_partner.data(), init_.conn_partner.size(), stream_);
       conn_rest_.upload(init_.conn_rest.data(), init_.conn_rest.size(), stream_);
@@ -518,7 +521,7 @@ class CudaBackend final : public Backend {
       boundary_start_;
   uint32_t n_boundary_ = 0;
   DeviceBuffer<int32_t> index_of_id_, wanted_;
-  DeviceBuffer<uint8_t> free_slots_;
+  DeviceBuffer<uint8_t> free_slots_, boundary_near_;
   DeviceBuffer<float> dt_bound_, min_bound_, p_over_rho2_, vstar_volume_;
   DeviceBuffer<DeviceControl> ctrl_;
   DeviceBuffer<uint32_t> conn_partner_;

@@ -64,6 +64,9 @@ VESPH_HD VESPH_INLINE bool inside_box(const Vec3& x, const Vec3& lo, const Vec3&
 struct GridView {
   GridGeometry geo;
   const uint32_t* cell_start;
+  // Optional, for a grid that never changes (the walls): near[c] = 0 when no particle lies
+  // in cell c's stencil, so a query from c returns at once (most fluid is far from walls).
+  const uint8_t* near = nullptr;
 
   // Calls fn(j, pos_j, x_ij, r2) for every sorted particle j != i with |x_i - x_j|^2 < radius2
   // (radius at most reach cells), visiting cells z, y, x ascending and particles in sorted
@@ -73,6 +76,7 @@ struct GridView {
                                                float radius2, Fn&& fn) const {
     int cx, cy, cz;
     geo.cell_of(x_i, &cx, &cy, &cz);
+    if (near && !near[geo.index(cx, cy, cz)]) return;
     const int R = geo.reach;
     const int x0 = cx - R > 0 ? cx - R : 0;
     const int x1 = cx + R < geo.nx ? cx + R : geo.nx - 1;

@@ -22,6 +22,7 @@ void build_connections(InitialState& init, float radius);
 struct BoundaryLayout {
   std::vector<uint32_t> order;       // boundary particle ids in sorted order
   std::vector<uint32_t> cell_start;  // n_cells + 2 offsets into [0, n_boundary)
+  std::vector<uint8_t> near;         // n_cells: 1 where a boundary particle is in the stencil
 };
 BoundaryLayout sort_boundary(const InitialState& init);
 
