@@ -1,0 +1,200 @@
+"""Renders the README's connection-control pictures (issue 7) and prints the numbers that
+show each behaviour: the gel bar that tears, the two gel spheres that merge, the plastic
+sphere that stays flat, the stiff gel dropped on the soft one.
+
+    python scripts/readme_images_control.py [RUNS_DIR] [docs/images]
+
+Run it from the repository root; RUNS_DIR defaults to runs/. A run missing there (no
+finished run.json) is made first, on the CPU, with the `vesph run` command printed (RUNS
+below: scene and --set overrides); delete a run directory to make it again. Writes
+docs/images/control_*.png (three 640x480 stills each, labelled with the time).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+import vesph
+from vesph.checkpoint import read_checkpoint
+from vesph.io import read_frame, read_run
+from vesph.scene import parse_override
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from readme_images import labelled_row, still  # noqa: E402
+
+VESPH = Path(sys.executable).with_name("vesph")
+
+# run name: (scene file, --set KEY=VALUE overrides). dp is coarsened where a 2-core CPU
+# run at the scene's dp would take more than a few minutes.
+RUNS = {
+    "gel_tear": ("scenes/gel_tear.toml", ["simulation.output_interval=0.01"]),
+    "gel_merge": ("scenes/gel_merge.toml", [
+        "simulation.dp=0.0125", "simulation.output_interval=0.02"]),
+    # The control: the same collision without merging (only its numbers are used).
+    "gel_merge_apart": ("scenes/gel_merge.toml", [
+        "simulation.dp=0.0125", "simulation.output_interval=0.1", "fluid.merge=false"]),
+    "plastic_sphere": ("scenes/plastic_sphere.toml", [
+        "simulation.dp=0.02", "simulation.output_interval=0.02"]),
+    # The control: the same drop, elastic.
+    "plastic_sphere_elastic": ("scenes/plastic_sphere.toml", [
+        "simulation.dp=0.02", "simulation.output_interval=0.05",
+        "fluid.yield_ratio=0", "fluid.plasticity_rate=0"]),
+    "two_gels": ("scenes/two_gels.toml", [
+        "simulation.dp=0.015", "simulation.output_interval=0.02"]),
+}
+
+# picture: (run, times of the three stills (s), camera)
+STRIPS = {
+    "gel_tear": ("gel_tear", (0.0, 0.07, 0.2),
+                 {"camera_pos": (0.35, -0.38, 0.5), "camera_target": (0.35, 0.23, 0.23)}),
+    "gel_merge": ("gel_merge", (0.0, 0.06, 1.5),
+                  {"camera_pos": (0.33, -0.5, 0.42), "camera_target": (0.33, 0.3, 0.2)}),
+    "plastic_sphere": ("plastic_sphere", (0.1, 0.3, 1.5),
+                       {"camera_pos": (0.3, -0.55, 0.5), "camera_target": (0.3, 0.3, 0.2)}),
+    "two_gels": ("two_gels", (0.1, 0.2, 1.5),
+                 {"camera_pos": (0.3, -0.42, 0.3), "camera_target": (0.3, 0.3, 0.14)}),
+}
+
+
+def ensure_run(runs: Path, name: str) -> Path:
+    run = runs / name
+    meta = run / "run.json"
+    if meta.exists() and json.loads(meta.read_text()).get("status") == "finished":
+        return run
+    scene, sets = RUNS[name]
+    cmd = [str(VESPH), "run", scene, "--backend", "cpu", "--out", str(run), "--quiet"]
+    for kv in sets:
+        cmd += ["--set", kv]
+    print("+", " ".join(cmd), flush=True)
+    # Passive OpenMP waiting: much faster when the cores are shared with other work.
+    subprocess.run(cmd, check=True, env={"OMP_WAIT_POLICY": "passive", **os.environ})
+    return run
+
+
+def initial_sim(name: str) -> vesph.Simulation:
+    """The run's scene at t = 0 (initial positions by id, initial connection count)."""
+    scene, sets = RUNS[name]
+    overrides = dict(parse_override(kv) for kv in sets)
+    return vesph.Simulation(vesph.load_scene(scene, overrides=overrides), backend="cpu")
+
+
+def frame_at(run: Path, t: float):
+    """(index, time, positions by id (NaN where removed)) of the frame nearest time t."""
+    info = read_run(run)
+    entry = min(info.frames, key=lambda f: abs(f.time - t))
+    frame = read_frame(entry.file)
+    ids = frame.point_data["id"].astype(int)
+    x = np.full((info.fluid_count or ids.max() + 1, 3), np.nan)
+    x[ids] = frame.positions
+    return entry.index, entry.time, x
+
+
+def connections(state: dict, group: np.ndarray) -> tuple[int, int]:
+    """(connections in use, of which across the two groups of particles) in a solver state
+    (`Simulation.save_state()` or a checkpoint's); each connection counted once."""
+    nf = len(group)
+    stride = len(state["conn_partner"]) // nf
+    partner = state["conn_partner"].reshape(nf, stride).astype(int)
+    rest = state["conn_rest"].reshape(nf, stride)
+    used = (np.arange(stride)[None] < state["conn_count"][:, None]) & (rest >= 0)
+    cross = used & (group[:, None] != group[partner])
+    return int(used.sum()) // 2, int(cross.sum()) // 2
+
+
+def final_state(run: Path) -> dict:
+    """The solver state at the run's end (its last checkpoint)."""
+    return read_checkpoint(run / "checkpoint.npz")[0]
+
+
+def run_json(run: Path) -> dict:
+    return json.loads((run / "run.json").read_text())
+
+
+def measure(runs: Path) -> dict[str, str]:
+    lines = {}
+    # Tear: connections (all, and across the middle) before and after; the gap between
+    # the two halves.
+    sim = initial_sim("gel_tear")
+    left = sim.initial.fluid_positions[:, 0] < 0.35
+    (n0, c0), (n1, c1) = (connections(s, left) for s in
+                          (sim.save_state(), final_state(runs / "gel_tear")))
+    _, t, x = frame_at(runs / "gel_tear", 1e9)
+    gap = np.nanmin(x[~left, 0]) - np.nanmax(x[left, 0])
+    lines["gel_tear"] = (f"connections {n0} -> {n1}, across the middle {c0} -> {c1}; gap "
+                         f"between the halves at t = {t:.2f} s: {gap * 100:.1f} cm")
+    # Merge: connections across the two spheres, and their centres' distance, with and
+    # without merging.
+    out = []
+    for name in ("gel_merge", "gel_merge_apart"):
+        a = initial_sim(name).initial.fluid_positions[:, 0] < 0.325
+        _, cross = connections(final_state(runs / name), a)
+        _, t, x = frame_at(runs / name, 1e9)
+        d = np.linalg.norm(np.nanmean(x[a], axis=0) - np.nanmean(x[~a], axis=0))
+        out.append(f"{name} (dp {run_json(runs / name)['dp']}): {cross} connections across "
+                   f"the spheres, centres {d * 100:.1f} cm apart at t = {t:.2f} s")
+    lines["gel_merge"] = "; ".join(out)
+    # Plastic: the top of the blob after landing, plastic vs elastic.
+    out = []
+    for name in ("plastic_sphere", "plastic_sphere_elastic"):
+        info = read_run(runs / name)
+        tops = [np.nanmax(frame_at(runs / name, f.time)[2][:, 2])
+                for f in info.frames if f.time >= 0.5 - 1e-6]
+        out.append(f"{name}: top {min(tops):.3f}..{max(tops):.3f} m over t = 0.5..1.5 s, "
+                   f"{tops[-1]:.3f} m at the end")
+    lines["plastic_sphere"] = "; ".join(out)
+    # Two gels: the stiff sphere keeps its shape, the soft slab gives way under it.
+    sim = initial_sim("two_gels")
+    x0 = sim.initial.fluid_positions
+    stiff = sim.initial.fluid_material != sim.initial.fluid_material[0]
+    _, cross = connections(final_state(runs / "two_gels"), stiff)
+    _, t, x = frame_at(runs / "two_gels", 1e9)
+    h0, h1 = np.ptp(x0[stiff, 2]), np.nanmax(x[stiff, 2]) - np.nanmin(x[stiff, 2])
+    under = (~stiff) & (np.hypot(x0[:, 0] - 0.3, x0[:, 1] - 0.3) < 0.03)
+    w0, w1 = np.ptp(x0[~stiff, 0]), np.nanmax(x[~stiff, 0]) - np.nanmin(x[~stiff, 0])
+    lines["two_gels"] = (f"stiff sphere height {h0 * 100:.1f} -> {h1 * 100:.1f} cm; soft slab "
+                         f"top under it {np.max(x0[under, 2]) * 100:.1f} -> "
+                         f"{np.nanmax(x[under, 2]) * 100:.1f} cm, its width {w0 * 100:.1f} -> "
+                         f"{w1 * 100:.1f} cm; {cross} connections between the two gels at "
+                         f"t = {t:.2f} s")
+    return lines
+
+
+def save_small(image: Image.Image, path: Path, limit: int = 400_000) -> None:
+    image.save(path, optimize=True)
+    if path.stat().st_size > limit:
+        image.quantize(colors=256, method=Image.Quantize.MEDIANCUT).save(path, optimize=True)
+
+
+def main(runs: Path, out: Path) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    for name in RUNS:
+        ensure_run(runs, name)
+    tmp = out / ".stills"
+    for picture, (name, times, camera) in STRIPS.items():
+        run = runs / name
+        stills, labels = [], []
+        for t in times:
+            index, time, _ = frame_at(run, t)
+            stills.append(still(run, index, tmp, **camera))
+            labels.append(f"t = {time:.2f} s")
+        save_small(labelled_row(stills, labels), out / f"control_{picture}.png")
+    for p in sorted(tmp.rglob("*.png")):
+        p.unlink()
+    for d in sorted(tmp.rglob("*"), reverse=True):
+        d.rmdir()
+    tmp.rmdir()
+    for name, line in measure(runs).items():
+        print(f"{name}: {line}")
+    print("wrote", *sorted(str(p) for p in out.glob("control_*.png")))
+
+
+if __name__ == "__main__":
+    main(Path(sys.argv[1] if len(sys.argv) > 1 else "runs"),
+         Path(sys.argv[2] if len(sys.argv) > 2 else "docs/images"))
