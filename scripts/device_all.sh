@@ -26,7 +26,7 @@ stage table1-gpu
 $V bench --backends cuda --steps ${BENCH_STEPS:-200} --warmup 20 --json "$R/bench_cuda.json" | grep ms/step
 stage grid-reach
 # The same sizes with 2h cells (reach 1, the SPEC's) and 2h/3 cells (reach 3).
-for r in 1 3; do VESPH_GRID_REACH=$r $V bench --backends cuda --sizes 100k,1M --steps ${BENCH_STEPS:-200} \
+[ -z "${SKIP_REACH:-}" ] && for r in 1 3; do VESPH_GRID_REACH=$r $V bench --backends cuda --sizes 100k,1M --steps ${BENCH_STEPS:-200} \
   --warmup 20 --json "$R/bench_cuda_reach$r.json" | grep ms/step | sed "s/^/reach $r: /"; done
 # The default reach without row clipping (the whole 5^3 stencil).
 VESPH_GRID_CLIP=0 $V bench --backends cuda --sizes 100k,1M --steps ${BENCH_STEPS:-200} --warmup 20 \
@@ -66,7 +66,8 @@ ls -la "$OUT"/runs_*.tar.gz
 fi
 if [ -n "${VALIDATE:-}" ] && [ -d python/vesph/validate ]; then
   stage validation
-  timeout ${VALIDATE_TIMEOUT:-200} python3 -m vesph.validate --full --backend cuda --out "$R/validation" > "$R/validation.log" 2>&1
+  timeout ${VALIDATE_TIMEOUT:-200} python3 -m vesph.validate --full --backend cuda --out "$R/validation" \
+    --cases ${VALIDATE_CASES:-dam_break,still_water,drops,pyramid,conservation} > "$R/validation.log" 2>&1
   tail -15 "$R/validation.log"
 fi
 tar czf "$OUT/results.tar.gz" -C "$OUT" results && ls -la "$OUT/results.tar.gz"
