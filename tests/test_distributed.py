@@ -1,0 +1,245 @@
+"""Domain decomposition over MPI ranks (vesph.distributed, docs/DISTRIBUTED.md).
+
+Ranks run as subprocesses, `mpiexec -n K python tests/test_distributed.py SPEC`: this file
+is also the worker. Each case compares K = 1, 2, 3 CPU ranks with a plain single-rank
+`Simulation` of the same scene: the same particles to round-off, every id exactly once.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENES = ROOT / "scenes"
+BIN = Path(sys.executable).parent
+MPIEXEC = shutil.which("mpiexec", path=str(BIN)) or shutil.which("mpiexec")
+# Round-off bound on positions (m) after the steps below; measured: 0 to 3e-8 m
+# (docs/DISTRIBUTED.md). A missing neighbour or connection moves particles by >1e-4 m.
+TOLERANCE = 1e-6
+
+
+def _mpi_ready() -> str | None:
+    try:
+        import mpi4py  # noqa: F401
+    except ImportError:
+        return "mpi4py is not installed (make test installs it: pip install 'vesph[mpi]')"
+    if MPIEXEC is None:
+        return "no mpiexec found (pip install mpich puts one beside python)"
+    return None
+
+
+pytestmark = pytest.mark.skipif(_mpi_ready() is not None, reason=str(_mpi_ready()))
+
+# The dam break: walls, boundary densities, fluid flowing across the slab cuts.
+DAM = {"scene": "dam_break", "set": {"simulation.dp": 0.0125}, "steps": 160, "every": 40}
+# Two gel bars sliding past each other along the cut axis at +-1 m/s: their particles
+# cross the cuts (which stay put, balanced by count) and carry their connections along.
+SHEAR = {"scene": "gel_tear", "set": {
+    "simulation.dp": 0.01, "fluid.break_stretch": 0.0,
+    "fluid.shapes.0.min": [0.2, 0.2, 0.2], "fluid.shapes.0.max": [0.5, 0.26, 0.26],
+    "fluid.shapes.0.velocity": [1.0, 0.0, 0.0],
+    "fluid.shapes.1.min": [0.2, 0.28, 0.2], "fluid.shapes.1.max": [0.5, 0.34, 0.26],
+    "fluid.shapes.1.velocity": [-1.0, 0.0, 0.0]}, "steps": 60, "every": 20}
+# A gel bar pulled apart at its middle, where the cut of 2 and 3 ranks falls: connections
+# across the border must pull the halves back (breaking off so that they all stay).
+BAR = {"scene": "gel_tear", "set": {"simulation.dp": 0.01, "fluid.break_stretch": 0.0,
+                                    "fluid.correction": 0.01}, "steps": 60, "every": 20}
+# A stuck sphere landing on the floor: wall connections by boundary index across ranks.
+STICK = {"scene": "sphere_stick",
+         "set": {"simulation.dp": 0.02, "fluid.shapes.0.radius": 0.1,
+                 "fluid.shapes.0.center": [0.3, 0.3, 0.104],
+                 "fluid.shapes.0.velocity": [0.0, 0.0, -0.5]}, "steps": 60, "every": 20}
+
+
+def _scene(spec: dict):
+    from vesph.scene import load_scene
+
+    return load_scene(SCENES / f"{spec['scene']}.toml", overrides=spec["set"])
+
+
+# ----------------------------------------------------------------------------- worker
+
+
+def _worker(spec: dict) -> None:
+    """Runs under mpiexec: steps the scene on the ranks, writes rank 0's view to an npz."""
+    from vesph.distributed import DistributedSimulation, make_ranks
+
+    class WithoutRemoteConnections(DistributedSimulation):
+        """The control: connections to particles owned by another rank are cut."""
+
+        def _build(self, own, ghost, *args):
+            own = own.copy()
+            remote = ~np.isin(own["partner"].astype(np.int64), own["gid"])
+            own["rest"][remote] = -1.0
+            super()._build(own, ghost, *args)
+
+    ranks = make_ranks(force_mpi=True)
+    cls = WithoutRemoteConnections if spec.get("control") else DistributedSimulation
+    sim = cls(_scene(spec), backend="cpu", ranks=ranks)
+    frames_ok = True
+    done = 0
+    while done < spec["steps"]:
+        sim.step(spec["every"])
+        done += spec["every"]
+        ids = sim.ids()  # gathered on rank 0: every particle exactly once
+        if ranks.rank == 0:
+            frames_ok &= bool(len(ids) == sim.fluid_count and len(np.unique(ids)) == len(ids))
+    x, v, ids = sim.positions(), sim.velocities(), sim.ids()
+    stats, dec = sim.connection_stats(), sim.decomposition_stats()
+    if ranks.rank == 0:
+        np.savez(spec["out"], positions=x, velocities=v, ids=ids, time=sim.time,
+                 frames_ok=frames_ok, fluid_count=sim.fluid_count,
+                 stats=json.dumps(stats), decomposition=json.dumps(dec))
+
+
+def _env() -> dict:
+    return {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": ""}
+
+
+def _run_ranks(k: int, spec: dict, tmp_path: Path, name: str) -> dict:
+    out = tmp_path / f"{name}_{k}.npz"
+    spec = {**spec, "out": str(out)}
+    cmd = [MPIEXEC, "-n", str(k), sys.executable, __file__, json.dumps(spec)]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=_env())
+    assert r.returncode == 0, r.stdout + r.stderr
+    with np.load(out) as z:
+        res = {key: z[key] for key in z.files}
+    res["stats"] = json.loads(str(res["stats"]))
+    res["decomposition"] = json.loads(str(res["decomposition"]))
+    return res
+
+
+def _single(spec: dict):
+    from vesph.simulation import Simulation
+
+    sim = Simulation(_scene(spec), backend="cpu", threads=1)
+    sim.step(spec["steps"])
+    return sim
+
+
+def _assert_same(res: dict, sim) -> float:
+    assert bool(res["frames_ok"]), "an id was lost or duplicated in a gathered frame"
+    assert np.array_equal(res["ids"], sim.ids())
+    # dt is a min over CFL bounds of sums taken in another order: equal to round-off.
+    assert float(res["time"]) == pytest.approx(sim.time, rel=1e-6)
+    diff = float(np.abs(res["positions"] - sim.positions()).max())
+    print(f"max |x - x_single| = {diff:.3g} m, decomposition {res['decomposition']}")
+    assert diff < TOLERANCE, f"positions differ by {diff:.3g} m"
+    assert float(np.abs(res["velocities"] - sim.velocities()).max()) < 1e3 * TOLERANCE
+    return diff
+
+
+# ------------------------------------------------------------------------------ tests
+
+
+def test_serial_decomposition_is_the_single_run():
+    """One rank without MPI (the path a single-rank resume of a decomposed checkpoint takes)."""
+    from vesph.distributed import DistributedSimulation, SerialRanks
+
+    spec = {**DAM, "steps": 40}
+    d = DistributedSimulation(_scene(spec), backend="cpu", threads=1, ranks=SerialRanks())
+    d.step(spec["steps"])
+    sim = _single(spec)
+    assert np.array_equal(d.ids(), sim.ids())
+    assert float(np.abs(d.positions() - sim.positions()).max()) < TOLERANCE
+    assert d.connection_stats()["fluid_connections"] == sim.connection_stats()["fluid_connections"]
+
+
+def test_import_vesph_does_not_import_mpi4py():
+    code = ("import sys, vesph, vesph.run, vesph.distributed; "
+            "from vesph.distributed import make_ranks; r = make_ranks(); "
+            "assert 'mpi4py' not in sys.modules and r.size == 1")
+    env = {k: v for k, v in _env().items() if not k.startswith(("PMI_", "OMPI_", "MPI_"))}
+    subprocess.run([sys.executable, "-c", code], check=True, env=env)
+
+
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_dam_break_matches_one_rank(k, tmp_path):
+    res = _run_ranks(k, DAM, tmp_path, "dam")
+    sim = _single(DAM)
+    _assert_same(res, sim)
+    assert int(res["fluid_count"]) == sim.fluid_count
+    assert (res["decomposition"]["ghosts_per_owned"] > 0) == (k > 1)
+
+
+@pytest.mark.parametrize("k", [2, 3])
+def test_migrating_particles_match_one_rank(k, tmp_path):
+    res = _run_ranks(k, SHEAR, tmp_path, "shear")
+    sim = _single(SHEAR)
+    _assert_same(res, sim)
+    migrated = res["decomposition"]["migrated_per_step"] * SHEAR["steps"]
+    assert migrated > 50  # particles crossed the cuts (about 140 with 2 ranks)
+    assert res["stats"]["fluid_connections"] == sim.connection_stats()["fluid_connections"]
+
+
+def test_connection_across_the_border_pulls(tmp_path):
+    sim = _single(BAR)
+    for k in (2, 3):
+        res = _run_ranks(k, BAR, tmp_path, "bar")
+        _assert_same(res, sim)
+        assert res["stats"]["connections_beyond_halo"] == 0
+        assert res["stats"]["fluid_connections"] == sim.connection_stats()["fluid_connections"]
+    # The control cuts the connections between ranks: the halves fly apart faster, so
+    # the result is far from the single run (the test above could fail).
+    control = _run_ranks(2, {**BAR, "control": True}, tmp_path, "control")
+    assert float(np.abs(control["positions"] - sim.positions()).max()) > 1e3 * TOLERANCE
+    v = sim.velocities()
+    left = sim.initial.fluid_positions[:, 0] < 0.35  # the half pulled to -x
+    spread = float(v[~left, 0].mean() - v[left, 0].mean())
+    spread_control = float(control["velocities"][~left, 0].mean()
+                           - control["velocities"][left, 0].mean())
+    assert 0 < spread < spread_control  # the connections across the cut held them back
+
+
+def test_stuck_sphere_matches_one_rank(tmp_path):
+    res = _run_ranks(3, STICK, tmp_path, "stick")
+    sim = _single(STICK)
+    _assert_same(res, sim)
+    assert res["stats"]["boundary_connections"] > 0
+    assert res["stats"]["boundary_connections"] == sim.connection_stats()["boundary_connections"]
+
+
+def test_cli_checkpoint_resumes_on_other_rank_counts(tmp_path):
+    """mpiexec -n 2 vesph run, resumed on 3 ranks and on 1: the frames (read back with
+    vesph.io) equal those of one uninterrupted single-rank run."""
+    from vesph import io
+    from vesph.checkpoint import BY_ID_FORMAT, read_checkpoint
+
+    vesph = [sys.executable, "-m", "vesph.cli", "run"]
+    args = ["--set", "simulation.dp=0.03", "--set", "simulation.output_interval=0.01",
+            "--set", "output.checkpoint_every=1", "--backend", "cpu", "--quiet"]
+
+    def run(cmd):
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=_env())
+        assert r.returncode == 0, r.stdout + r.stderr
+        return r
+
+    run([*vesph, *args, "--end-time", "0.04", "--out", str(tmp_path / "single")])
+    for k, name in ((3, "to3"), (1, "to1")):
+        out = str(tmp_path / name)
+        r = run([MPIEXEC, "-n", "2", *vesph, *args, "--end-time", "0.02", "--out", out])
+        assert "2 ranks" in r.stdout
+        _, header = read_checkpoint(Path(out) / "checkpoint.npz")
+        assert header["checkpoint_format"] == BY_ID_FORMAT and header["ranks"] == 2
+        resume = [*vesph, "--resume", out, "--end-time", "0.04", "--quiet"]
+        run([MPIEXEC, "-n", str(k), *resume] if k > 1 else resume)
+        a, b = io.read_run(out), io.read_run(tmp_path / "single")
+        assert a.meta["status"] == "finished" and a.meta["ranks"] == k
+        assert [f.step for f in a.frames] == [f.step for f in b.frames] and len(a.frames) == 5
+        for fa, fb in zip(a.frames, b.frames):
+            x, y = io.read_frame(fa.file), io.read_frame(fb.file)
+            assert np.array_equal(x.point_data["id"], y.point_data["id"])
+            assert float(np.abs(x.positions - y.positions).max()) < TOLERANCE
+        assert a.boundary_file is not None and io.read_frame(a.boundary_file).count > 0
+
+
+if __name__ == "__main__":
+    _worker(json.loads(sys.argv[1]))
