@@ -41,6 +41,17 @@ $V bench --case control --backends cpu --sizes 100k --steps 5 --warmup 2 \
   --json "$R/bench_control_cpu16.json" | grep ms/step
 stage dambreak-peer
 $V bench --case dambreak --backends cuda --steps 200 --warmup 20 --json "$R/bench_dambreak.json" | grep ms/step
+if [ -z "${SKIP_MPI:-}" ] && ls .whl/mpich-*.whl > /dev/null 2>&1; then
+stage mpi-gpu
+# Issue 8: two MPI ranks sharing the GPU against one rank, same scene, by particle id.
+export PATH=/tmp/site/bin:$PATH LD_LIBRARY_PATH=/tmp/site/lib:${LD_LIBRARY_PATH:-}
+args="scenes/sphere.toml --backend cuda --quiet --set simulation.dp=0.02 --end-time 0.2"
+timeout 60 $V run $args --out /tmp/mpi1 | tail -1
+timeout 120 mpiexec -n 2 python3 -m vesph.cli run $args --out /tmp/mpi2 > "$R/mpi_gpu.log" 2>&1
+tail -2 "$R/mpi_gpu.log"
+python3 scripts/mpi_gpu_check.py /tmp/mpi1 /tmp/mpi2 | tee "$R/mpi_gpu_check.txt"
+cp /tmp/mpi2/run.json "$R/mpi_gpu_run.json" 2>/dev/null
+fi
 if [ -z "${SKIP_SCALE:-}" ]; then
 stage scale
 timeout 100 $V bench --backends cuda --sizes ${SCALE_SIZES:-10M,20M} --steps 10 --warmup 3 --json "$R/bench_scale.json" | grep ms/step
