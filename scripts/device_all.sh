@@ -28,6 +28,9 @@ stage grid-reach
 # The same sizes with 2h cells (reach 1, the SPEC's) and 2h/3 cells (reach 3).
 [ -z "${SKIP_REACH:-}" ] && for r in 1 3; do VESPH_GRID_REACH=$r $V bench --backends cuda --sizes 100k,1M --steps ${BENCH_STEPS:-200} \
   --warmup 20 --json "$R/bench_cuda_reach$r.json" | grep ms/step | sed "s/^/reach $r: /"; done
+# The sweeps compiled for 8 resident blocks per SM (<= 64 registers).
+VESPH_CUDA_MIN_BLOCKS=8 $V bench --backends cuda --sizes 100k,1M --steps ${BENCH_STEPS:-200} --warmup 20 \
+  --json "$R/bench_cuda_minblocks8.json" | grep ms/step | sed "s/^/min blocks 8: /"
 # The default reach without row clipping (the whole 5^3 stencil).
 VESPH_GRID_CLIP=0 $V bench --backends cuda --sizes 100k,1M --steps ${BENCH_STEPS:-200} --warmup 20 \
   --json "$R/bench_cuda_noclip.json" | grep ms/step | sed "s/^/no clip: /"

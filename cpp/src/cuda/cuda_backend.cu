@@ -6,6 +6,7 @@
 
 #include <algorithm>
 #include <cstdio>
+#include <cstdlib>
 #include <cub/device/device_radix_sort.cuh>
 #include <cub/device/device_reduce.cuh>
 #include <string>
@@ -43,6 +44,16 @@ __global__ void __launch_bounds__(kBlock) stage_kernel(uint32_t n, const DeviceC
   if (i < n) f(i);
 }
 
+// The same for the two neighbour sweeps, compiled to keep at least MinBlocks blocks of
+// kBlock threads resident per SM (MinBlocks 8: at most 64 registers a thread).
+template <int MinBlocks, class F>
+__global__ void __launch_bounds__(kBlock, MinBlocks) sweep_kernel(uint32_t n,
+                                                                  const DeviceControl* ctrl, F f) {
+  if (!running(ctrl)) return;
+  const uint32_t i = blockIdx.x * blockDim.x + threadIdx.x;
+  if (i < n) f(i);
+}
+
 __global__ void finish_step_kernel(DeviceControl* ctrl, SphParams p, TimeStepRule rule,
                                    const float* min_bound, const uint32_t* n_active) {
   if (!running(ctrl)) return;
@@ -75,6 +86,8 @@ class CudaBackend final : public Backend {
     cudaDeviceProp prop{};
     VESPH_CUDA_CHECK(cudaGetDeviceProperties(&prop, device));
     device_name_ = prop.name;
+    const char* mb = std::getenv("VESPH_CUDA_MIN_BLOCKS");
+    sweep_min_blocks_ = (mb && std::atoi(mb) == 8) ? 8 : 1;
     check_memory();
     VESPH_CUDA_CHECK(cudaStreamCreateWithFlags(&stream_, cudaStreamNonBlocking));
     VESPH_CUDA_CHECK(cudaStreamCreateWithFlags(&copy_stream_, cudaStreamNonBlocking));
@@ -240,6 +253,16 @@ class CudaBackend final : public Backend {
     VESPH_CUDA_CHECK(cudaStreamSynchronize(stream_));
   }
 
+  // The neighbour sweeps' launch: VESPH_CUDA_MIN_BLOCKS=8 selects the variant compiled for
+  // 8 resident blocks per SM (a benchmark knob; the results are the same).
+  template <class F>
+  void launch_sweep(uint32_t n, const DeviceControl* ctrl, F f) {
+    if (sweep_min_blocks_ == 8)
+      sweep_kernel<8><<<grid_blocks(n), kBlock, 0, stream_>>>(n, ctrl, f);
+    else
+      sweep_kernel<1><<<grid_blocks(n), kBlock, 0, stream_>>>(n, ctrl, f);
+  }
+
   // Public only because nvcc's extended lambdas need a public enclosing function.
   void enqueue_step() {
     const uint32_t n = init_.n_total();
@@ -325,7 +348,7 @@ class CudaBackend final : public Backend {
     const uint32_t* n_active_ptr = cell_start_.data() + n_cells;
 
     // 2-3. Density, forces, v*, per-particle dt bounds (and stick rebuilds).
-    stage_kernel<<<grid_blocks(n), kBlock, 0, stream_>>>(n, ctrl, [=] __device__(uint32_t i) {
+    launch_sweep(n, ctrl, [=] __device__(uint32_t i) {
       StepViews s = v;
       s.n_active = *n_active_ptr;
       interact_particle(i, p, k, grids, s, static_cast<float>(ctrl->dt));
@@ -348,7 +371,7 @@ class CudaBackend final : public Backend {
     {
       uint32_t* ids = ids_.data();
       const uint32_t* ids_sorted = ids_sorted_.data();
-      stage_kernel<<<grid_blocks(n), kBlock, 0, stream_>>>(n, ctrl, [=] __device__(uint32_t i) {
+      launch_sweep(n, ctrl, [=] __device__(uint32_t i) {
         StepViews s = v;
         s.n_active = *n_active_ptr;
         correct_particle(i, p, k, grids, s, static_cast<float>(ctrl->dt));
@@ -514,6 +537,7 @@ class CudaBackend final : public Backend {
   cudaStream_t stream_ = nullptr, copy_stream_ = nullptr;
   cudaEvent_t state_ready_ = nullptr, copy_done_ = nullptr;
   uint32_t n_cells_ = 0;
+  int sweep_min_blocks_ = 1;
   size_t temp_bytes_ = 0;
   size_t allocated_ = 0;
   DeviceBuffer<Vec4> state_pos_, state_velrho_, pos_, velrho_, vstar_;
