@@ -114,3 +114,5 @@ def test_info():
     assert r.returncode == 0
     info = json.loads(r.stdout)
     assert "cpu" in info["backends_compiled"] and info["cpu_threads"] >= 1
+    # make installs the MPI wheels, and vesph reports them without starting MPI.
+    assert "mpi4py" in info["mpi"] and "mpich" in info["mpi"]
