@@ -12,16 +12,22 @@
 
 namespace vesph {
 
+int grid_clip_setting(int backend_default) {
+  const char* clip = std::getenv("VESPH_GRID_CLIP");
+  if (!clip || !clip[0]) return backend_default;
+  return clip[0] == '0' ? 0 : 1;
+}
+
 GridGeometry make_grid(const Vec3& box_min, const Vec3& box_max, float radius, int reach) {
   if (!(radius > 0.0f)) throw InputError("grid cell size must be > 0");
   if (reach < 1 || reach > 3) throw InputError("grid reach must be 1, 2 or 3");
-  const float cell = radius / static_cast<float>(reach);
+  // A hair wider than radius / reach: cell_of's rounding can put two points just under the
+  // radius apart reach + 1 cells apart with exact cells (e.g. 0.00800000038 and
+  // 0.0120000001 at radius 0.004, reach 1); 2^-20 wider keeps every pair within reach.
+  const float cell = radius / static_cast<float>(reach) * (1.0f + 1.0f / 1048576.0f);
   GridGeometry g;
   g.reach = reach;
-  // VESPH_GRID_CLIP=0 searches the whole (2 reach + 1)^3 stencil (for benchmarks; the
-  // neighbours and results are the same).
-  const char* clip = std::getenv("VESPH_GRID_CLIP");
-  g.clip = (clip && clip[0] == '0') ? 0 : 1;
+  g.clip = grid_clip_setting(1);
   g.cell = cell;
   g.inv_cell = 1.0f / cell;
   // One cell of margin on every side keeps clamped particles in real cells.

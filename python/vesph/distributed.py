@@ -49,7 +49,11 @@ class DistributedError(VesphError):
 
 
 def launched_world_size() -> int:
-    """The number of ranks an MPI launcher announced in the environment (1 if none)."""
+    """The number of ranks an MPI launcher announced in the environment (1 if none).
+    VESPH_MPI=0 says 1 whatever the environment: a program started by a rank (which
+    inherits the launcher's variables) then runs on its own instead of joining MPI."""
+    if os.environ.get("VESPH_MPI", "").strip() == "0":
+        return 1
     size = 1
     for var in _LAUNCH_SIZE_VARS:
         try:
@@ -285,10 +289,8 @@ def _lookup(keys: np.ndarray, queries: np.ndarray, missing: int) -> np.ndarray:
     return np.where(sk[at] == queries, order[at], missing)
 
 
-def _longest(x: np.ndarray, y: np.ndarray, partner: np.ndarray, mask: np.ndarray) -> float:
-    """max |x_i - y_partner[i, c]| over the slots where mask (float32, one axis at a time)."""
-    if not mask.any():
-        return 0.0
+def _lengths2(x: np.ndarray, y: np.ndarray, partner: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """|x_i - y_partner[i, c]|^2 per slot, 0 where not mask (float32, one axis at a time)."""
     d2 = np.zeros(partner.shape, np.float32)
     for k in range(3):
         t = np.ascontiguousarray(y[:, k])[partner]
@@ -296,7 +298,16 @@ def _longest(x: np.ndarray, y: np.ndarray, partner: np.ndarray, mask: np.ndarray
         t *= t
         d2 += t
     d2[~mask] = 0.0
-    return math.sqrt(float(d2.max()))
+    return d2
+
+
+def _longest(x: np.ndarray, y: np.ndarray, partner: np.ndarray, mask: np.ndarray,
+             cap: float = math.inf) -> tuple[float, int]:
+    """The longest connection over the slots where mask, and how many are longer than cap."""
+    if not mask.any():
+        return 0.0, 0
+    d2 = _lengths2(x, y, partner, mask)
+    return math.sqrt(float(d2.max())), int((d2 > cap * cap).sum())
 
 
 # ---------------------------------------------------------------------------- simulation
@@ -388,8 +399,10 @@ class DistributedSimulation:
             ok = (int(g["n_fluid"]) == self.n_fluid and len(g["boundary_rho"]) == self.n_boundary
                   and bool(g["stick"]) == self._stick)
             head = {k: g[k] for k in ("time", "dt", "step", "stride")}
+            vr = np.asarray(g["velrho"], np.float64).reshape(-1, 4)
             head.update(ok=ok, removed=np.asarray(g["removed"], bool),
-                        longest=self._longest_global(g) if ok else 0.0)
+                        longest=self._longest_global(g) if ok else 0.0,
+                        vmax=float(np.sqrt((vr[:, :3] ** 2).sum(axis=1).max())) if len(vr) else 0.0)
         head = self.ranks.bcast(head if self.ranks.rank == 0 else None)
         if not head["ok"]:
             raise DistributedError("the state does not fit this scene (particle counts or "
@@ -400,6 +413,7 @@ class DistributedSimulation:
         self._dtype = record_dtype(self._stride, self._stick)
         self._removed = head["removed"].copy()
         self._longest = float(head["longest"])
+        self._vmax = float(head["vmax"])
         if self.ranks.rank == 0:
             rec = _records_from_global(g, self._dtype)
             bd = np.zeros(self.n_boundary, _BOUNDARY_DTYPE)
@@ -432,9 +446,16 @@ class DistributedSimulation:
         + skin (one dp: a particle moves < 0.3 dp per step), with L the longest
         connection at the last exchange (capped at 8h)."""
         two_h = 2.0 * self.initial.h
-        longest = min(self._longest, 4.0 * two_h)
+        longest = min(self._longest, self._longest_cap())
         merge = 2.0 * self._conn_radius if self._merging else 0.0
-        return two_h + max(two_h, longest) + merge + self.initial.dp
+        # Skin: what a particle can move in the step (twice the fastest, at least dp).
+        skin = max(self.initial.dp, 2.0 * self._vmax * self.dt)
+        return two_h + max(two_h, longest) + merge + skin
+
+    def _longest_cap(self) -> float:
+        """Connections longer than this (8h) do not widen the halo; they are counted in
+        connection_stats()["connections_beyond_halo"]."""
+        return 8.0 * self.initial.h
 
     def _cuts(self, hist: np.ndarray) -> np.ndarray:
         """K-1 slab cuts along the axis so that each slab holds about N/K fluid particles."""
@@ -585,7 +606,9 @@ class DistributedSimulation:
         if stride and n_own:
             live = _slot_mask(count[:n_own], stride) & (rest[:n_own] >= 0)
             present = lp[:n_own] != dummy
-            longest = _longest(pos[:n_own, :3], pos[:, :3], lp[:n_own], live & present)
+            longest, too_long = _longest(pos[:n_own, :3], pos[:, :3], lp[:n_own],
+                                         live & present, self._longest_cap())
+            beyond += too_long  # partner present, but its v* may lack part of its neighbours
             missing = live & ~present
             if missing.any():
                 beyond += int((~self._removed[self._pre_partner[missing]]).sum())
@@ -596,11 +619,14 @@ class DistributedSimulation:
             used = _slot_mask(own["bcount"], k)
             lb = _lookup(bsel, gb, len(bsel))
             longest = max(longest, _longest(pos[:n_own, :3], bpos, np.minimum(lb, len(bpos) - 1),
-                                            used & (lb < len(bsel))))
+                                            used & (lb < len(bsel)))[0])
             beyond += int((used & (lb == len(bsel))).sum())
             self._pre_bpartner = gb
             blocal = lb + nfl
         self._longest_local, self._beyond_local = longest, beyond
+        self._vmax_local = float(np.sqrt((fl["velrho"][:n_own, :3].astype(np.float64) ** 2)
+                                         .sum(axis=1).max())) if n_own else 0.0
+        self._gather_key = None  # a new local set: gathered frames are stale
 
         g_lo, g_hi = self._grid_box
         grid_lo, grid_hi = g_lo.astype(np.float64).copy(), g_hi.astype(np.float64).copy()
@@ -671,11 +697,11 @@ class DistributedSimulation:
             raise BackendError(str(exc)) from exc
         t1 = time.perf_counter()
         # The next step: the smallest of the ranks' CFL bounds (ghosts bound none).
-        v = np.array([-float(self._solver.state()["dt"]), self._longest_local])
+        v = np.array([-float(self._solver.state()["dt"]), self._longest_local, self._vmax_local])
         v = self.ranks.allreduce(v, "max")
         self.time += self.dt
         self.step_count += 1
-        self.dt, self._longest = -float(v[0]), float(v[1])
+        self.dt, self._longest, self._vmax = -float(v[0]), float(v[1]), float(v[2])
         self._stale = True
         self.timings["steps"] += 1
         self.timings["step_s"] += t1 - t0

@@ -113,3 +113,15 @@ TEST(CellGrid, BoundaryNearFlagsSkipOnlyEmptyQueries) {
     EXPECT_GT(found, 1000u);
   }
 }
+
+// Two points just under the radius apart must land within reach of each other: with cells
+// exactly radius / reach wide, cell_of's rounding put this pair two cells apart at reach 1.
+TEST(CellGrid, RoundingAtTheRadiusKeepsPairsWithinReach) {
+  const GridGeometry g = make_grid(Vec3{0, 0, 0}, Vec3{0.1f, 0.1f, 0.1f}, 0.004f, 1);
+  const Vec3 a{0.05f, 0.00800000038f, 0.05f}, b{0.05f, 0.0120000001f, 0.05f};
+  ASSERT_LT(norm2(a - b), 0.004f * 0.004f);
+  int ax, ay, az, bx, by, bz;
+  g.cell_of(a, &ax, &ay, &az);
+  g.cell_of(b, &bx, &by, &bz);
+  EXPECT_LE(by - ay, 1);
+}

@@ -31,6 +31,7 @@ void parallel_for(int threads, uint32_t n, Fn&& fn) {
 class CpuBackend final : public Backend {
  public:
   CpuBackend(const InitialState& init, int threads) : init_(init) {
+    init_.grid.clip = grid_clip_setting(0);
 #ifdef _OPENMP
     threads_ = threads > 0 ? threads : omp_get_max_threads();
 #else

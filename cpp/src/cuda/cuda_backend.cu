@@ -77,6 +77,7 @@ int key_bits(uint32_t max_key) {
 class CudaBackend final : public Backend {
  public:
   CudaBackend(const InitialState& init, int device) : init_(init), device_(device) {
+    init_.grid.clip = grid_clip_setting(1);
     int count = 0;
     VESPH_CUDA_CHECK(cudaGetDeviceCount(&count));
     if (device < 0 || device >= count)

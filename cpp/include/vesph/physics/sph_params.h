@@ -51,7 +51,7 @@ struct SphParams {
   uint32_t n_fluid;
   // Fluid with id < n_owned bounds the time step: all of it in a single-domain run; a rank
   // of a decomposed run (vesph.distributed) owns ids [0, n_owned) and the rest are ghosts.
-  uint32_t n_owned;
+  uint32_t n_owned = 0xffffffffu;
   // Fluid outside [box_min, box_max] is removed from the run.
   Vec3 box_min, box_max;
 };

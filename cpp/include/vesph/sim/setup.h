@@ -9,6 +9,12 @@
 
 namespace vesph {
 
+// Row clipping of the neighbour query (GridGeometry::clip): VESPH_GRID_CLIP=0/1 if set, else
+// the backend's default (measured: a gain on the GPU, whose candidate test is scalar per
+// thread; a loss on the CPU, whose candidate test is a vector loop over whole rows). The
+// neighbours and results are the same either way.
+int grid_clip_setting(int backend_default);
+
 // Grid covering [box_min, box_max] for queries of `radius`: cells radius / reach wide.
 GridGeometry make_grid(const Vec3& box_min, const Vec3& box_max, float radius, int reach = 1);
 
