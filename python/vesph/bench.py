@@ -142,7 +142,8 @@ def run_bench_cli(args: argparse.Namespace) -> int:
                 "B/particle", "paper"):
         table.add_column(col)
     for r in rows:
-        paper = (PAPER_GPU if r["backend"] == "cuda" else PAPER_CPU).get(r["size"])
+        paper = ((PAPER_GPU if r["backend"] == "cuda" else PAPER_CPU).get(r["size"])
+                 if r["case"] == "sphere" else None)  # the paper timed fixed connections only
         table.add_row(r["size"], str(r["fluid"]), str(r["boundary"]), r["backend"], r["device"],
                       f"{r['ms_median']:.3f}", f"{r['ms_p10']:.3f}-{r['ms_p90']:.3f}",
                       f"{r['bytes_per_particle']:.0f}", f"{paper:g}" if paper else "")

@@ -59,7 +59,8 @@ def release_delay_fit(T: np.ndarray, Z: np.ndarray) -> dict:
     an offset set up early (the experiment's gate release) from a wrong front speed."""
     late = MARTIN_MOYCE_T >= 1.0
     best = (math.inf, 0.0)
-    for shift in np.arange(0.0, 0.61, 0.01):
+    # dT < 0: the simulation lags the data (a front too slow from the start).
+    for shift in np.round(np.arange(-0.6, 0.61, 0.01), 2):
         z = common.interp_at(MARTIN_MOYCE_T[late] - shift, T, Z)
         err = float(np.nanmax(np.abs((z - MARTIN_MOYCE_Z[late]) / MARTIN_MOYCE_Z[late])))
         best = min(best, (err, float(shift)))

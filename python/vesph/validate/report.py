@@ -125,11 +125,12 @@ def _dam_break(r: dict, rel: str) -> str:
             + f"The error is largest at T = {peak_t:.2f} ({_pct(peak_e, 0, True)}) and "
             f"{_pct(core['rel_error'][-1], 0, True)} at T = {ref_t[-1]:.2f}.",
         ]
-        if "delay_T" in core:
+        delayed = [x for x in series if "delay_T" in x]
+        if delayed:
             drows = [[x["a_over_dp"], f"{x['delay_T']:.2f}",
-                      f"{x['delay_T'] / math.sqrt(2 * 9.81 / r['a']) * 1e3:.0f} ms",
+                      f"{x['delay_T'] / math.sqrt(2 * common.G / r['a']) * 1e3:.0f} ms",
                       _pct(x["max_abs_error_delayed"]), f"{x['front_speed']:.2f}",
-                      f"{x['front_speed_ref']:.2f}"] for x in series]
+                      f"{x['front_speed_ref']:.2f}"] for x in delayed]
             lines += [
                 "",
                 "**Offset or speed?** A diagnostic beside the error, not a replacement for it: "
@@ -143,7 +144,12 @@ def _dam_break(r: dict, rel: str) -> str:
                 "",
                 "When a delay of a few milliseconds aligns the curves to within a few percent, "
                 "most of the difference is set up during the release (T < 1) and carried "
-                "along; the difference of the late front speeds is the propagation part.",
+                "along; the difference of the late front speeds is the propagation part. "
+                f"Here, at a/dp = {delayed[-1]['a_over_dp']}: a delay of "
+                f"{delayed[-1]['delay_T']:.2f} leaves {_pct(delayed[-1]['max_abs_error_delayed'])}"
+                f" max error, and the late front speed differs from the data's by "
+                f"{_pct(delayed[-1]['front_speed'] / delayed[-1]['front_speed_ref'] - 1, 0, True)}"
+                ".",
             ]
     if scene:
         lines += [
