@@ -153,6 +153,36 @@ def test_serial_decomposition_is_the_single_run():
     assert d.connection_stats()["fluid_connections"] == sim.connection_stats()["fluid_connections"]
 
 
+def test_wall_beyond_the_halo_does_not_pull():
+    """A stuck particle whose wall is not on its rank (beyond the halo) keeps the wall
+    connection but is not pulled by it: here, after landing, every wall connection names a
+    wall index that no rank holds, so all of them point at the dummy wall far outside the
+    box."""
+    from vesph.distributed import DistributedSimulation, SerialRanks
+
+    class WallsGone(DistributedSimulation):
+        drop = False
+
+        def _build(self, own, *args):
+            if self.drop:
+                own = own.copy()
+                own["bpartner"][:] = self.n_boundary + 7
+            super()._build(own, *args)
+
+    d = WallsGone(_scene(STICK), backend="cpu", threads=1, ranks=SerialRanks())
+    d.step(40)
+    stuck = d.connection_stats()["stuck_particles"]
+    assert stuck > 0
+    d.drop = True
+    d.step(5)
+    stats = d.connection_stats()
+    assert stats["stuck_particles"] == stuck  # the connections are kept...
+    assert stats["connections_beyond_halo"] > 0  # ...reported...
+    # ...and pull nobody: without walls the fluid only falls (g * 5 dt is mm/s); a pull
+    # toward the dummy wall 2 m away would give about c * 2 m / dt, hundreds of m/s.
+    assert float(np.linalg.norm(d.velocities(), axis=1).max()) < 2.0
+
+
 def test_import_vesph_does_not_import_mpi4py():
     code = ("import sys, vesph, vesph.run, vesph.distributed; "
             "from vesph.distributed import make_ranks; r = make_ranks(); "

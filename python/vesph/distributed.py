@@ -494,8 +494,11 @@ class DistributedSimulation:
             lb = np.clip(lb, 0, len(self._bgid_ext) - 1)
             g = np.where(lb == len(self._bgid_ext) - 1, self._pre_bpartner, self._bgid_ext[lb])
             rec["bpartner"] = np.where(_slot_mask(bc, k), g, 0).astype(np.uint32)
-            rec["brest"] = np.asarray(st["brest"]).reshape(nfl, k)[:n_own]
-            rec["bcount"], rec["bbest"] = bc, np.asarray(st["bbest"])[:n_own]
+            brest = np.asarray(st["brest"]).reshape(nfl, k)[:n_own]
+            bbest = np.asarray(st["bbest"])[:n_own]
+            kept = self._pre_bmissing & (bbest == self._pre_bbest)[:, None]
+            rec["brest"] = np.where(kept, self._pre_brest, brest)
+            rec["bcount"], rec["bbest"] = bc, bbest
         own_b = np.nonzero(self._bown)[0]
         bd = np.zeros(len(own_b), _BOUNDARY_DTYPE)
         bd["bid"] = self._bgid[own_b]
@@ -620,8 +623,14 @@ class DistributedSimulation:
             lb = _lookup(bsel, gb, len(bsel))
             longest = max(longest, _longest(pos[:n_own, :3], bpos, np.minimum(lb, len(bpos) - 1),
                                             used & (lb < len(bsel)))[0])
-            beyond += int((used & (lb == len(bsel))).sum())
+            missing_wall = used & (lb == len(bsel))
+            beyond += int(missing_wall.sum())
             self._pre_bpartner = gb
+            # A wall beyond the halo: the slot points at the dummy wall with an endless rest
+            # length for this step (a connection pulls only when stretched), and gets its
+            # rest length back afterwards unless the row was rebuilt in the step.
+            self._pre_bmissing, self._pre_brest = missing_wall, own["brest"].copy()
+            self._pre_bbest = own["bbest"].copy()
             blocal = lb + nfl
         self._longest_local, self._beyond_local = longest, beyond
         self._vmax_local = float(np.sqrt((fl["velrho"][:n_own, :3].astype(np.float64) ** 2)
@@ -655,7 +664,7 @@ class DistributedSimulation:
             bp = np.zeros((nfl, k), np.uint32)
             bp[:n_own] = np.where(_slot_mask(own["bcount"], k), blocal, nfl)
             br = np.zeros((nfl, k), np.float32)
-            br[:n_own] = own["brest"]
+            br[:n_own] = np.where(self._pre_bmissing, np.float32(3.0e38), own["brest"])
             bc = np.zeros(nfl, np.uint8)
             bc[:n_own] = own["bcount"]
             bb = np.zeros(nfl, np.uint16)
