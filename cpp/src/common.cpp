@@ -27,7 +27,7 @@ GridGeometry make_grid(const Vec3& box_min, const Vec3& box_max, float radius, i
   const float cell = radius / static_cast<float>(reach) * (1.0f + 1.0f / 1048576.0f);
   GridGeometry g;
   g.reach = reach;
-  g.clip = grid_clip_setting(1);
+  g.clip = 0;  // the whole stencil; each backend sets its own (grid_clip_setting)
   g.cell = cell;
   g.inv_cell = 1.0f / cell;
   // One cell of margin on every side keeps clamped particles in real cells.

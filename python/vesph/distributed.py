@@ -31,8 +31,8 @@ from vesph.initial import InitialState, build_initial_state
 from vesph.scene import Scene, load_scene
 from vesph.simulation import Simulation, _core, resolve_backend
 
-# Boundary connection slots per fluid particle (kMaxBoundaryConnections in the core).
-MAX_BOUNDARY_CONNECTIONS = 16
+# Boundary connection slots per fluid particle (the core's kMaxBoundaryConnections).
+MAX_BOUNDARY_CONNECTIONS = int(_core().max_boundary_connections)
 # Bins of the fluid histogram along the cut axis that places the slab cuts.
 HISTOGRAM_BINS = 4096
 # Environment variables by which launchers (MPICH/Hydra, Intel MPI, Open MPI, MVAPICH) give

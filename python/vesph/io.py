@@ -83,6 +83,14 @@ class RunInfo:
     scene: dict[str, Any] = field(default_factory=dict)
     meta: dict[str, Any] = field(default_factory=dict)  # the whole run.json
 
+    def select(self, frame: int | None) -> list[FrameEntry]:
+        """Every frame (None), or the one with index ``frame`` (negative: from the end)."""
+        if frame is None:
+            return self.frames
+        if -len(self.frames) <= frame < 0:
+            return [self.frames[frame]]
+        return [self.frame(frame)]
+
     def frame(self, index: int) -> FrameEntry:
         """The frame entry with this index (FrameError naming the run if absent)."""
         for entry in self.frames:

@@ -117,10 +117,7 @@ def mesh_run(
         raise VesphError(f"unknown mesh format {fmt!r} (expected ply or obj)")
     _splashsurf()
     info = read_run(run_dir)
-    if frame is None:
-        entries = info.frames
-    else:
-        entries = [info.frames[frame] if -len(info.frames) <= frame < 0 else info.frame(frame)]
+    entries = info.select(frame)
     out = Path(out_dir) if out_dir is not None else info.run_dir / "mesh"
     out.mkdir(parents=True, exist_ok=True)
     written = []

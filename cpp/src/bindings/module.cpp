@@ -348,6 +348,7 @@ NB_MODULE(_core, m) {
       .def_prop_ro("n_boundary", &Solver::n_boundary)
       .def_prop_ro("c0", &Solver::c0)
       .def_prop_ro("bytes_per_particle", &Solver::bytes_per_particle);
+  m.attr("max_boundary_connections") = kMaxBoundaryConnections;
   m.def("cuda_compiled", &cuda_compiled);
   m.def("cuda_device_count", &cuda_device_count);
   m.def("cuda_device_name", &cuda_device_name, "device"_a = 0);

@@ -65,6 +65,7 @@ __global__ void finish_step_kernel(DeviceControl* ctrl, SphParams p, TimeStepRul
 }
 
 __global__ void set_stop_kernel(DeviceControl* ctrl, double t_stop) { ctrl->t_stop = t_stop; }
+__global__ void set_dt_kernel(DeviceControl* ctrl, double dt) { ctrl->dt = dt; }
 
 unsigned grid_blocks(uint32_t n) { return (n + kBlock - 1) / kBlock; }
 
@@ -247,11 +248,13 @@ class CudaBackend final : public Backend {
 
   std::size_t bytes_allocated() const override { return allocated_; }
 
+  // In stream order on the device, and in the host mirror that advance() batches by (the
+  // constructor, load_state and advance leave the mirror equal to the device's): no sync,
+  // no copy.
   void set_time_step(double dt) override {
-    read_control();
     host_ctrl_[0].dt = dt;
-    ctrl_.upload(host_ctrl_.data(), 1, stream_);
-    VESPH_CUDA_CHECK(cudaStreamSynchronize(stream_));
+    set_dt_kernel<<<1, 1, 0, stream_>>>(ctrl_.data(), dt);
+    VESPH_CUDA_CHECK(cudaGetLastError());
   }
 
   // The neighbour sweeps' launch: VESPH_CUDA_MIN_BLOCKS=8 selects the variant compiled for

@@ -180,10 +180,7 @@ def render_run(
         absorption=_vec(absorption),
         particle_radius=particle_radius,
     )
-    if frame is None:
-        entries = info.frames
-    else:
-        entries = [info.frames[frame] if -len(info.frames) <= frame < 0 else info.frame(frame)]
+    entries = info.select(frame)
     out = Path(out_dir) if out_dir is not None else info.run_dir / "render"
     out.mkdir(parents=True, exist_ok=True)
 
