@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cstdlib>
 #include <limits>
 #include <string>
 #include <vector>
@@ -22,6 +23,22 @@ namespace {
 
 // fn(i) for i in [0, n) on `threads` threads. Which thread runs i never changes a result:
 // every i writes only its own outputs.
+// Neighbour-list row length: 1.5x the neighbours of a particle in fluid at rest,
+// 4/3 pi (2h / dp)^3, plus a few; rows that overflow fall back to searching the grid.
+// VESPH_CPU_NEIGHBOR_LIST=0 searches the grid in both sweeps (the lists' A/B knob); a
+// value N > 1 sets the row length (tests use a short one to exercise the overflow path).
+uint32_t neighbor_list_cap(const SphParams& p) {
+  const char* e = std::getenv("VESPH_CPU_NEIGHBOR_LIST");
+  if (e && e[0]) {
+    const long v = std::strtol(e, nullptr, 10);
+    if (v == 0) return 0;
+    if (v > 1) return static_cast<uint32_t>(std::min(v, 65000L));
+  }
+  const double q = 2.0 * double(p.h) / double(p.dp);
+  const double at_rest = 4.0 / 3.0 * 3.14159265358979 * q * q * q;
+  return static_cast<uint32_t>(std::min(65000.0, std::ceil(1.5 * at_rest) + 16.0));
+}
+
 template <class Fn>
 void parallel_for(int threads, uint32_t n, Fn&& fn) {
 #pragma omp parallel for schedule(dynamic, 512) num_threads(threads)
@@ -56,6 +73,13 @@ class CpuBackend final : public Backend {
     }
     dt_bound_.resize(n);
     keys_.resize(init.params.n_fluid);
+    // The second sweep replays the first sweep's fluid neighbours (XSPH) instead of
+    // searching again: about a quarter of the candidates a search tests are neighbours.
+    nlist_cap_ = neighbor_list_cap(init.params);
+    if (nlist_cap_ > 0) {
+      nlist_index_.resize(size_t(init.params.n_fluid) * nlist_cap_);
+      nlist_count_.resize(init.params.n_fluid);
+    }
     index_of_id_.assign(n, -1);
     for (uint32_t i = 0; i < n; ++i) index_of_id_[ids_[i]] = static_cast<int32_t>(i);
     const uint32_t n_fluid = init.params.n_fluid;
@@ -139,7 +163,7 @@ class CpuBackend final : public Backend {
     return b(state_pos_) + b(state_velrho_) + b(ids_) + b(pos_) + b(velrho_) + b(ids_tmp_) +
            b(vstar_) + b(vstar_volume_) + b(dt_bound_) + b(p_over_rho2_) + b(keys_) + b(index_of_id_) + b(perm_) + b(fluid_start_) +
            b(init_.conn_partner) + b(init_.conn_rest) + b(init_.conn_count) + b(bpartner_) +
-           b(brest_) + b(bcount_) + b(bbest_) + b(boundary_start_) + b(boundary_near_);
+           b(brest_) + b(bcount_) + b(bbest_) + b(boundary_start_) + b(boundary_near_) + b(nlist_index_) + b(nlist_count_);
   }
 
  private:
@@ -185,11 +209,17 @@ class CpuBackend final : public Backend {
     v.bconn = BoundaryConnectionView{bpartner_.data(), brest_.data(), bcount_.data(),
                                      bbest_.data()};
     v.merge = MergeView{free_slots_.data(), wanted_.data()};
+    const bool lists = nlist_cap_ > 0;
+    if (lists) v.nlist = NeighborListView{nlist_index_.data(), nlist_count_.data(), nlist_cap_};
     const StepGrids grids{GridView{geo, fluid_start_.data()},
                           GridView{geo, boundary_start_.data(), boundary_near_.data()}};
 
     // 2-3. Density, forces, v*, and the particles' step bounds.
-    parallel_for(threads_, n, [&](uint32_t i) { interact_particle(i, p, kernel_, grids, v, dt); });
+    if (lists)
+      parallel_for(threads_, n,
+                   [&](uint32_t i) { interact_particle<true>(i, p, kernel_, grids, v, dt); });
+    else
+      parallel_for(threads_, n, [&](uint32_t i) { interact_particle(i, p, kernel_, grids, v, dt); });
     if (p.stick)
       parallel_for(threads_, n, [&](uint32_t i) { rebuild_boundary_connections(i, p, grids, v); });
     float min_bound = std::numeric_limits<float>::max();
@@ -197,7 +227,11 @@ class CpuBackend final : public Backend {
     for (int64_t i = 0; i < static_cast<int64_t>(st_.n_active); ++i)
       min_bound = std::min(min_bound, dt_bound_[i]);
     // 4-5. XSPH, connection correction, position update.
-    parallel_for(threads_, n, [&](uint32_t i) { correct_particle(i, p, kernel_, grids, v, dt); });
+    if (lists)
+      parallel_for(threads_, n,
+                   [&](uint32_t i) { correct_particle<true>(i, p, kernel_, grids, v, dt); });
+    else
+      parallel_for(threads_, n, [&](uint32_t i) { correct_particle(i, p, kernel_, grids, v, dt); });
     // 6. Merging: requests, then the mutual ones connect.
     if (p.merging) {
       parallel_for(threads_, n, [&](uint32_t i) { merge_select(i, p, grids, v); });
@@ -229,6 +263,10 @@ class CpuBackend final : public Backend {
   std::vector<float> brest_;
   std::vector<uint8_t> bcount_;
   std::vector<uint16_t> bbest_;
+  // Fluid neighbour lists (first sweep -> second sweep's XSPH), by sorted index - n_boundary.
+  uint32_t nlist_cap_ = 0;
+  std::vector<uint32_t> nlist_index_;
+  std::vector<uint16_t> nlist_count_;
 };
 
 }  // namespace

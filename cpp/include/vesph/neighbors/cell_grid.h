@@ -60,6 +60,15 @@ VESPH_HD VESPH_INLINE bool inside_box(const Vec3& x, const Vec3& lo, const Vec3&
   return x.x >= lo.x && x.x <= hi.x && x.y >= lo.y && x.y <= hi.y && x.z >= lo.z && x.z <= hi.z;
 }
 
+// x_i - x_j and its squared length, written once: a neighbour list replaying a search
+// must reproduce the search's r^2 bit for bit.
+VESPH_HD VESPH_INLINE Vec3 pair_offset(const Vec3& x_i, const Vec4& pj) {
+  return Vec3{x_i.x - pj.x, x_i.y - pj.y, x_i.z - pj.z};
+}
+VESPH_HD VESPH_INLINE float pair_r2(const Vec3& x_ij) {
+  return x_ij.x * x_ij.x + x_ij.y * x_ij.y + x_ij.z * x_ij.z;
+}
+
 // Read-only view of a built grid: geometry plus cell offsets (n_cells + 1 entries).
 struct GridView {
   GridGeometry geo;
@@ -144,8 +153,8 @@ struct GridView {
             mask &= mask - 1u;
             const uint32_t j = c0 + c;
             const Vec4 pj = pos[j];
-            const Vec3 x_ij{x_i.x - pj.x, x_i.y - pj.y, x_i.z - pj.z};
-            fn(j, pj, x_ij, x_ij.x * x_ij.x + x_ij.y * x_ij.y + x_ij.z * x_ij.z);
+            const Vec3 x_ij = pair_offset(x_i, pj);
+            fn(j, pj, x_ij, pair_r2(x_ij));
           }
         }
       }

@@ -39,6 +39,17 @@ struct BoundaryConnectionView {
   uint16_t* best;      // [id]: boundary neighbours counted at the last rebuild
 };
 
+// A CPU executor's option: the fluid neighbours the first sweep found for each fluid
+// particle (sorted indices, in visiting order), reused by the second sweep's XSPH sum —
+// positions do not change in between, so the list is exactly what a second search finds.
+// Row of sorted index i: [(i - n_boundary) * cap, + count). count > cap: the row overflowed
+// and the second sweep searches the grid again.
+struct NeighborListView {
+  uint32_t* index;
+  uint16_t* count;
+  uint32_t cap;
+};
+
 // Index layout of a step: [0, n_boundary) boundary particles, sorted by cell once (they
 // never move); [n_boundary, n_active) fluid sorted by cell this step; [n_active, n_total)
 // fluid removed from the run.
@@ -62,6 +73,7 @@ struct StepViews {
   ConnectionView conn;
   BoundaryConnectionView bconn;
   MergeView merge;
+  NeighborListView nlist{nullptr, nullptr, 0};  // set only by executors that keep lists
 };
 
 }  // namespace vesph

@@ -43,6 +43,8 @@ VESPH_HD VESPH_INLINE float pressure_over_rho2(const SphParams& p, float rho) {
 //   v*_i = v_i + a_i dt (seed Eq. 5), rho_i += drho_i/dt dt, boundary rho >= rho0,
 // and the particle's CFL bound.
 // Fluid sums visit fluid neighbours first, then boundary ones; walls see only fluid.
+// kRecord: also write fluid i's fluid neighbours to s.nlist (a CPU executor's option).
+template <bool kRecord = false>
 VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, const WendlandC2& k,
                                              const StepGrids& grids, const StepViews& s,
                                              float dt) {
@@ -86,9 +88,19 @@ VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, con
     f.acc += momentum_term(p, g, v_ij, rho_i, p_over_rho2_i, rho_j, s.p_over_rho2[j], &mu_abs);
     f.mu_max = mu_abs > f.mu_max ? mu_abs : f.mu_max;
   };
-  grids.fluid.for_each_neighbor(
-      i, x_i, s.pos, k.support2,
-      [&](uint32_t j, const Vec4&, const Vec3& x_ij, float r2) { pair(j, x_ij, r2, true); });
+  uint32_t n_listed = 0;
+  uint32_t* list = kRecord ? s.nlist.index + size_t(i - s.n_boundary) * s.nlist.cap : nullptr;
+  grids.fluid.for_each_neighbor(i, x_i, s.pos, k.support2,
+                                [&](uint32_t j, const Vec4&, const Vec3& x_ij, float r2) {
+                                  if constexpr (kRecord) {
+                                    if (n_listed < s.nlist.cap) list[n_listed] = j;
+                                    ++n_listed;
+                                  }
+                                  pair(j, x_ij, r2, true);
+                                });
+  if constexpr (kRecord)
+    s.nlist.count[i - s.n_boundary] =
+        static_cast<uint16_t>(n_listed <= s.nlist.cap ? n_listed : s.nlist.cap + 1);
 
   grids.boundary.for_each_neighbor(
       i, x_i, s.pos, k.support2,
@@ -132,7 +144,9 @@ VESPH_HD VESPH_INLINE void rebuild_boundary_connections(uint32_t i, const SphPar
 
 // Stage 4 + 5: XSPH from v* (seed Eq. 6), the connection correction from predicted
 // positions p = x + dt v* (seed Eqs. 9, 10), then v_i = v_xsph + dv_i and x_i += v_i dt
-// (seed Eqs. 7, 8).
+// (seed Eqs. 7, 8). kList: the XSPH sum replays s.nlist instead of searching the grid
+// (same neighbours, same order, same values).
+template <bool kList = false>
 VESPH_HD VESPH_INLINE void correct_particle(uint32_t i, const SphParams& p, const WendlandC2& k,
                                             const StepGrids& grids, const StepViews& s,
                                             float dt) {
@@ -149,11 +163,25 @@ VESPH_HD VESPH_INLINE void correct_particle(uint32_t i, const SphParams& p, cons
 
   Vec3 xsph{0.0f, 0.0f, 0.0f};
   if (mat_i.xsph_eps > 0.0f) {
-    grids.fluid.for_each_neighbor(i, x_i, s.pos, k.support2,
-                                  [&](uint32_t j, const Vec4&, const Vec3&, float r2) {
-                                    xsph += xsph_term(k, sqrtf(r2), vstar_i - xyz(s.vstar[j]),
-                                                      s.vstar_volume[j]);
-                                  });
+    auto term = [&](uint32_t j, float r2) {
+      xsph += xsph_term(k, sqrtf(r2), vstar_i - xyz(s.vstar[j]), s.vstar_volume[j]);
+    };
+    bool searched = false;
+    if constexpr (kList) {
+      const uint32_t n_listed = s.nlist.count[i - s.n_boundary];
+      if (n_listed <= s.nlist.cap) {
+        const uint32_t* list = s.nlist.index + size_t(i - s.n_boundary) * s.nlist.cap;
+        for (uint32_t c = 0; c < n_listed; ++c) {
+          const uint32_t j = list[c];
+          term(j, pair_r2(pair_offset(x_i, s.pos[j])));
+        }
+        searched = true;
+      }
+    }
+    if (!searched)
+      grids.fluid.for_each_neighbor(
+          i, x_i, s.pos, k.support2,
+          [&](uint32_t j, const Vec4&, const Vec3&, float r2) { term(j, r2); });
   }
   Vec3 v = xsph_apply(mat_i.xsph_eps, vstar_i, xsph);
 
