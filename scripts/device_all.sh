@@ -58,6 +58,9 @@ stage_control() {
 stage_cpu16() {
   $V bench --backends cpu --sizes 100k,1M --steps 5 --warmup 2 --json "$R/bench_cpu16.json" |
     grep ms/step
+  # A/B: the second sweep searching the grid again instead of replaying neighbour lists.
+  VESPH_CPU_NEIGHBOR_LIST=0 $V bench --backends cpu --sizes 1M --steps 5 --warmup 2 \
+    --json "$R/bench_cpu16_nolist.json" | grep ms/step | sed "s/^/nolist: /"
 }
 stage_dambreak() {
   $V bench --case dambreak --backends cuda --steps "$STEPS" --warmup 20 \

@@ -17,6 +17,42 @@ TEST(CountingSort, StableAndOffsets) {
   CountingSort().sort(keys, 4, perm, start);
   EXPECT_EQ(perm, (std::vector<uint32_t>{3, 1, 4, 0, 2, 6, 5}));
   EXPECT_EQ(start, (std::vector<uint32_t>{0, 1, 3, 3, 6, 7}));
+  CountingSort().sort(keys, 4, perm, start, 1, 10);  // offset by 10 stored before
+  EXPECT_EQ(perm, (std::vector<uint32_t>{3, 1, 4, 0, 2, 6, 5}));
+  EXPECT_EQ(start, (std::vector<uint32_t>{10, 11, 13, 13, 16, 17}));
+}
+
+// Threads count their own chunk's key range. Nearly sorted keys (the usual case: last
+// step's order, a few particles a cell off), shuffled keys and keys with an empty key
+// range all give the serial stable sort's permutation and offsets, on any thread count.
+TEST(CountingSort, ThreadsAgreeWithStableSort) {
+  std::mt19937 rng(7);
+  const uint32_t n_keys = 50000;
+  for (int kind = 0; kind < 3; ++kind) {
+    std::vector<uint32_t> keys(200000);
+    for (size_t i = 0; i < keys.size(); ++i) {
+      const uint32_t sorted = static_cast<uint32_t>(uint64_t(i) * n_keys / keys.size());
+      if (kind == 0) keys[i] = std::min<uint32_t>(n_keys, sorted + rng() % 3);
+      if (kind == 1) keys[i] = rng() % (n_keys + 1);
+      if (kind == 2) keys[i] = i < 100000 ? 17 : n_keys;  // two keys, removed ones last
+    }
+    std::vector<uint32_t> want(keys.size());
+    for (uint32_t i = 0; i < want.size(); ++i) want[i] = i;
+    std::stable_sort(want.begin(), want.end(),
+                     [&](uint32_t x, uint32_t y) { return keys[x] < keys[y]; });
+    for (int threads : {1, 2, 3, 8}) {
+      std::vector<uint32_t> perm, start;
+      CountingSort().sort(keys, n_keys, perm, start, threads, 5);
+      ASSERT_EQ(perm, want) << "kind " << kind << " threads " << threads;
+      ASSERT_EQ(start.size(), n_keys + 2u);
+      for (uint32_t k = 0; k <= n_keys; ++k) {
+        const auto first = std::lower_bound(want.begin(), want.end(), k,
+                                            [&](uint32_t i, uint32_t key) { return keys[i] < key; });
+        ASSERT_EQ(start[k], 5u + (first - want.begin())) << "key " << k;
+      }
+      ASSERT_EQ(start[n_keys + 1], 5u + keys.size());
+    }
+  }
 }
 
 // Every reach, with and without row clipping, over points in the box, on its faces and

@@ -176,8 +176,7 @@ class CpuBackend final : public Backend {
     // 1. Bin the fluid by cell and reorder every array: boundary first (fixed order).
     const uint32_t nb = n_boundary_;
     parallel_for(threads_, n - nb, [&](uint32_t f) { keys_[f] = cell_key(p, geo, state_pos_[nb + f]); });
-    sorter_.sort(keys_, geo.n_cells(), perm_, fluid_start_, threads_);
-    for (auto& c : fluid_start_) c += nb;
+    sorter_.sort(keys_, geo.n_cells(), perm_, fluid_start_, threads_, nb);
     parallel_for(threads_, n, [&](uint32_t i) {
       const uint32_t from = i < nb ? i : nb + perm_[i - nb];
       pos_[i] = state_pos_[from];
