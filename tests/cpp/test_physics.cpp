@@ -1,7 +1,9 @@
 // Unit tests of the shared physics headers against analytic values.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
+#include <random>
 
 #include "vesph/physics/connections_takahashi2016.h"
 #include "vesph/physics/eos_tait.h"
@@ -87,7 +89,7 @@ TEST(Momentum, PairTermsAntisymmetric) {
   const Vec3 x_ij{0.004f, -0.006f, 0.01f};
   const float rho_i = 1003.0f, rho_j = 998.0f;
   const float pi = tait_pressure(p, rho_i), pj = tait_pressure(p, rho_j);
-  float mu;
+  MuMax mu;
   const PairGeometry gij = make_pair(k, x_ij, norm2(x_ij));
   const PairGeometry gji = make_pair(k, -x_ij, norm2(x_ij));
   const Vec3 v_ij{0.1f, 0.0f, -0.2f};
@@ -98,6 +100,24 @@ TEST(Momentum, PairTermsAntisymmetric) {
   EXPECT_NEAR(a_ij.z + a_ji.z, 0.0f, 1e-4f * std::fabs(a_ij.z));
   // Compressed pair (positive pressures): i is pushed away from j, along x_ij.
   EXPECT_GT(dot(a_ij, x_ij), 0.0f);
+}
+
+// The CFL's max |mu_ij| kept as a fraction equals the max of the divided values.
+TEST(Momentum, MuMaxByCrossMultiplication) {
+  const float h = 0.015f;
+  std::mt19937 rng(3);
+  std::uniform_real_distribution<float> vx(-0.2f, 0.2f), d(2e-6f, 1e-3f);
+  for (int trial = 0; trial < 200; ++trial) {
+    MuMax m;
+    float want = 0.0f;
+    for (int j = 0; j < 100; ++j) {
+      const float a = vx(rng), b = d(rng);
+      m.add(std::fabs(a), b);
+      want = std::max(want, std::fabs(h * a / b));
+    }
+    EXPECT_NEAR(m.value(h), want, 2e-6f * want);
+  }
+  EXPECT_EQ(MuMax{}.value(h), 0.0f);  // no neighbour: no viscous bound
 }
 
 TEST(Continuity, ApproachingPairCompresses) {

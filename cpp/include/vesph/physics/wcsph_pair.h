@@ -9,11 +9,26 @@
 
 namespace vesph {
 
+// max_j |mu_ij| = max_j h |v_ij . x_ij| / (r_ij^2 + 0.01 h^2) for the CFL step, without a
+// division per pair: the largest fraction so far is kept as (numerator, denominator) and
+// compared by cross-multiplying (both positive); one division at the end.
+struct MuMax {
+  float num = 0.0f;  // |v_ij . x_ij| of the largest so far
+  float den = 1.0f;  // its r^2 + 0.01 h^2
+  VESPH_HD VESPH_INLINE void add(float vx_abs, float d) {
+    if (vx_abs * den > num * d) {
+      num = vx_abs;
+      den = d;
+    }
+  }
+  VESPH_HD VESPH_INLINE float value(float h) const { return h * num / den; }
+};
+
 // What the first sweep gathers for particle i.
 struct ForceAccumulator {
   float drho_dt;  // continuity (Eq. 2)
   Vec3 acc;       // pressure + artificial viscosity acceleration (Eq. 4), gravity added later
-  float mu_max;   // max_j |h v_ij . x_ij / (r_ij^2 + 0.01 h^2)| for the CFL step
+  MuMax mu;       // for the CFL step
 };
 
 struct PairGeometry {
@@ -52,13 +67,16 @@ VESPH_HD VESPH_INLINE float density_diffusion_term(const SphParams& p, const Pai
 // mu_ij = h v_ij . x_ij / (r^2 + 0.01 h^2), rho_ij = (rho_i + rho_j) / 2.
 VESPH_HD VESPH_INLINE Vec3 momentum_term(const SphParams& p, const PairGeometry& g,
                                          const Vec3& v_ij, float rho_i, float p_over_rho2_i,
-                                         float rho_j, float p_over_rho2_j, float* mu_abs) {
+                                         float rho_j, float p_over_rho2_j, MuMax* mu_max) {
   const float eta2 = 0.01f * p.h * p.h;
   const float vx = dot(v_ij, g.x_ij);
-  const float mu = p.h * vx / (g.r2 + eta2);
-  *mu_abs = fabsf(mu);
+  const float den = g.r2 + eta2;
+  mu_max->add(fabsf(vx), den);
   float coef = p_over_rho2_i + p_over_rho2_j;
-  if (p.alpha > 0.0f && vx < 0.0f) coef += -p.alpha * p.c0 * mu / (0.5f * (rho_i + rho_j));
+  if (p.alpha > 0.0f && vx < 0.0f) {
+    const float mu = p.h * vx / den;
+    coef += -p.alpha * p.c0 * mu / (0.5f * (rho_i + rho_j));
+  }
   return (-p.mass * coef * g.f) * g.x_ij;
 }
 

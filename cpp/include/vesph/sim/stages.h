@@ -76,7 +76,7 @@ VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, con
   }
 
   const float p_over_rho2_i = s.p_over_rho2[i];
-  ForceAccumulator f{0.0f, Vec3{0.0f, 0.0f, 0.0f}, 0.0f};
+  ForceAccumulator f{0.0f, Vec3{0.0f, 0.0f, 0.0f}, MuMax{}};
   auto pair = [&](uint32_t j, const Vec3& x_ij, float r2, bool fluid_j) {
     const Vec4 vr_j = s.velrho[j];
     const Vec3 v_ij = v_i - xyz(vr_j);
@@ -84,9 +84,7 @@ VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, con
     const PairGeometry g = make_pair(k, x_ij, r2);
     f.drho_dt += continuity_term(p, g, v_ij);
     if (fluid_j && p.delta > 0.0f) f.drho_dt += density_diffusion_term(p, g, rho_i, rho_j);
-    float mu_abs;
-    f.acc += momentum_term(p, g, v_ij, rho_i, p_over_rho2_i, rho_j, s.p_over_rho2[j], &mu_abs);
-    f.mu_max = mu_abs > f.mu_max ? mu_abs : f.mu_max;
+    f.acc += momentum_term(p, g, v_ij, rho_i, p_over_rho2_i, rho_j, s.p_over_rho2[j], &f.mu);
   };
   uint32_t n_listed = 0;
   uint32_t* list = kRecord ? s.nlist.index + size_t(i - s.n_boundary) * s.nlist.cap : nullptr;
@@ -111,7 +109,7 @@ VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, con
   const float rho_new = rho_i + f.drho_dt * dt;
   s.vstar[i] = make_vec4(vstar, rho_new);
   s.vstar_volume[i] = xsph_volume(p, rho_new);
-  s.dt_bound[i] = s.id[i] < p.n_owned ? particle_time_step(p, f.acc, f.mu_max) : 1e30f;
+  s.dt_bound[i] = s.id[i] < p.n_owned ? particle_time_step(p, f.acc, f.mu.value(p.h)) : 1e30f;
 
 }
 
