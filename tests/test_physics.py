@@ -216,22 +216,27 @@ def test_adaptive_time_step_follows_cfl():
     assert fixed.time == pytest.approx(3e-5)
 
 
-@pytest.mark.parametrize("cap", ["0", "24"])
-def test_neighbor_lists_do_not_change_results(monkeypatch, cap):
-    # The CPU backend's second sweep replays the first sweep's neighbour lists (default);
-    # searching the grid again ("0") or short rows that mostly overflow ("24": interior
-    # rows fall back to the search, surface rows use the list) must give the same bits.
+@pytest.mark.parametrize("knob, value", [("VESPH_CPU_NEIGHBOR_LIST", "0"),
+                                         ("VESPH_CPU_NEIGHBOR_LIST", "24"),
+                                         ("VESPH_GRID_CLIP", "1")])
+def test_executor_knobs_do_not_change_results(monkeypatch, knob, value):
+    # Executor choices that must not change a bit: the CPU backend's second sweep replays
+    # the first sweep's neighbour lists (default) — searching the grid again ("0") or
+    # short rows that mostly overflow ("24": interior rows fall back to the search,
+    # surface rows use the list) — and row clipping of the stencil (off by default on the
+    # CPU, on on the GPU).
     scene = vesph.load_scene(vesph.scene.builtin_scene_path("sphere"),
                              overrides={"simulation.dp": 0.03, "domain.stick": True})
     runs = []
-    for setting in ("", cap):
-        monkeypatch.setenv("VESPH_CPU_NEIGHBOR_LIST", setting)
+    for setting in ("", value):
+        monkeypatch.setenv(knob, setting)
         sim = vesph.Simulation(scene, backend="cpu", threads=2)
         sim.advance_to(0.25)
         runs.append(sim)
     a, b = runs
     assert a.step_count == b.step_count
-    assert a.bytes_allocated != b.bytes_allocated  # the two runs did differ in the lists
+    if knob == "VESPH_CPU_NEIGHBOR_LIST":
+        assert a.bytes_allocated != b.bytes_allocated  # the two runs did differ in the lists
     np.testing.assert_array_equal(a.positions(), b.positions())
     np.testing.assert_array_equal(a.velocities(), b.velocities())
     np.testing.assert_array_equal(a.densities(), b.densities())

@@ -92,15 +92,23 @@ struct GridView {
     const int z0 = cz - R > 0 ? cz - R : 0, z1 = cz + R < geo.nz ? cz + R : geo.nz - 1;
     const int y0 = cy - R > 0 ? cy - R : 0, y1 = cy + R < geo.ny ? cy + R : geo.ny - 1;
     // Row clipping: the stencil's rows (y, z) whose cells are all farther than the radius
-    // are skipped, and each row's x range is cut to the sphere's chord there (about a third
+    // are skipped, and each row's x range is cut to the cells the sphere reaches (about a third
     // fewer candidates at reach 2). Only cells that cannot hold a neighbour are dropped, so
     // the neighbours and their order are those of the full stencil.
-    float gy2[7];
+    // gx2, gy2: squared gaps (lower bounds of the distance) to the stencil's columns and
+    // rows, once per query; a row keeps the cells whose gap^2 fits in what the row leaves
+    // of radius^2 (the gaps grow away from the particle's own cell, so the kept cells are
+    // one range), found by comparisons: no square root or floor per row.
+    float gx2[7], gy2[7];
     for (int y = y0; y <= y1; ++y) {
       const float g = geo.clip ? geo.gap(x_i.y, geo.origin.y, y, geo.ny) : 0.0f;
       gy2[y - y0] = g * g;
     }
-    const float x_margin = geo.cell * (1.0f / 1024.0f) + fabsf(x_i.x - geo.origin.x) * (1.0f / 1048576.0f);
+    if (geo.clip)
+      for (int x = x0; x <= x1; ++x) {
+        const float g = geo.gap(x_i.x, geo.origin.x, x, geo.nx);
+        gx2[x - x0] = g * g;
+      }
     for (int z = z0; z <= z1; ++z) {
       const float gz = geo.clip ? geo.gap(x_i.z, geo.origin.z, z, geo.nz) : 0.0f;
       const float rem_z = radius2 - gz * gz;
@@ -110,11 +118,8 @@ struct GridView {
         if (rem < 0.0f) continue;
         int xa = x0, xb = x1;
         if (geo.clip) {
-          const float w = sqrtf(rem) + x_margin;
-          const int a = geo.clamp_axis((x_i.x - w - geo.origin.x) * geo.inv_cell, geo.nx);
-          const int b = geo.clamp_axis((x_i.x + w - geo.origin.x) * geo.inv_cell, geo.nx);
-          xa = a > x0 ? a : x0;
-          xb = b < x1 ? b : x1;
+          while (xa < cx && gx2[xa - x0] > rem) ++xa;
+          while (xb > cx && gx2[xb - x0] > rem) --xb;
         }
         const uint32_t begin = cell_start[geo.index(xa, y, z)];
         const uint32_t end = cell_start[geo.index(xb, y, z) + 1];
