@@ -100,7 +100,11 @@ stage_scenes() {
   ls -la "$OUT"/runs_*.tar.gz
 }
 stage_validation() {
-  timeout "${VALIDATE_TIMEOUT:-200}" python3 -m vesph.validate --full --backend cuda \
+  # Plots need matplotlib; without it the JSON comes back and `python -m vesph.validate
+  # --replot` draws them on the development machine.
+  local plots=""
+  python3 -c "import matplotlib" 2> /dev/null || plots="--no-plots"
+  timeout "${VALIDATE_TIMEOUT:-200}" python3 -m vesph.validate --full --backend cuda $plots \
     --out "$R/validation" --cases "${VALIDATE_CASES:-dam_break,still_water,drops,pyramid,conservation}" \
     > "$R/validation.log" 2>&1
   tail -15 "$R/validation.log"

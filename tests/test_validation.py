@@ -141,3 +141,24 @@ def test_results_file_and_report(tmp_path):
     text = (tmp_path / "VALIDATION.md").read_text()
     assert "| `conservation` | **quick** | cpu |" in text
     assert "Not run yet." in text  # the other cases
+
+
+def test_replot_redraws_from_the_json(tmp_path):
+    # Results made with --no-plots (a GPU machine without matplotlib) get their plots and
+    # the report here, from the JSON alone.
+    pytest.importorskip("matplotlib")
+    from pathlib import Path
+
+    from vesph.validate.__main__ import main
+
+    src = Path(__file__).resolve().parents[1] / "docs" / "validation" / "dam_break.json"
+    data = json.loads(src.read_text())
+    data.pop("plots", None)
+    out = tmp_path / "v"
+    common.write_json(out / "dam_break.json", data)
+    assert main(["--replot", "--out", str(out), "--cases", "dam_break",
+                 "--doc", str(tmp_path / "V.md")]) == 0
+    redrawn = json.loads((out / "dam_break.json").read_text())["plots"]
+    assert redrawn == ["dam_break_front.png", "dam_break_error.png"]
+    assert all((out / name).stat().st_size > 10_000 for name in redrawn)
+    assert "dam_break_front.png" in (tmp_path / "V.md").read_text()

@@ -31,6 +31,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cases", default=",".join(CASES),
                    help=f"comma-separated subset of {','.join(CASES)}")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--replot", action="store_true",
+                   help="redraw the PNG plots from the JSON files in OUT (results made where "
+                        "matplotlib is missing, e.g. with --no-plots on a GPU machine), then "
+                        "regenerate the report")
     p.add_argument("--report-only", action="store_true",
                    help="only regenerate the report from the JSON files in OUT")
     return p
@@ -45,7 +49,15 @@ def main(argv: list[str] | None = None) -> int:
               f"(expected some of {', '.join(CASES)})", file=sys.stderr)
         return 2
     doc = args.doc or args.out.parent / "VALIDATION.md"
-    if not args.report_only:
+    if args.replot:
+        for name in names:
+            result = common.read_json(args.out / f"{name}.json")
+            if result is not None:
+                settings = common.Settings(mode=result.get("mode", "quick"), out=args.out)
+                result["plots"] = CASES[name].plot(result, settings)
+                common.write_json(args.out / f"{name}.json", result)
+                print(f"{name}: redrew {', '.join(result['plots'])}")
+    elif not args.report_only:
         try:
             backend = resolve_backend(args.backend)
         except VesphError as exc:
