@@ -9,6 +9,8 @@
 #include <string>
 #include <vector>
 
+#include <unistd.h>
+
 #ifdef _OPENMP
 #include <omp.h>
 #endif
@@ -27,6 +29,7 @@ namespace {
 // 4/3 pi (2h / dp)^3, plus a few; rows that overflow fall back to searching the grid.
 // VESPH_CPU_NEIGHBOR_LIST=0 searches the grid in both sweeps (the lists' A/B knob); a
 // value N > 1 sets the row length (tests use a short one to exercise the overflow path).
+// Lists cost 4 B per slot (~750 B per fluid particle at h = 1.5 dp).
 uint32_t neighbor_list_cap(const SphParams& p) {
   const char* e = std::getenv("VESPH_CPU_NEIGHBOR_LIST");
   if (e && e[0]) {
@@ -36,7 +39,12 @@ uint32_t neighbor_list_cap(const SphParams& p) {
   }
   const double q = 2.0 * double(p.h) / double(p.dp);
   const double at_rest = 4.0 / 3.0 * 3.14159265358979 * q * q * q;
-  return static_cast<uint32_t>(std::min(65000.0, std::ceil(1.5 * at_rest) + 16.0));
+  const auto cap = static_cast<uint32_t>(std::min(65000.0, std::ceil(1.5 * at_rest) + 16.0));
+  // A speed-up, not a need: off when the lists would take over a quarter of the memory.
+  const long pages = sysconf(_SC_PHYS_PAGES), page = sysconf(_SC_PAGE_SIZE);
+  const double list_bytes = double(p.n_fluid) * (double(cap) * sizeof(uint32_t) + sizeof(uint16_t));
+  if (pages > 0 && page > 0 && list_bytes > 0.25 * double(pages) * double(page)) return 0;
+  return cap;
 }
 
 template <class Fn>
