@@ -240,3 +240,25 @@ def test_executor_knobs_do_not_change_results(monkeypatch, knob, value):
     np.testing.assert_array_equal(a.positions(), b.positions())
     np.testing.assert_array_equal(a.velocities(), b.velocities())
     np.testing.assert_array_equal(a.densities(), b.densities())
+
+
+def test_neighbor_lists_with_removals_and_threaded_sort(monkeypatch):
+    # Over 65,536 fluid particles (the counting sort runs on threads) with particles
+    # leaving through an open face (removed, sorted behind every cell): lists on and off
+    # still give the same bits.
+    scene = free_box_scene(velocity=(6.0, 0.0, 0.0), n=42, dp=0.004,
+                           fluid__shapes=[{"type": "box", "min": [0.12, 0.05, 0.05],
+                                           "max": [0.288, 0.218, 0.218],
+                                           "velocity": [6.0, 0.0, 0.0]}])
+    runs = []
+    for setting in ("", "0"):
+        monkeypatch.setenv("VESPH_CPU_NEIGHBOR_LIST", setting)
+        sim = vesph.Simulation(scene, backend="cpu", threads=2)
+        assert sim.fluid_count > 65536
+        sim.advance_to(0.004)
+        runs.append(sim)
+    a, b = runs
+    assert a.removed_count > 0 and a.removed_count == b.removed_count
+    np.testing.assert_array_equal(a.ids(), b.ids())
+    np.testing.assert_array_equal(a.positions(), b.positions())
+    np.testing.assert_array_equal(a.velocities(), b.velocities())

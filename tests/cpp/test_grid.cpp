@@ -52,6 +52,15 @@ TEST(CountingSort, ThreadsAgreeWithStableSort) {
       }
       ASSERT_EQ(start[n_keys + 1], 5u + keys.size());
     }
+    // Asked for 4 threads inside a parallel region (nesting off): OpenMP gives a team of
+    // one, and the chunks must follow the team it gave.
+    std::vector<uint32_t> perm, start;
+#pragma omp parallel num_threads(2)
+    {
+#pragma omp single
+      CountingSort().sort(keys, n_keys, perm, start, 4, 5);
+    }
+    ASSERT_EQ(perm, want) << "kind " << kind << " in a parallel region";
   }
 }
 

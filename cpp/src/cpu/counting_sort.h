@@ -36,21 +36,25 @@ class CountingSort {
     (void)threads;
 #endif
     if (n < 65536) n_threads = 1;
-    const int T = n_threads;
     constexpr uint32_t kBlock = 4096;  // keys per block of the offset and prefix passes
     const uint32_t n_blocks = (n_bins + kBlock - 1) / kBlock;
-    kmin_.assign(T, 0u);
-    kmax_.assign(T, 0u);
-    hoff_.assign(T + 1, 0u);
     block_sum_.assign(n_blocks + 1, 0u);
     perm.resize(keys.size());
     start.resize(n_bins + 1);
-#pragma omp parallel num_threads(T)
+#pragma omp parallel num_threads(n_threads)
     {
-      int t = 0;
+      // Chunks follow the team OpenMP actually gave (it may be smaller than asked for).
+      int t = 0, T = 1;
 #ifdef _OPENMP
       t = omp_get_thread_num();
+      T = omp_get_num_threads();
 #endif
+#pragma omp single
+      {
+        kmin_.assign(T, 0u);
+        kmax_.assign(T, 0u);
+        hoff_.assign(T + 1, 0u);
+      }
       const int64_t lo = n * t / T, hi = n * (t + 1) / T;
       std::vector<int> active(T);  // the threads whose key range meets a block
       uint32_t a = n_bins, b = 0;  // this chunk's key range [a, b]
@@ -65,7 +69,7 @@ class CountingSort {
 #pragma omp single
       {
         for (int tt = 0; tt < T; ++tt)
-          hoff_[tt + 1] = hoff_[tt] + (kmax_[tt] + 1u - kmin_[tt]);
+          hoff_[tt + 1] = hoff_[tt] + (size_t(kmax_[tt]) + 1u - kmin_[tt]);
         hist_.resize(hoff_[T]);
       }
       uint32_t* h = hist_.data() + hoff_[t];
@@ -126,7 +130,8 @@ class CountingSort {
   }
 
  private:
-  std::vector<uint32_t> hist_, kmin_, kmax_, hoff_, block_sum_;
+  std::vector<uint32_t> hist_, kmin_, kmax_, block_sum_;
+  std::vector<size_t> hoff_;  // threads x keys can pass 2^32 when the keys are unordered
 };
 
 }  // namespace vesph

@@ -6,6 +6,7 @@
 #include <cmath>
 #include <cstdlib>
 #include <limits>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -23,8 +24,6 @@
 namespace vesph {
 namespace {
 
-// fn(i) for i in [0, n) on `threads` threads. Which thread runs i never changes a result:
-// every i writes only its own outputs.
 // Neighbour-list row length: 1.5x the neighbours of a particle in fluid at rest,
 // 4/3 pi (2h / dp)^3, plus a few; rows that overflow fall back to searching the grid.
 // VESPH_CPU_NEIGHBOR_LIST=0 searches the grid in both sweeps (the lists' A/B knob); a
@@ -33,20 +32,25 @@ namespace {
 uint32_t neighbor_list_cap(const SphParams& p) {
   const char* e = std::getenv("VESPH_CPU_NEIGHBOR_LIST");
   if (e && e[0]) {
-    const long v = std::strtol(e, nullptr, 10);
-    if (v == 0) return 0;
-    if (v > 1) return static_cast<uint32_t>(std::min(v, 65000L));
+    char* end = nullptr;
+    const long v = std::strtol(e, &end, 10);
+    if (end != e && v == 0) return 0;  // not a number: the default
+    if (end != e && v > 1) return static_cast<uint32_t>(std::min(v, 65000L));
   }
   const double q = 2.0 * double(p.h) / double(p.dp);
   const double at_rest = 4.0 / 3.0 * 3.14159265358979 * q * q * q;
   const auto cap = static_cast<uint32_t>(std::min(65000.0, std::ceil(1.5 * at_rest) + 16.0));
-  // A speed-up, not a need: off when the lists would take over a quarter of the memory.
-  const long pages = sysconf(_SC_PHYS_PAGES), page = sysconf(_SC_PAGE_SIZE);
-  const double list_bytes = double(p.n_fluid) * (double(cap) * sizeof(uint32_t) + sizeof(uint16_t));
-  if (pages > 0 && page > 0 && list_bytes > 0.25 * double(pages) * double(page)) return 0;
+  // A speed-up, not a need: off when the lists would take over half the memory available
+  // now (available, not installed: ranks sharing a node each see what the others left).
+  const long pages = sysconf(_SC_AVPHYS_PAGES), page = sysconf(_SC_PAGE_SIZE);
+  const double list_bytes =
+      double(p.n_fluid) * (double(cap) * sizeof(uint32_t) + sizeof(uint16_t));
+  if (pages > 0 && page > 0 && list_bytes > 0.5 * double(pages) * double(page)) return 0;
   return cap;
 }
 
+// fn(i) for i in [0, n) on `threads` threads. Which thread runs i never changes a result:
+// every i writes only its own outputs.
 template <class Fn>
 void parallel_for(int threads, uint32_t n, Fn&& fn) {
 #pragma omp parallel for schedule(dynamic, 512) num_threads(threads)
@@ -85,8 +89,12 @@ class CpuBackend final : public Backend {
     // searching again: about a quarter of the candidates a search tests are neighbours.
     nlist_cap_ = neighbor_list_cap(init.params);
     if (nlist_cap_ > 0) {
-      nlist_index_.resize(size_t(init.params.n_fluid) * nlist_cap_);
-      nlist_count_.resize(init.params.n_fluid);
+      // Not zero-filled: every row is written before it is read, and the first sweep's
+      // threads touch the pages (a serial fill cost ~65 ms at 268k particles, paid on
+      // every step by a decomposed run's rank-local solver).
+      nlist_slots_ = size_t(init.params.n_fluid) * nlist_cap_;
+      nlist_index_.reset(new uint32_t[nlist_slots_]);
+      nlist_count_.reset(new uint16_t[init.params.n_fluid]);
     }
     index_of_id_.assign(n, -1);
     for (uint32_t i = 0; i < n; ++i) index_of_id_[ids_[i]] = static_cast<int32_t>(i);
@@ -171,7 +179,8 @@ class CpuBackend final : public Backend {
     return b(state_pos_) + b(state_velrho_) + b(ids_) + b(pos_) + b(velrho_) + b(ids_tmp_) +
            b(vstar_) + b(vstar_volume_) + b(dt_bound_) + b(p_over_rho2_) + b(keys_) + b(index_of_id_) + b(perm_) + b(fluid_start_) +
            b(init_.conn_partner) + b(init_.conn_rest) + b(init_.conn_count) + b(bpartner_) +
-           b(brest_) + b(bcount_) + b(bbest_) + b(boundary_start_) + b(boundary_near_) + b(nlist_index_) + b(nlist_count_);
+           b(brest_) + b(bcount_) + b(bbest_) + b(boundary_start_) + b(boundary_near_) +
+           nlist_slots_ * sizeof(uint32_t) + (nlist_slots_ ? init_.params.n_fluid * sizeof(uint16_t) : 0);
   }
 
  private:
@@ -217,7 +226,7 @@ class CpuBackend final : public Backend {
                                      bbest_.data()};
     v.merge = MergeView{free_slots_.data(), wanted_.data()};
     const bool lists = nlist_cap_ > 0;
-    if (lists) v.nlist = NeighborListView{nlist_index_.data(), nlist_count_.data(), nlist_cap_};
+    if (lists) v.nlist = NeighborListView{nlist_index_.get(), nlist_count_.get(), nlist_cap_};
     const StepGrids grids{GridView{geo, fluid_start_.data()},
                           GridView{geo, boundary_start_.data(), boundary_near_.data()}};
 
@@ -272,8 +281,9 @@ class CpuBackend final : public Backend {
   std::vector<uint16_t> bbest_;
   // Fluid neighbour lists (first sweep -> second sweep's XSPH), by sorted index - n_boundary.
   uint32_t nlist_cap_ = 0;
-  std::vector<uint32_t> nlist_index_;
-  std::vector<uint16_t> nlist_count_;
+  size_t nlist_slots_ = 0;
+  std::unique_ptr<uint32_t[]> nlist_index_;
+  std::unique_ptr<uint16_t[]> nlist_count_;
 };
 
 }  // namespace
