@@ -50,6 +50,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     doc = args.doc or args.out.parent / "VALIDATION.md"
     if args.replot:
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            print("vesph validate: --replot needs matplotlib (pip install 'vesph[plot]')",
+                  file=sys.stderr)
+            return 2
         for name in names:
             result = common.read_json(args.out / f"{name}.json")
             if result is not None:
