@@ -10,7 +10,7 @@
 #   cpu16      Table 1's 100k and 1M on the machine's CPU cores
 #   dambreak   the peer case (c = 0, h = 2 dp, 1.37M particles)
 #   mpi        two MPI ranks sharing the GPU against one rank (needs the mpich wheel)
-#   scale      the largest sizes (SCALE_SIZES, default 10M,20M)
+#   scale      the largest sizes (SCALE_SIZES, default "10M 100M", SCALE_TIMEOUT each)
 #   ncu        Nsight Compute: speed of light, launch stats, occupancy of one 1M step
 #   scenes     the paper's scenes at full resolution; frames come back for rendering
 #   validation python -m vesph.validate --full (VALIDATE_CASES)
@@ -78,8 +78,12 @@ stage_mpi() {
   cp /tmp/mpi2/run.json "$R/mpi_gpu_run.json" 2>/dev/null
 }
 stage_scale() {
-  timeout 150 $V bench --backends cuda --sizes "${SCALE_SIZES:-10M,20M}" --steps 10 --warmup 3 \
-    --json "$R/bench_scale.json" | grep ms/step
+  # One bench per size, so a size that runs out of time does not lose the ones before it.
+  local size
+  for size in ${SCALE_SIZES:-10M 100M}; do
+    timeout "${SCALE_TIMEOUT:-240}" $V bench --backends cuda --sizes "$size" --steps 10 \
+      --warmup 3 --json "$R/bench_scale_$size.json" | grep ms/step
+  done
 }
 stage_ncu() {
   timeout 90 ncu --clock-control none --section SpeedOfLight --section LaunchStats \
