@@ -91,6 +91,10 @@ struct GridView {
     const int x1 = cx + R < geo.nx ? cx + R : geo.nx - 1;
     const int z0 = cz - R > 0 ? cz - R : 0, z1 = cz + R < geo.nz ? cz + R : geo.nz - 1;
     const int y0 = cy - R > 0 ? cy - R : 0, y1 = cy + R < geo.ny ? cy + R : geo.ny - 1;
+    // Cells are numbered x, then y, then z: every cell of the stencil lies in the index
+    // range from its first to its last cell. No particle in that range: nothing to visit
+    // (a wall particle above the fluid, the fluid grid's query of an empty region).
+    if (cell_start[geo.index(x0, y0, z0)] == cell_start[geo.index(x1, y1, z1) + 1]) return;
     // Row clipping: the stencil's rows (y, z) whose cells are all farther than the radius
     // are skipped, and each row's x range is cut to the cells the sphere reaches (about a third
     // fewer candidates at reach 2). Only cells that cannot hold a neighbour are dropped, so
