@@ -61,6 +61,12 @@ stage_cpu16() {
   # A/B: the second sweep searching the grid again instead of replaying neighbour lists.
   VESPH_CPU_NEIGHBOR_LIST=0 $V bench --backends cpu --sizes 1M --steps 5 --warmup 2 \
     --json "$R/bench_cpu16_nolist.json" | grep ms/step | sed "s/^/nolist: /"
+  # Scaling: 8 threads (are the 16 cores 8 with two hyperthreads each?), threads pinned.
+  lscpu | grep -E "^(Model name|Thread|Core|Socket|NUMA node\(s\))" > "$R/lscpu.txt"
+  $V bench --backends cpu --sizes 1M --steps 5 --warmup 2 --threads 8 \
+    --json "$R/bench_cpu8.json" | grep ms/step | sed "s/^/8 threads: /"
+  OMP_PROC_BIND=close OMP_PLACES=cores $V bench --backends cpu --sizes 1M --steps 5 \
+    --warmup 2 --json "$R/bench_cpu16_bound.json" | grep ms/step | sed "s/^/bound: /"
 }
 stage_dambreak() {
   $V bench --case dambreak --backends cuda --steps "$STEPS" --warmup 20 \
