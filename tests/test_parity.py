@@ -25,7 +25,7 @@ CASES = {
     "pyramid": {"simulation.dp": 0.1},
     "dam_break": {"simulation.dp": 0.01},
     # Connection control (issue 7): breaking, merging, plasticity, two materials.
-    "gel_tear": {"simulation.dp": 0.02},
+    "gel_tear": {"simulation.dp": 0.015},  # at 0.02 both halves leave the box by step 1000
     "gel_merge": {"simulation.dp": 0.02},
     "plastic_sphere": {"simulation.dp": 0.03},
     "two_gels": {"simulation.dp": 0.02},
@@ -60,6 +60,7 @@ def test_cuda_matches_cpu(name, scenes_dir, parity_log):
         xc, xg = cpu.positions(), gpu.positions()
         vc, vg = cpu.velocities(), gpu.velocities()
         assert xc.shape == xg.shape
+        assert len(xc) > 0, f"{name}: every particle left the domain by step {n}"
         dx = float(np.abs(xc - xg).max() / dp)
         vscale = max(float(np.abs(vc).max()), 1e-6)
         dv = float(np.abs(vc - vg).max() / vscale)

@@ -262,3 +262,24 @@ def test_neighbor_lists_with_removals_and_threaded_sort(monkeypatch):
     np.testing.assert_array_equal(a.ids(), b.ids())
     np.testing.assert_array_equal(a.positions(), b.positions())
     np.testing.assert_array_equal(a.velocities(), b.velocities())
+
+
+@pytest.mark.parametrize("value", ["0", "12"])
+def test_merging_gives_the_same_bits_with_and_without_lists(monkeypatch, scenes_dir, value):
+    # merge_select replays the neighbour lists on the CPU (filtered to the connection
+    # radius) and skips particles whose near neighbours are all connected already: two gel
+    # spheres that collide and join give the same bits with lists off ("0") or short rows
+    # that overflow ("12") — and they did join.
+    scene = vesph.load_scene(scenes_dir / "gel_merge.toml", overrides={"simulation.dp": 0.02})
+    runs = []
+    for setting in ("", value):
+        monkeypatch.setenv("VESPH_CPU_NEIGHBOR_LIST", setting)
+        sim = vesph.Simulation(scene, backend="cpu", threads=2)
+        c0 = sim.connection_stats()["fluid_connections"]
+        sim.advance_to(0.5)
+        runs.append(sim)
+    a, b = runs
+    assert a.connection_stats()["fluid_connections"] > c0  # connections formed on contact
+    assert a.connection_stats() == b.connection_stats()
+    np.testing.assert_array_equal(a.positions(), b.positions())
+    np.testing.assert_array_equal(a.velocities(), b.velocities())

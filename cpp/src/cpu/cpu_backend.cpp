@@ -82,6 +82,8 @@ class CpuBackend final : public Backend {
     if (init.params.merging) {
       free_slots_.assign(n, 0);
       wanted_.assign(n, -1);
+      near_connected_.assign(n, 0);
+      near_count_.assign(n, 0);
     }
     dt_bound_.resize(n);
     keys_.resize(init.params.n_fluid);
@@ -177,7 +179,7 @@ class CpuBackend final : public Backend {
   std::size_t bytes_allocated() const override {
     auto b = [](const auto& v) { return v.capacity() * sizeof(v[0]); };
     return b(state_pos_) + b(state_velrho_) + b(ids_) + b(pos_) + b(velrho_) + b(ids_tmp_) +
-           b(vstar_) + b(vstar_volume_) + b(dt_bound_) + b(p_over_rho2_) + b(keys_) + b(index_of_id_) + b(perm_) + b(fluid_start_) +
+           b(vstar_) + b(vstar_volume_) + b(free_slots_) + b(wanted_) + b(near_connected_) + b(near_count_) + b(dt_bound_) + b(p_over_rho2_) + b(keys_) + b(index_of_id_) + b(perm_) + b(fluid_start_) +
            b(init_.conn_partner) + b(init_.conn_rest) + b(init_.conn_count) + b(bpartner_) +
            b(brest_) + b(bcount_) + b(bbest_) + b(boundary_start_) + b(boundary_near_) +
            nlist_slots_ * sizeof(uint32_t) + (nlist_slots_ ? init_.params.n_fluid * sizeof(uint16_t) : 0);
@@ -224,7 +226,8 @@ class CpuBackend final : public Backend {
                             init_.conn_stride};
     v.bconn = BoundaryConnectionView{bpartner_.data(), brest_.data(), bcount_.data(),
                                      bbest_.data()};
-    v.merge = MergeView{free_slots_.data(), wanted_.data()};
+    v.merge = MergeView{free_slots_.data(), wanted_.data(), near_connected_.data(),
+                        near_count_.data()};
     const bool lists = nlist_cap_ > 0;
     if (lists) v.nlist = NeighborListView{nlist_index_.get(), nlist_count_.get(), nlist_cap_};
     const StepGrids grids{GridView{geo, fluid_start_.data()},
@@ -250,7 +253,10 @@ class CpuBackend final : public Backend {
       parallel_for(threads_, n, [&](uint32_t i) { correct_particle(i, p, kernel_, grids, v, dt); });
     // 6. Merging: requests, then the mutual ones connect.
     if (p.merging) {
-      parallel_for(threads_, n, [&](uint32_t i) { merge_select(i, p, grids, v); });
+      if (lists)
+        parallel_for(threads_, n, [&](uint32_t i) { merge_select<true>(i, p, grids, v); });
+      else
+        parallel_for(threads_, n, [&](uint32_t i) { merge_select(i, p, grids, v); });
       parallel_for(threads_, n, [&](uint32_t i) { merge_apply(i, v); });
     }
 
@@ -273,7 +279,8 @@ class CpuBackend final : public Backend {
   uint32_t n_boundary_ = 0;
   std::vector<float> dt_bound_, p_over_rho2_, vstar_volume_;
   std::vector<int32_t> index_of_id_, wanted_;
-  std::vector<uint8_t> free_slots_, boundary_near_;
+  std::vector<uint8_t> free_slots_, near_connected_, boundary_near_;
+  std::vector<uint16_t> near_count_;
   // Boundary connections by fluid id (stick).
   std::vector<uint32_t> bpartner_;
   std::vector<float> brest_;

@@ -88,8 +88,13 @@ class CudaBackend final : public Backend {
     cudaDeviceProp prop{};
     VESPH_CUDA_CHECK(cudaGetDeviceProperties(&prop, device));
     device_name_ = prop.name;
+    // The sweeps' occupancy variant (results identical): 8 resident blocks of 128 threads
+    // per SM (<= 64 registers) by default — measured on the H100 at 1M: 2.071 vs 2.151
+    // ms/step with no bound (72 registers, 40% occupancy), at 100k 0.377 vs 0.363 ms.
+    // VESPH_CUDA_MIN_BLOCKS=1 or 12 (<= 40 registers) select the others.
     const char* mb = std::getenv("VESPH_CUDA_MIN_BLOCKS");
-    sweep_min_blocks_ = (mb && std::atoi(mb) == 8) ? 8 : 1;
+    const int want = mb && mb[0] ? std::atoi(mb) : 8;
+    sweep_min_blocks_ = want == 1 ? 1 : (want == 12 ? 12 : 8);
     check_memory();
     VESPH_CUDA_CHECK(cudaStreamCreateWithFlags(&stream_, cudaStreamNonBlocking));
     VESPH_CUDA_CHECK(cudaStreamCreateWithFlags(&copy_stream_, cudaStreamNonBlocking));
@@ -257,12 +262,13 @@ class CudaBackend final : public Backend {
     VESPH_CUDA_CHECK(cudaGetLastError());
   }
 
-  // The neighbour sweeps' launch: VESPH_CUDA_MIN_BLOCKS=8 selects the variant compiled for
-  // 8 resident blocks per SM (a benchmark knob; the results are the same).
+  // The neighbour sweeps' launch, in the occupancy variant chosen (sweep_min_blocks_).
   template <class F>
   void launch_sweep(uint32_t n, const DeviceControl* ctrl, F f) {
     if (sweep_min_blocks_ == 8)
       sweep_kernel<8><<<grid_blocks(n), kBlock, 0, stream_>>>(n, ctrl, f);
+    else if (sweep_min_blocks_ == 12)
+      sweep_kernel<12><<<grid_blocks(n), kBlock, 0, stream_>>>(n, ctrl, f);
     else
       sweep_kernel<1><<<grid_blocks(n), kBlock, 0, stream_>>>(n, ctrl, f);
   }
@@ -346,7 +352,7 @@ class CudaBackend final : public Backend {
                             init_.conn_stride};
     v.bconn = BoundaryConnectionView{bpartner_.data(), brest_.data(), bcount_.data(),
                                      bbest_.data()};
-    v.merge = MergeView{free_slots_.data(), wanted_.data()};
+    v.merge = MergeView{free_slots_.data(), wanted_.data(), near_connected_.data(), nullptr};
     const StepGrids grids{GridView{geo, cell_start_.data()},
                           GridView{geo, boundary_start_.data(), boundary_near_.data()}};
     const uint32_t* n_active_ptr = cell_start_.data() + n_cells;
@@ -471,6 +477,7 @@ class CudaBackend final : public Backend {
     if (init_.params.merging) {
       alloc(free_slots_, n);
       alloc(wanted_, n);
+      alloc(near_connected_, n);
     }
     alloc(keys_, nf);
     alloc(keys_sorted_, nf);
@@ -541,7 +548,7 @@ class CudaBackend final : public Backend {
   cudaStream_t stream_ = nullptr, copy_stream_ = nullptr;
   cudaEvent_t state_ready_ = nullptr, copy_done_ = nullptr;
   uint32_t n_cells_ = 0;
-  int sweep_min_blocks_ = 1;
+  int sweep_min_blocks_ = 8;
   size_t temp_bytes_ = 0;
   size_t allocated_ = 0;
   DeviceBuffer<Vec4> state_pos_, state_velrho_, pos_, velrho_, vstar_;
@@ -549,7 +556,7 @@ class CudaBackend final : public Backend {
       boundary_start_;
   uint32_t n_boundary_ = 0;
   DeviceBuffer<int32_t> index_of_id_, wanted_;
-  DeviceBuffer<uint8_t> free_slots_, boundary_near_;
+  DeviceBuffer<uint8_t> free_slots_, near_connected_, boundary_near_;
   DeviceBuffer<float> dt_bound_, min_bound_, p_over_rho2_, vstar_volume_;
   DeviceBuffer<DeviceControl> ctrl_;
   DeviceBuffer<uint32_t> conn_partner_;

@@ -24,11 +24,15 @@ struct ConnectionView {
   uint32_t stride;
 };
 
-// Merging scratch, by sorted index: free slots after this step's breaking, and the
-// partner each particle asks for (mutual requests become connections).
+// Merging scratch, by sorted index: free slots after this step's breaking, how many of the
+// particle's live connections reach a partner within the connection radius (if that is
+// every neighbour within it, there is nobody new to connect to), and the partner each
+// particle asks for (mutual requests become connections).
 struct MergeView {
   uint8_t* free_slots;
   int32_t* wanted;
+  uint8_t* near_connected;
+  uint16_t* near_count;  // executors with neighbour lists: fluid neighbours within the radius
 };
 
 // Fluid-boundary connections (seed Eq. 10), rebuilt in the first sweep when stick is on.

@@ -86,19 +86,23 @@ VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, con
     if (fluid_j && p.delta > 0.0f) f.drho_dt += density_diffusion_term(p, g, rho_i, rho_j);
     f.acc += momentum_term(p, g, v_ij, rho_i, p_over_rho2_i, rho_j, s.p_over_rho2[j], &f.mu);
   };
-  uint32_t n_listed = 0;
+  uint32_t n_listed = 0, n_near = 0;
   uint32_t* list = kRecord ? s.nlist.index + size_t(i - s.n_boundary) * s.nlist.cap : nullptr;
+  const float conn_r2 = p.connection_radius * p.connection_radius;
   grids.fluid.for_each_neighbor(i, x_i, s.pos, k.support2,
                                 [&](uint32_t j, const Vec4&, const Vec3& x_ij, float r2) {
                                   if constexpr (kRecord) {
                                     if (n_listed < s.nlist.cap) list[n_listed] = j;
                                     ++n_listed;
+                                    n_near += r2 < conn_r2 ? 1u : 0u;
                                   }
                                   pair(j, x_ij, r2, true);
                                 });
-  if constexpr (kRecord)
+  if constexpr (kRecord) {
     s.nlist.count[i - s.n_boundary] =
         static_cast<uint16_t>(n_listed <= s.nlist.cap ? n_listed : s.nlist.cap + 1);
+    if (p.merging) s.merge.near_count[i] = static_cast<uint16_t>(n_near);
+  }
 
   grids.boundary.for_each_neighbor(
       i, x_i, s.pos, k.support2,
@@ -192,6 +196,8 @@ VESPH_HD VESPH_INLINE void correct_particle(uint32_t i, const SphParams& p, cons
   Vec3 dv{0.0f, 0.0f, 0.0f};
   const uint32_t n_conn = s.conn.count ? s.conn.count[id_i] : 0u;
   uint32_t free_slots = s.conn.stride - n_conn;
+  const float conn_r2 = p.connection_radius * p.connection_radius;
+  uint32_t near_connected = 0;
   for (uint32_t c = 0; c < n_conn; ++c) {
     const uint32_t slot = id_i * s.conn.stride + c;
     float r0 = s.conn.rest[slot];
@@ -215,12 +221,17 @@ VESPH_HD VESPH_INLINE void correct_particle(uint32_t i, const SphParams& p, cons
         ++free_slots;
         continue;
       }
-      r0 = plastic_rest_length(cc, length, r0, dt);
-      s.conn.rest[slot] = r0;
+      const float r0_new = plastic_rest_length(cc, length, r0, dt);
+      if (r0_new != r0) s.conn.rest[slot] = r0_new;  // most steps change no rest length
+      r0 = r0_new;
     }
+    if (p.merging) near_connected += pair_r2(pair_offset(x_i, pos_j)) < conn_r2 ? 1u : 0u;
     dv += connection_correction(p_ij, r0, 0.5f * (c_i + c_j) * half_mass, inv_dt);
   }
-  if (p.merging) s.merge.free_slots[i] = static_cast<uint8_t>(free_slots);
+  if (p.merging) {
+    s.merge.free_slots[i] = static_cast<uint8_t>(free_slots);
+    s.merge.near_connected[i] = static_cast<uint8_t>(near_connected);
+  }
   if (p.stick) {
     const uint32_t n_b = s.bconn.count[id_i];
     for (uint32_t c = 0; c < n_b; ++c) {
@@ -237,28 +248,64 @@ VESPH_HD VESPH_INLINE void correct_particle(uint32_t i, const SphParams& p, cons
 
 // Stage 6a, merging on: the partner particle i asks for — its nearest fluid neighbour within
 // the connection radius that it is not connected to, both with merging on and a free slot.
+// When every fluid neighbour within the radius is one of i's live connections (counted in
+// stage 4-5: the usual case inside a gel), there is none, and the search of its row for
+// each neighbour is skipped. kList: the neighbours come from s.nlist (a CPU executor's
+// option; the list holds every fluid neighbour within 2h >= the connection radius).
+template <bool kList = false>
 VESPH_HD VESPH_INLINE void merge_select(uint32_t i, const SphParams& p, const StepGrids& grids,
                                         const StepViews& s) {
   if (i < s.n_boundary || i >= s.n_active) return;
   s.merge.wanted[i] = -1;
   const Vec4 pos_i = s.pos[i];
   if (!p.materials[material_of(pos_i)].merge || s.merge.free_slots[i] == 0) return;
+  const Vec3 x_i = xyz(pos_i);
+  const float conn_r2 = p.connection_radius * p.connection_radius;
+  // fn(j, pos_j, r2) for each fluid neighbour within the connection radius, in grid order.
+  auto for_each_near = [&](auto&& fn) {
+    if constexpr (kList) {
+      const uint32_t n_listed = s.nlist.count[i - s.n_boundary];
+      if (n_listed <= s.nlist.cap) {
+        const uint32_t* list = s.nlist.index + size_t(i - s.n_boundary) * s.nlist.cap;
+        for (uint32_t c = 0; c < n_listed; ++c) {
+          const uint32_t j = list[c];
+          const Vec4 pos_j = s.pos[j];
+          const float r2 = pair_r2(pair_offset(x_i, pos_j));
+          if (r2 < conn_r2) fn(j, pos_j, r2);
+        }
+        return;
+      }
+    }
+    grids.fluid.for_each_neighbor(i, x_i, s.pos, conn_r2,
+                                  [&](uint32_t j, const Vec4& pos_j, const Vec3&, float r2) {
+                                    if (r2 < conn_r2) fn(j, pos_j, r2);  // as the list's
+                                  });
+  };
+  uint32_t n_near = 0;
+  bool counted = false;
+  if constexpr (kList) {  // counted in the first sweep, from the same r^2
+    if (s.nlist.count[i - s.n_boundary] <= s.nlist.cap) {
+      n_near = s.merge.near_count[i];
+      counted = true;
+    }
+  }
+  if (!counted) for_each_near([&](uint32_t, const Vec4&, float) { ++n_near; });
+  if (n_near <= s.merge.near_connected[i]) return;  // all of them connected already
   const uint32_t id_i = s.id[i];
   const uint32_t* row = s.conn.partner + size_t(id_i) * s.conn.stride;
   const float* rest = s.conn.rest + size_t(id_i) * s.conn.stride;
   const uint32_t n_conn = s.conn.count[id_i];
-  float best_r2 = p.connection_radius * p.connection_radius;
+  float best_r2 = conn_r2;
   int32_t best = -1;
-  grids.fluid.for_each_neighbor(
-      i, xyz(pos_i), s.pos, best_r2, [&](uint32_t j, const Vec4& pos_j, const Vec3&, float r2) {
-        if (r2 >= best_r2 || !p.materials[material_of(pos_j)].merge || s.merge.free_slots[j] == 0)
-          return;
-        const uint32_t id_j = s.id[j];
-        for (uint32_t c = 0; c < n_conn; ++c)
-          if (row[c] == id_j && rest[c] >= 0.0f) return;  // already connected
-        best_r2 = r2;
-        best = static_cast<int32_t>(j);
-      });
+  for_each_near([&](uint32_t j, const Vec4& pos_j, float r2) {
+    if (r2 >= best_r2 || !p.materials[material_of(pos_j)].merge || s.merge.free_slots[j] == 0)
+      return;
+    const uint32_t id_j = s.id[j];
+    for (uint32_t c = 0; c < n_conn; ++c)
+      if (row[c] == id_j && rest[c] >= 0.0f) return;  // already connected
+    best_r2 = r2;
+    best = static_cast<int32_t>(j);
+  });
   s.merge.wanted[i] = best;
 }
 
