@@ -12,6 +12,7 @@
 #   mpi        two MPI ranks sharing the GPU against one rank (needs the mpich wheel)
 #   scale      the largest sizes (SCALE_SIZES, default "10M 100M", SCALE_TIMEOUT each)
 #   ncu        Nsight Compute: speed of light, launch stats, occupancy of one 1M step
+#   diag       where the a/dp = 80 dam break loses its time step (scripts/diag_dambreak.py)
 #   scenes     the paper's scenes at full resolution; frames come back for rendering
 #   validation python -m vesph.validate --full (VALIDATE_CASES)
 # Results land in $OUT/results (and results.tar.gz) and $OUT/runs_*.tar.gz.
@@ -98,6 +99,11 @@ stage_ncu() {
     > "$R/ncu.txt" 2>&1
   grep -E "^  [a-zA-Z_].*\(|Duration|Memory Throughput|Compute \(SM\) Throughput|Registers Per|Achieved Occupancy" \
     "$R/ncu.txt" | sed -E 's/\(unsigned int, .*//' | cut -c1-110 | paste - - - - - - | head -20
+}
+stage_diag() {
+  # The fine dam break (a/dp = 80) lost its time step at t = 0.153 s (validation, e36a7ac).
+  timeout 120 python3 scripts/diag_dambreak.py 80 0.17 cuda > "$R/diag_dambreak.txt" 2>&1
+  tail -14 "$R/diag_dambreak.txt"
 }
 stage_scenes() {
   # Full resolution on the GPU; frames at t = 0.3, 0.6, 1.2 s come back for rendering.
