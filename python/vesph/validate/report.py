@@ -122,9 +122,15 @@ def _dam_break(r: dict, rel: str) -> str:
                "phase is slowed by the gate's release and by friction on the floor, which "
                "SPH with free-slip dynamic boundaries does not have (numerical dam breaks "
                "commonly run ahead of these data). " if ahead else "")
-            + f"The error is largest at T = {peak_t:.2f} ({_pct(peak_e, 0, True)}) and "
-            f"{_pct(core['rel_error'][-1], 0, True)} at T = {ref_t[-1]:.2f}.",
+            + f"The error is largest at T = {peak_t:.2f} ({_pct(peak_e, 0, True)})"
+            + (f" and {_pct(core['rel_error'][-1], 0, True)} at T = {ref_t[-1]:.2f}."
+               if core["rel_error"][-1] is not None else "."),
         ]
+        if core.get("stopped"):
+            lines[-1] += (f" **That run did not finish:** {core['stopped']} (T = "
+                          f"{max(t for t in core['T'] if t is not None):.2f}), so its errors "
+                          f"cover only the data points before that; a time step that "
+                          f"collapses is a local blow-up, an open problem at this resolution.")
         delayed = [x for x in series if "delay_T" in x]
         if delayed:
             drows = [[x["a_over_dp"], f"{x['delay_T']:.2f}",
