@@ -283,3 +283,20 @@ def test_merging_gives_the_same_bits_with_and_without_lists(monkeypatch, scenes_
     assert a.connection_stats() == b.connection_stats()
     np.testing.assert_array_equal(a.positions(), b.positions())
     np.testing.assert_array_equal(a.velocities(), b.velocities())
+
+
+def test_collapsed_time_step_is_reported():
+    # A blow-up can show first as an adaptive step that shrinks without end (the a/dp = 80
+    # dam break: 4e-7 s against 2.7e-5); health() reports it so a run stops instead of
+    # crawling on. A fixed step is never reported.
+    from vesph.simulation import time_step_collapse
+
+    sim = vesph.Simulation(free_box_scene(), backend="cpu")
+    sim.step(2)
+    assert sim.health() is None
+    acoustic = sim.initial.cfl * sim.initial.h / sim.initial.c0
+    assert time_step_collapse(sim.initial, 0.5 * acoustic) is None
+    reason = time_step_collapse(sim.initial, 0.005 * acoustic)
+    assert reason is not None and "collapsed" in reason
+    fixed = vesph.Simulation(free_box_scene(simulation__dt=1e-5), backend="cpu")
+    assert time_step_collapse(fixed.initial, 1e-12) is None

@@ -29,7 +29,7 @@ import numpy as np
 from vesph.errors import BackendError, VesphError
 from vesph.initial import InitialState, build_initial_state
 from vesph.scene import Scene, load_scene
-from vesph.simulation import Simulation, _core, resolve_backend
+from vesph.simulation import Simulation, _core, resolve_backend, time_step_collapse
 
 # Boundary connection slots per fluid particle (the core's kMaxBoundaryConnections).
 MAX_BOUNDARY_CONNECTIONS = int(_core().max_boundary_connections)
@@ -826,6 +826,8 @@ class DistributedSimulation:
 
     def health(self, speed_limit: float | None = None) -> str | None:
         """As `Simulation.health`, over every rank (the same answer on every rank)."""
+        if (problem := time_step_collapse(self.initial, self.dt)) is not None:
+            return problem  # dt is the ranks' common step
         s = self._local()
         gid = self._gid[:self._n_own]
         x, v = s["position"], s["velocity"]

@@ -50,6 +50,19 @@ def resolve_backend(backend: str) -> str:
     return backend
 
 
+def time_step_collapse(initial, dt: float) -> str | None:
+    """A one-line reason when the adaptive step has fallen under 1% of the acoustic step
+    CFL h / c0 — which needs accelerations above 10^4 c0^2 / h: a local blow-up, after which
+    a run would crawl on forever — else None. Fixed steps are never reported."""
+    if initial.dt_fixed > 0.0:
+        return None
+    floor = 0.01 * initial.cfl * initial.h / initial.c0
+    if dt >= floor:
+        return None
+    return (f"the time step collapsed to {dt:.3g} s, under 1% of the acoustic step "
+            f"{100.0 * floor:.3g} s (CFL h / c0): a local blow-up")
+
+
 class Simulation:
     """A running simulation of one scene.
 
@@ -188,8 +201,10 @@ class Simulation:
 
     def health(self, speed_limit: float | None = None) -> str | None:
         """None if every fluid particle is finite and slower than `speed_limit` (default
-        c0: WCSPH flows stay far below Mach 1); else a one-line description of the first
-        offending particle by id."""
+        c0: WCSPH flows stay far below Mach 1) and the adaptive time step has not collapsed;
+        else a one-line description of the first offending particle by id."""
+        if (problem := time_step_collapse(self.initial, self.dt)) is not None:
+            return problem
         snap = self._snapshot()  # shared with the frame written at the same step
         nf = self.initial_fluid_count
         x, v = snap["position"][:nf], snap["velocity"][:nf]
