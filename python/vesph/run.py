@@ -5,8 +5,8 @@ What survives a kill (kill -9 included): every file is written to a temp name an
 so frames, run.json and checkpoints are whole or absent; `vesph run --resume DIR` goes on
 from the last checkpoint (on the CPU bitwise as if never stopped). Ctrl-C / SIGTERM finish
 the current step, write the frame and a checkpoint, and exit 130 / 143. A numerical
-blow-up (non-finite values, a particle faster than c0, a collapsed time step) stops the run at the next frame,
-keeping the last good frame and checkpoint.
+blow-up (non-finite values, a particle faster than c0, a collapsed time step) stops the
+run at the next frame, keeping the last good frame and checkpoint.
 
 Under `mpirun -n K` (`ranks` of vesph.distributed) the run is a `DistributedSimulation`:
 every rank steps its slab, rank 0 writes the files and shows the bar, and the decisions that
