@@ -34,6 +34,23 @@ struct StepGrids {
   GridView boundary;
 };
 
+// Replays fluid particle i's row of s.nlist: fn(j, pos_j, r2) for each listed neighbour,
+// in the order the first sweep found them, r2 computed as the grid query does. False (and
+// no call) when the row overflowed: the caller searches the grid instead.
+template <class Fn>
+VESPH_HD VESPH_INLINE bool replay_neighbor_list(uint32_t i, const Vec3& x_i, const StepViews& s,
+                                                Fn&& fn) {
+  const uint32_t n_listed = s.nlist.count[i - s.n_boundary];
+  if (n_listed > s.nlist.cap) return false;
+  const uint32_t* list = s.nlist.index + size_t(i - s.n_boundary) * s.nlist.cap;
+  for (uint32_t c = 0; c < n_listed; ++c) {
+    const uint32_t j = list[c];
+    const Vec4 pos_j = s.pos[j];
+    fn(j, pos_j, pair_r2(pair_offset(x_i, pos_j)));
+  }
+  return true;
+}
+
 // Stage 1 (with the reorder): P_i / rho_i^2, read by every neighbour in stage 2.
 VESPH_HD VESPH_INLINE float pressure_over_rho2(const SphParams& p, float rho) {
   return tait_pressure(p, rho) / (rho * rho);
@@ -169,17 +186,9 @@ VESPH_HD VESPH_INLINE void correct_particle(uint32_t i, const SphParams& p, cons
       xsph += xsph_term(k, sqrtf(r2), vstar_i - xyz(s.vstar[j]), s.vstar_volume[j]);
     };
     bool searched = false;
-    if constexpr (kList) {
-      const uint32_t n_listed = s.nlist.count[i - s.n_boundary];
-      if (n_listed <= s.nlist.cap) {
-        const uint32_t* list = s.nlist.index + size_t(i - s.n_boundary) * s.nlist.cap;
-        for (uint32_t c = 0; c < n_listed; ++c) {
-          const uint32_t j = list[c];
-          term(j, pair_r2(pair_offset(x_i, s.pos[j])));
-        }
-        searched = true;
-      }
-    }
+    if constexpr (kList)
+      searched = replay_neighbor_list(i, x_i, s,
+                                      [&](uint32_t j, const Vec4&, float r2) { term(j, r2); });
     if (!searched)
       grids.fluid.for_each_neighbor(
           i, x_i, s.pos, k.support2,
@@ -264,17 +273,10 @@ VESPH_HD VESPH_INLINE void merge_select(uint32_t i, const SphParams& p, const St
   // fn(j, pos_j, r2) for each fluid neighbour within the connection radius, in grid order.
   auto for_each_near = [&](auto&& fn) {
     if constexpr (kList) {
-      const uint32_t n_listed = s.nlist.count[i - s.n_boundary];
-      if (n_listed <= s.nlist.cap) {
-        const uint32_t* list = s.nlist.index + size_t(i - s.n_boundary) * s.nlist.cap;
-        for (uint32_t c = 0; c < n_listed; ++c) {
-          const uint32_t j = list[c];
-          const Vec4 pos_j = s.pos[j];
-          const float r2 = pair_r2(pair_offset(x_i, pos_j));
-          if (r2 < conn_r2) fn(j, pos_j, r2);
-        }
+      if (replay_neighbor_list(i, x_i, s, [&](uint32_t j, const Vec4& pos_j, float r2) {
+            if (r2 < conn_r2) fn(j, pos_j, r2);
+          }))
         return;
-      }
     }
     grids.fluid.for_each_neighbor(i, x_i, s.pos, conn_r2,
                                   [&](uint32_t j, const Vec4& pos_j, const Vec3&, float r2) {
