@@ -83,7 +83,6 @@ class CpuBackend final : public Backend {
       free_slots_.assign(n, 0);
       wanted_.assign(n, -1);
       near_connected_.assign(n, 0);
-      near_count_.assign(n, 0);
     }
     dt_bound_.resize(n);
     keys_.resize(init.params.n_fluid);
@@ -97,6 +96,7 @@ class CpuBackend final : public Backend {
       nlist_slots_ = size_t(init.params.n_fluid) * nlist_cap_;
       nlist_index_.reset(new uint32_t[nlist_slots_]);
       nlist_count_.reset(new uint16_t[init.params.n_fluid]);
+      if (init.params.merging) nlist_near_.reset(new uint16_t[init.params.n_fluid]);
     }
     index_of_id_.assign(n, -1);
     for (uint32_t i = 0; i < n; ++i) index_of_id_[ids_[i]] = static_cast<int32_t>(i);
@@ -179,10 +179,11 @@ class CpuBackend final : public Backend {
   std::size_t bytes_allocated() const override {
     auto b = [](const auto& v) { return v.capacity() * sizeof(v[0]); };
     return b(state_pos_) + b(state_velrho_) + b(ids_) + b(pos_) + b(velrho_) + b(ids_tmp_) +
-           b(vstar_) + b(vstar_volume_) + b(free_slots_) + b(wanted_) + b(near_connected_) + b(near_count_) + b(dt_bound_) + b(p_over_rho2_) + b(keys_) + b(index_of_id_) + b(perm_) + b(fluid_start_) +
+           b(vstar_) + b(vstar_volume_) + b(free_slots_) + b(wanted_) + b(near_connected_) + b(dt_bound_) + b(p_over_rho2_) + b(keys_) + b(index_of_id_) + b(perm_) + b(fluid_start_) +
            b(init_.conn_partner) + b(init_.conn_rest) + b(init_.conn_count) + b(bpartner_) +
            b(brest_) + b(bcount_) + b(bbest_) + b(boundary_start_) + b(boundary_near_) +
-           nlist_slots_ * sizeof(uint32_t) + (nlist_slots_ ? init_.params.n_fluid * sizeof(uint16_t) : 0);
+           nlist_slots_ * sizeof(uint32_t) +
+           (nlist_slots_ ? init_.params.n_fluid * sizeof(uint16_t) * (nlist_near_ ? 2 : 1) : 0);
   }
 
  private:
@@ -226,19 +227,31 @@ class CpuBackend final : public Backend {
                             init_.conn_stride};
     v.bconn = BoundaryConnectionView{bpartner_.data(), brest_.data(), bcount_.data(),
                                      bbest_.data()};
-    v.merge = MergeView{free_slots_.data(), wanted_.data(), near_connected_.data(),
-                        near_count_.data()};
-    const bool lists = nlist_cap_ > 0;
-    if (lists) v.nlist = NeighborListView{nlist_index_.get(), nlist_count_.get(), nlist_cap_};
+    v.merge = MergeView{free_slots_.data(), wanted_.data(), near_connected_.data()};
     const StepGrids grids{GridView{geo, fluid_start_.data()},
                           GridView{geo, boundary_start_.data(), boundary_near_.data()}};
+    float min_bound;
+    if (nlist_cap_ > 0) {
+      v.nlist = NeighborListView{nlist_index_.get(), nlist_count_.get(), nlist_near_.get(),
+                                 nlist_cap_};
+      min_bound = sweeps<true>(p, grids, v, dt);
+    } else {
+      min_bound = sweeps<false>(p, grids, v, dt);
+    }
 
+    st_.time += st_.dt;
+    st_.step += 1;
+    st_.dt = next_time_step(init_.params, init_.time_step, min_bound);
+  }
+
+  // Stages 2-6 of a step; kLists: sweep 1 records the neighbour lists that sweep 2 and
+  // merging replay. Returns the smallest particle step bound.
+  template <bool kLists>
+  float sweeps(const SphParams& p, const StepGrids& grids, const StepViews& v, float dt) {
+    const uint32_t n = init_.n_total();
     // 2-3. Density, forces, v*, and the particles' step bounds.
-    if (lists)
-      parallel_for(threads_, n,
-                   [&](uint32_t i) { interact_particle<true>(i, p, kernel_, grids, v, dt); });
-    else
-      parallel_for(threads_, n, [&](uint32_t i) { interact_particle(i, p, kernel_, grids, v, dt); });
+    parallel_for(threads_, n,
+                 [&](uint32_t i) { interact_particle<kLists>(i, p, kernel_, grids, v, dt); });
     if (p.stick)
       parallel_for(threads_, n, [&](uint32_t i) { rebuild_boundary_connections(i, p, grids, v); });
     float min_bound = std::numeric_limits<float>::max();
@@ -246,23 +259,14 @@ class CpuBackend final : public Backend {
     for (int64_t i = 0; i < static_cast<int64_t>(st_.n_active); ++i)
       min_bound = std::min(min_bound, dt_bound_[i]);
     // 4-5. XSPH, connection correction, position update.
-    if (lists)
-      parallel_for(threads_, n,
-                   [&](uint32_t i) { correct_particle<true>(i, p, kernel_, grids, v, dt); });
-    else
-      parallel_for(threads_, n, [&](uint32_t i) { correct_particle(i, p, kernel_, grids, v, dt); });
+    parallel_for(threads_, n,
+                 [&](uint32_t i) { correct_particle<kLists>(i, p, kernel_, grids, v, dt); });
     // 6. Merging: requests, then the mutual ones connect.
     if (p.merging) {
-      if (lists)
-        parallel_for(threads_, n, [&](uint32_t i) { merge_select<true>(i, p, grids, v); });
-      else
-        parallel_for(threads_, n, [&](uint32_t i) { merge_select(i, p, grids, v); });
+      parallel_for(threads_, n, [&](uint32_t i) { merge_select<kLists>(i, p, grids, v); });
       parallel_for(threads_, n, [&](uint32_t i) { merge_apply(i, v); });
     }
-
-    st_.time += st_.dt;
-    st_.step += 1;
-    st_.dt = next_time_step(init_.params, init_.time_step, min_bound);
+    return min_bound;
   }
 
   InitialState init_;
@@ -280,7 +284,6 @@ class CpuBackend final : public Backend {
   std::vector<float> dt_bound_, p_over_rho2_, vstar_volume_;
   std::vector<int32_t> index_of_id_, wanted_;
   std::vector<uint8_t> free_slots_, near_connected_, boundary_near_;
-  std::vector<uint16_t> near_count_;
   // Boundary connections by fluid id (stick).
   std::vector<uint32_t> bpartner_;
   std::vector<float> brest_;
@@ -290,7 +293,7 @@ class CpuBackend final : public Backend {
   uint32_t nlist_cap_ = 0;
   size_t nlist_slots_ = 0;
   std::unique_ptr<uint32_t[]> nlist_index_;
-  std::unique_ptr<uint16_t[]> nlist_count_;
+  std::unique_ptr<uint16_t[]> nlist_count_, nlist_near_;
 };
 
 }  // namespace

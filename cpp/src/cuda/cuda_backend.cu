@@ -352,7 +352,7 @@ class CudaBackend final : public Backend {
                             init_.conn_stride};
     v.bconn = BoundaryConnectionView{bpartner_.data(), brest_.data(), bcount_.data(),
                                      bbest_.data()};
-    v.merge = MergeView{free_slots_.data(), wanted_.data(), near_connected_.data(), nullptr};
+    v.merge = MergeView{free_slots_.data(), wanted_.data(), near_connected_.data()};
     const StepGrids grids{GridView{geo, cell_start_.data()},
                           GridView{geo, boundary_start_.data(), boundary_near_.data()}};
     const uint32_t* n_active_ptr = cell_start_.data() + n_cells;

@@ -32,7 +32,6 @@ struct MergeView {
   uint8_t* free_slots;
   int32_t* wanted;
   uint8_t* near_connected;
-  uint16_t* near_count;  // executors with neighbour lists: fluid neighbours within the radius
 };
 
 // Fluid-boundary connections (seed Eq. 10), rebuilt in the first sweep when stick is on.
@@ -47,10 +46,12 @@ struct BoundaryConnectionView {
 // particle (sorted indices, in visiting order), reused by the second sweep's XSPH sum —
 // positions do not change in between, so the list is exactly what a second search finds.
 // Row of sorted index i: [(i - n_boundary) * cap, + count). count > cap: the row overflowed
-// and the second sweep searches the grid again.
+// and the second sweep searches the grid again. With merging on, near[i - n_boundary]
+// counts the listed neighbours within the connection radius (merging's first question).
 struct NeighborListView {
   uint32_t* index;
   uint16_t* count;
+  uint16_t* near;
   uint32_t cap;
 };
 
@@ -77,7 +78,7 @@ struct StepViews {
   ConnectionView conn;
   BoundaryConnectionView bconn;
   MergeView merge;
-  NeighborListView nlist{nullptr, nullptr, 0};  // set only by executors that keep lists
+  NeighborListView nlist{nullptr, nullptr, nullptr, 0};  // set only by executors that keep lists
 };
 
 }  // namespace vesph

@@ -118,7 +118,7 @@ VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, con
   if constexpr (kRecord) {
     s.nlist.count[i - s.n_boundary] =
         static_cast<uint16_t>(n_listed <= s.nlist.cap ? n_listed : s.nlist.cap + 1);
-    if (p.merging) s.merge.near_count[i] = static_cast<uint16_t>(n_near);
+    if (p.merging) s.nlist.near[i - s.n_boundary] = static_cast<uint16_t>(n_near);
   }
 
   grids.boundary.for_each_neighbor(
@@ -287,7 +287,7 @@ VESPH_HD VESPH_INLINE void merge_select(uint32_t i, const SphParams& p, const St
   bool counted = false;
   if constexpr (kList) {  // counted in the first sweep, from the same r^2
     if (s.nlist.count[i - s.n_boundary] <= s.nlist.cap) {
-      n_near = s.merge.near_count[i];
+      n_near = s.nlist.near[i - s.n_boundary];
       counted = true;
     }
   }
