@@ -195,8 +195,15 @@ def test_particles_leaving_the_domain_are_removed():
     scene = free_box_scene(velocity=(3.0, 0.0, 0.0), n=4)
     sim = vesph.Simulation(scene, backend="cpu")
     n0 = sim.fluid_count
-    sim.advance_to(0.15)
+    lo, hi = sim.initial.box_min, sim.initial.box_max
+    while sim.removed_count == 0 and sim.time < 0.15:
+        sim.step()
+        # A particle is out of the run (and out of every frame) from the step that moved it
+        # out of the box, not only from the next step's sort.
+        x = sim.positions()
+        assert np.all((x >= lo) & (x <= hi)), sim.step_count
     assert sim.removed_count > 0
+    sim.advance_to(0.15)
     assert sim.fluid_count + sim.removed_count == n0
     x = sim.positions()
     assert len(x) == sim.fluid_count == len(sim.ids())
@@ -335,6 +342,18 @@ def test_collapsed_time_step_is_reported():
     assert reason is not None and "collapsed" in reason
     fixed = vesph.Simulation(free_box_scene(simulation__dt=1e-5), backend="cpu")
     assert time_step_collapse(fixed.initial, 1e-12) is None
+
+
+def test_fixed_step_over_the_acoustic_limit_warns():
+    from vesph.errors import VesphWarning
+    from vesph.simulation import fixed_step_warning
+
+    ok = vesph.Simulation(free_box_scene(simulation__dt=1e-5), backend="cpu")
+    limit = ok.initial.h / ok.initial.c0
+    assert 1e-5 < limit and fixed_step_warning(ok.initial) is None
+    with pytest.warns(VesphWarning, match="acoustic limit") as caught:
+        vesph.Simulation(free_box_scene(simulation__dt=3.0 * limit), backend="cpu")
+    assert len(caught) == 1 and "is 3x the" in str(caught[0].message)
 
 
 def still_water(update, steps=1000):

@@ -128,8 +128,10 @@ def test_blow_up_is_caught_and_named(tmp_path):
     out = tmp_path / "out"
     r = run("run", p, "--out", out, "--quiet", "--backend", "cpu")
     assert r.returncode == 2
-    line = r.stderr.strip()
-    assert len(line.splitlines()) == 1 and "blow-up" in line
+    warning, line = r.stderr.strip().splitlines()  # the warning at the start, the error
+    assert warning.startswith("vesph: warning: simulation.dt = 0.004 s is ")
+    assert "acoustic limit" in warning
+    assert "blow-up" in line
     assert "step" in line and "particle" in line and "t=" in line
     meta = json.loads((out / "run.json").read_text())
     assert meta["status"] == "unstable"

@@ -6,9 +6,10 @@ import argparse
 import json
 import math
 import sys
+import warnings
 from pathlib import Path
 
-from vesph.errors import VesphError
+from vesph.errors import VesphError, VesphWarning
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -217,12 +218,21 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """vesph's own warnings as one `vesph: warning:` line; others as Python prints them."""
+    if issubclass(category, VesphWarning):
+        print(f"vesph: warning: {message}", file=sys.stderr, flush=True)
+    else:
+        sys.stderr.write(warnings.formatwarning(message, category, filename, lineno, line))
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["validate"]:  # its own options: hand them over untouched
         argv = ["validate", "--", *argv[1:]] if argv[1:2] != ["--"] else argv
     parser = build_parser()
     args = parser.parse_args(argv)
+    warnings.showwarning = _show_warning
     from vesph.run import RunInterrupted
 
     try:

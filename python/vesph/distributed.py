@@ -30,7 +30,7 @@ from vesph.errors import BackendError, VesphError
 from vesph.initial import InitialState, build_initial_state
 from vesph.scene import Scene, load_scene
 from vesph.simulation import (Simulation, _core, resolve_backend, solver_parameters,
-                              time_step_collapse)
+                              time_step_collapse, warn_fixed_step)
 
 # Boundary connection slots per fluid particle (the core's kMaxBoundaryConnections).
 MAX_BOUNDARY_CONNECTIONS = int(_core().max_boundary_connections)
@@ -340,6 +340,8 @@ class DistributedSimulation:
             scene = load_scene(Path(scene))
         self.scene: Scene = scene
         self.initial: InitialState = build_initial_state(scene)
+        if self.ranks.rank == 0:
+            warn_fixed_step(self.initial)
         init = self.initial
         name = resolve_backend(backend)
         core = _core()

@@ -31,6 +31,11 @@ class BackendError(VesphError):
     """The requested compute backend (cpu, cuda) is unavailable or failed."""
 
 
+class VesphWarning(UserWarning):
+    """Input that runs but is likely wrong (a fixed time step over the acoustic limit);
+    the command line prints it as one ``vesph: warning:`` line."""
+
+
 # ----------------------------------------------------------------------------- messages
 
 

@@ -10,11 +10,12 @@ from __future__ import annotations
 import math
 import numbers
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
 
-from vesph.errors import BackendError, VesphError
+from vesph.errors import BackendError, VesphError, VesphWarning
 from vesph.initial import InitialState, build_initial_state
 from vesph.scene import Scene, load_scene
 
@@ -93,6 +94,22 @@ def time_step_collapse(initial, dt: float) -> str | None:
             f"{100.0 * floor:.3g} s (CFL h / c0): a local blow-up")
 
 
+def fixed_step_warning(initial) -> str | None:
+    """A one-line warning when a fixed time step exceeds the acoustic limit h / c0 (CFL
+    number 1), where an explicit WCSPH step cannot be stable; else None."""
+    limit = initial.h / initial.c0
+    if initial.dt_fixed <= limit:
+        return None
+    return (f"simulation.dt = {initial.dt_fixed:.3g} s is {initial.dt_fixed / limit:.3g}x the "
+            f"acoustic limit h / c0 = {limit:.3g} s: an explicit WCSPH step that long is "
+            f"unstable (set simulation.dt = 0 for the adaptive CFL step)")
+
+
+def warn_fixed_step(initial) -> None:
+    if (msg := fixed_step_warning(initial)) is not None:
+        warnings.warn(msg, VesphWarning, stacklevel=3)
+
+
 class Simulation:
     """A running simulation of one scene.
 
@@ -115,6 +132,7 @@ class Simulation:
             scene = load_scene(Path(scene))
         self.scene: Scene = scene
         self.initial: InitialState = build_initial_state(scene)
+        warn_fixed_step(self.initial)
         name = resolve_backend(backend)
         init = self.initial
         try:

@@ -17,6 +17,7 @@
 #include <omp.h>
 #endif
 
+#include "vesph/neighbors/cell_grid.h"
 #include "vesph/physics/eos_tait.h"
 #include "vesph/sim/backend.h"
 #include "vesph/sim/setup.h"
@@ -174,9 +175,14 @@ class Solver {
   }
 
   // Arrays of every particle by id: position, velocity, density, pressure, active flag.
+  // A fluid particle that this step moved out of the box (or to NaN) is reported inactive
+  // now: the next step's sort takes it out of the run (cell_key), so a frame never shows it.
   nb::dict snapshot() {
     Snapshot snap = backend_->snapshot();
     const size_t n = snap.pos.size();
+    const SphParams& p = init_.params;
+    for (size_t i = 0; i < p.n_fluid && i < n; ++i)
+      if (snap.active[i] && !inside_box(xyz(snap.pos[i]), p.box_min, p.box_max)) snap.active[i] = 0;
     std::vector<float> x(3 * n), v(3 * n), rho(n), press(n);
     std::vector<uint8_t> active(std::move(snap.active));
     for (size_t i = 0; i < n; ++i) {
