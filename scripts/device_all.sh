@@ -13,6 +13,7 @@
 #   tests      the GPU tests (CPU/CUDA parity on the paper's and issue 7's scenes)
 #   control    issue 7's cost: the spheres with breaking, plasticity and merging on
 #   cpu16      Table 1's 100k and 1M on the machine's CPU cores
+#   cpuscale   the CPU's 100k and 1M on 1, 4 and 16 threads (where the 16-core step loses)
 #   cpu16ab    the CPU's 1M: default, VESPH_PRED_BY_ID=0, reach 3, default again
 #   cpuold     the CPU's 1M: this build against OLD_TREE's, interleaved
 #   cpusoa     the CPU's 100k and 1M with and without the coordinate arrays, interleaved
@@ -117,6 +118,11 @@ stage_cpu16() {
   lscpu | grep -E "^(Model name|Thread|Core|Socket|NUMA node\(s\))" > "$R/lscpu.txt"
   bench_cpu cpu8 1M --threads 8
   bench_cpu cpu16_bound 1M OMP_PROC_BIND=close OMP_PLACES=cores
+}
+# cpuscale: strong scaling, so a slow 16-core step can be told apart from slow cores.
+stage_cpuscale() {
+  local t
+  for t in 1 4 16; do bench_cpu "cpu_t$t" 100k,1M --threads "$t"; done
 }
 # cpu16ab: Table 1's 1M on the CPU cores, default against partners through index_of_id
 # and against 2h/3 cells.
