@@ -145,7 +145,9 @@ class SimulationConfig(_Model):
     h_factor: number(gt=0, le=4) = _f(1.5, "Smoothing length h = h_factor * dp; support 2h.")
     end_time: Positive = _f(2.0, "Simulated time at which the run stops (s).")
     output_interval: NonNegative = _f(0.02, "Simulated time between frames (s); 0 = no frames.")
-    dt: NonNegative = _f(0.0, "Fixed time step (s); 0 = adaptive step from the CFL condition.")
+    dt: NonNegative = _f(0.0, "Fixed time step (s); 0 = adaptive step from the CFL condition. "
+                         "A fixed step over h / c0 (CFL number 1) warns: an explicit WCSPH "
+                         "step that long is unstable.")
     cfl: number(gt=0, le=1) = _f(0.2, "CFL number of the adaptive time step.")
     density_update: Literal["seed", "symplectic"] = _f(
         "seed",
