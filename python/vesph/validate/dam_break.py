@@ -31,6 +31,9 @@ TITLE = "Dam break against Martin & Moyce (1952)"
 A = 0.1  # column width a of scenes/dam_break.toml (m); its height is 2a
 T_END = 3.4
 T_SAMPLE = 0.05
+# The front again with 30 neighbours required (about a quarter of a full support's 113):
+# were the front a film of stray particles, it would move back by the film's length.
+DENSE_NEIGHBOURS = 30
 TEST_WINDOW = (1.0, 2.5)  # T range of the quick test (after the acceleration phase)
 
 CONFIGS = {
@@ -93,6 +96,7 @@ def run_one(config: str, a_over_dp: int, settings: common.Settings) -> dict:
         def measure(s):
             x = s.positions()
             return {"front": common.connected_front(x, radius) + dp / 2,
+                    "front_dense": common.connected_front(x, radius, DENSE_NEIGHBOURS) + dp / 2,
                     "xmax": float(x[:, 0].max()) + dp / 2}
 
         times = np.arange(0.0, T_END + 1e-9, T_SAMPLE) / ts
@@ -113,6 +117,7 @@ def run_one(config: str, a_over_dp: int, settings: common.Settings) -> dict:
         "T": common.round_series(T.tolist()),
         "Z": common.round_series(Z.tolist()),
         "Z_max": common.round_series((np.array(series["xmax"]) / A).tolist()),
+        "front_dense_max_shift": float(np.nanmax(np.abs(np.array(series["front_dense"]) / A - Z))),
         "Z_at_data": common.round_series(Z_ref.tolist()),
         "rel_error": common.round_series(err.tolist(), 4),
         "max_abs_error": float(np.nanmax(np.abs(err))),

@@ -140,6 +140,13 @@ def _dam_break(r: dict, rel: str) -> str:
                              "the t = 0.095 s where the paper's update blew up in it "
                              "(docs/validation/diag_dambreak_narrow80_cpu_*.txt); "
                              "this table awaits its GPU re-run."))
+        dense = [x for x in series if "front_dense_max_shift" in x]
+        if dense:
+            lines[-1] += (
+                " The front is not a film of stray particles: requiring 30 fluid neighbours "
+                "within 2h instead of 3 moves it by at most "
+                + ", ".join(f"{x['front_dense_max_shift']:.3f} a (a/dp = {x['a_over_dp']})"
+                            for x in dense) + " over the run.")
         delayed = [x for x in series if "delay_T" in x]
         if delayed:
             drows = [[x["a_over_dp"], f"{x['delay_T']:.2f}",
