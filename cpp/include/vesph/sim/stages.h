@@ -109,7 +109,7 @@ VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, con
 
   const float p_over_rho2_i = s.p_over_rho2[i];
   ForceAccumulator f{0.0f, Vec3{0.0f, 0.0f, 0.0f}, MuMax{}};
-  auto pair = [&](uint32_t j, const Vec3& x_ij, float r2, bool fluid_j) {
+  auto pair = [&](uint32_t j, Vec3 x_ij, float r2, bool fluid_j) {
     const Vec4 vr_j = s.velrho[j];
     const Vec3 v_ij = v_i - xyz(vr_j);
     const float rho_j = vr_j.w;
@@ -123,7 +123,7 @@ VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, con
       kRecord ? s.nlist.index + size_t(i - s.n_boundary) * s.nlist.row_stride : nullptr;
   const float conn_r2 = p.connection_radius * p.connection_radius;
   grids.fluid.for_each_neighbor(i, x_i, s.pos, k.support2,
-                                [&](uint32_t j, const Vec4&, const Vec3& x_ij, float r2) {
+                                [&](uint32_t j, const Vec4&, Vec3 x_ij, float r2) {
                                   if constexpr (kRecord) {
                                     if (n_listed < s.nlist.cap)
                                       list[size_t(n_listed) * s.nlist.slot_stride] = j;
@@ -140,7 +140,7 @@ VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, con
 
   grids.boundary.for_each_neighbor(
       i, x_i, s.pos, k.support2,
-      [&](uint32_t j, const Vec4&, const Vec3& x_ij, float r2) { pair(j, x_ij, r2, false); });
+      [&](uint32_t j, const Vec4&, Vec3 x_ij, float r2) { pair(j, x_ij, r2, false); });
 
   // v*_i = v_i + (a_i + g) dt                                               (seed Eq. 5)
   const Vec3 vstar = v_i + (f.acc + p.gravity) * dt;
