@@ -142,11 +142,14 @@ def _dam_break(r: dict, rel: str) -> str:
                              "this table awaits its GPU re-run."))
         dense = [x for x in series if "front_dense_max_shift" in x]
         if dense:
+            thin = dense[-1]["front_dense_max_shift"] <= 0.02
             lines[-1] += (
-                " The front is not a film of stray particles: requiring 30 fluid neighbours "
-                "within 2h instead of 3 moves it by at most "
-                + ", ".join(f"{x['front_dense_max_shift']:.3f} a (a/dp = {x['a_over_dp']})"
-                            for x in dense) + " over the run.")
+                " Requiring 30 fluid neighbours within 2h instead of 3 moves the front by at "
+                "most " + ", ".join(f"{x['front_dense_max_shift']:.3f} a (a/dp = "
+                                    f"{x['a_over_dp']})" for x in dense) + " over the run"
+                + (": the front is the liquid's, not a film of stray particles ahead of it."
+                   if thin else ": at the finest resolution more than 0.02 a, so part of the "
+                   "front is a thin sheet that 30 neighbours do not reach."))
         delayed = [x for x in series if "delay_T" in x]
         if delayed:
             drows = [[x["a_over_dp"], f"{x['delay_T']:.2f}",
