@@ -38,6 +38,11 @@ uint32_t neighbor_list_cap_setting(const SphParams& p, const char* env, bool def
   return static_cast<uint32_t>(std::min(65000.0, std::ceil(1.5 * at_rest) + 16.0));
 }
 
+std::size_t neighbor_list_bytes(const SphParams& p, uint32_t cap) {
+  return cap ? std::size_t(p.n_fluid) * (std::size_t(cap) * sizeof(uint32_t) + sizeof(uint16_t))
+             : 0;
+}
+
 GridGeometry make_grid(const Vec3& box_min, const Vec3& box_max, float radius, int reach) {
   if (!(radius > 0.0f)) throw InputError("grid cell size must be > 0");
   if (reach < 1 || reach > 3) throw InputError("grid reach must be 1, 2 or 3");

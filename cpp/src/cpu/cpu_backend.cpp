@@ -34,7 +34,7 @@ uint32_t neighbor_list_cap(const SphParams& p) {
   // A speed-up, not a need: off when the lists would take over half the memory available
   // now (available, not installed: ranks sharing a node each see what the others left).
   const long pages = sysconf(_SC_AVPHYS_PAGES), page = sysconf(_SC_PAGE_SIZE);
-  const double list_bytes = double(p.n_fluid) * (double(cap) * sizeof(uint32_t) + sizeof(uint16_t));
+  const double list_bytes = double(neighbor_list_bytes(p, cap));
   if (pages > 0 && page > 0 && list_bytes > 0.5 * double(pages) * double(page)) return 0;
   return cap;
 }
@@ -87,8 +87,7 @@ class CpuBackend final : public Backend {
       // Not zero-filled: every row is written before it is read, and the first sweep's
       // threads touch the pages (a serial fill cost ~65 ms at 268k particles, paid on
       // every step by a decomposed run's rank-local solver).
-      nlist_slots_ = size_t(init.params.n_fluid) * nlist_cap_;
-      nlist_index_.reset(new uint32_t[nlist_slots_]);
+      nlist_index_.reset(new uint32_t[size_t(init.params.n_fluid) * nlist_cap_]);
       nlist_count_.reset(new uint16_t[init.params.n_fluid]);
     }
     index_of_id_.assign(n, -1);
@@ -185,8 +184,8 @@ class CpuBackend final : public Backend {
            b(dt_bound_) + b(p_over_rho2_) + b(keys_) + b(index_of_id_) + b(perm_) +
            b(fluid_start_) + b(pred_by_id_) + b(init_.conn_partner) + b(init_.conn_rest) +
            b(init_.conn_count) + b(bpartner_) + b(brest_) + b(bcount_) + b(bbest_) +
-           b(boundary_start_) + b(boundary_near_) + nlist_slots_ * sizeof(uint32_t) +
-           (nlist_slots_ ? init_.params.n_fluid * sizeof(uint16_t) : 0) + b(merge_near_) + b(soa_);
+           b(boundary_start_) + b(boundary_near_) + neighbor_list_bytes(init_.params, nlist_cap_) +
+           b(merge_near_) + b(soa_);
   }
 
  private:
@@ -313,7 +312,6 @@ class CpuBackend final : public Backend {
   std::vector<uint16_t> bbest_;
   // Fluid neighbour lists (first sweep -> second sweep's XSPH), by sorted index - n_boundary.
   uint32_t nlist_cap_ = 0;
-  size_t nlist_slots_ = 0;
   std::unique_ptr<uint32_t[]> nlist_index_;
   std::unique_ptr<uint16_t[]> nlist_count_;
 };

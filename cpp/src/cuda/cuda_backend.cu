@@ -471,8 +471,7 @@ class CudaBackend final : public Backend {
     size_t free_b = 0, total_b = 0;
     VESPH_CUDA_CHECK(cudaMemGetInfo(&free_b, &total_b));
     // The lists are a speed-up, not a need: dropped when they would not fit as well.
-    const size_t list_bytes = size_t(init_.params.n_fluid) * (size_t(nlist_cap_) * 4 + 2);
-    if (nlist_cap_ > 0 && need + list_bytes > free_b) nlist_cap_ = 0;
+    if (need + neighbor_list_bytes(init_.params, nlist_cap_) > free_b) nlist_cap_ = 0;
     if (need > free_b) {
       char msg[256];
       std::snprintf(msg, sizeof msg,

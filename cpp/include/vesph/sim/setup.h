@@ -3,6 +3,7 @@
 // position (Takahashi et al. 2016), shared by both backends.
 #pragma once
 
+#include <cstddef>
 #include <vector>
 
 #include "vesph/sim/backend.h"
@@ -25,6 +26,10 @@ bool pred_by_id_setting(const InitialState& init);
 // neighbours of a particle at rest, 4/3 pi (2h / dp)^3, plus 16. The backend turns lists off
 // when they do not fit its memory.
 uint32_t neighbor_list_cap_setting(const SphParams& p, const char* env, bool default_on);
+
+// Bytes of those lists at row capacity `cap` (0 for none): per fluid particle, cap indices
+// of 4 B and a 2 B count.
+std::size_t neighbor_list_bytes(const SphParams& p, uint32_t cap);
 
 // Grid covering [box_min, box_max] for queries of `radius`: cells radius / reach wide.
 GridGeometry make_grid(const Vec3& box_min, const Vec3& box_max, float radius, int reach = 1);
