@@ -21,6 +21,8 @@
 #   cpu16steady the CPU's 1M on all cores, 20 steps, three times alone and once after 100k
 #              in the same process (is a slow 1M the host or the order?)
 #   cpusteal   the 1M on 16 threads with the hypervisor's steal time, OpenMP waits active/passive
+#   cpuhuge    the CPU's 1M on 16 threads with glibc's malloc asking for transparent huge
+#              pages (GLIBC_TUNABLES=glibc.malloc.hugetlb=1) against without, interleaved
 #   cputopo    are the 16 cores 8 with two hyperthreads each? 100k on two threads pinned
 #              to CPUs (0, 1), (0, 8), (0, 15), and on 8 threads
 #   cpu16ab    the CPU's 1M: default, VESPH_PRED_BY_ID=0, reach 3, default again
@@ -180,6 +182,20 @@ stage_cpusteal() {
     s1=$(steal_ticks); t1=$(date +%s.%N)
     echo "steal_$policy: steal $(( s1 - s0 )) ticks of $(getconf CLK_TCK)/s over $(awk -v a="$t0" -v b="$t1" 'BEGIN{printf "%.1f", b - a}') s wall, $(nproc) CPUs" |
       tee -a "$R/steal.txt"
+  done
+}
+# cpuhuge: does a 2 MB page (one TLB entry, and in a guest a shorter nested walk) help
+# the 1M step's gathers? The kernel's THP mode and the huge pages in use come back too.
+stage_cpuhuge() {
+  { cat /sys/kernel/mm/transparent_hugepage/enabled /sys/kernel/mm/transparent_hugepage/defrag
+    ldd --version | head -1; } > "$R/thp.txt" 2>&1
+  cat "$R/thp.txt"
+  local k
+  for k in 1 2; do
+    bench_cpu "huge_off_$k" 1M --steps 20 --warmup 3
+    ( sleep 20; grep AnonHugePages /proc/meminfo | sed "s/^/huge_on_$k during the run: /" ) &
+    bench_cpu "huge_on_$k" 1M --steps 20 --warmup 3 GLIBC_TUNABLES=glibc.malloc.hugetlb=1
+    wait
   done
 }
 # cputopo: two threads on two cores run a step in about half of one thread's time, two
