@@ -21,8 +21,8 @@
 #   cpu16steady the CPU's 1M on all cores, 20 steps, three times alone and once after 100k
 #              in the same process (is a slow 1M the host or the order?)
 #   cpusteal   the 1M on 16 threads with the hypervisor's steal time, OpenMP waits active/passive
-#   cpuhuge    the CPU's 1M on 16 threads with glibc's malloc asking for transparent huge
-#              pages (GLIBC_TUNABLES=glibc.malloc.hugetlb=1) against without, interleaved
+#   cpuhuge    the CPU's 1M on 16 threads: the sweeps' arrays on transparent huge pages
+#              (the default) against VESPH_CPU_HUGE_PAGES=0, interleaved
 #   cputopo    are the 16 cores 8 with two hyperthreads each? 100k on two threads pinned
 #              to CPUs (0, 1), (0, 8), (0, 15), and on 8 threads
 #   cpu16ab    the CPU's 1M: default, VESPH_PRED_BY_ID=0, reach 3, default again
@@ -184,7 +184,7 @@ stage_cpusteal() {
       tee -a "$R/steal.txt"
   done
 }
-# cpuhuge: does a 2 MB page (one TLB entry, and in a guest a shorter nested walk) help
+# cpuhuge (huge_pages.h): does a 2 MB page (one TLB entry, and in a guest a shorter nested walk) help
 # the 1M step's gathers? The kernel's THP mode and the huge pages in use come back too.
 stage_cpuhuge() {
   { cat /sys/kernel/mm/transparent_hugepage/enabled /sys/kernel/mm/transparent_hugepage/defrag
@@ -192,10 +192,12 @@ stage_cpuhuge() {
   cat "$R/thp.txt"
   local k
   for k in 1 2; do
-    bench_cpu "huge_off_$k" 1M --steps 20 --warmup 3
-    ( sleep 20; grep AnonHugePages /proc/meminfo | sed "s/^/huge_on_$k during the run: /" ) &
-    bench_cpu "huge_on_$k" 1M --steps 20 --warmup 3 GLIBC_TUNABLES=glibc.malloc.hugetlb=1
-    wait
+    bench_cpu "huge_off_$k" 1M --steps 20 --warmup 3 VESPH_CPU_HUGE_PAGES=0
+    ( while sleep 2; do awk '/AnonHugePages/{print $2}' /proc/meminfo; done ) > "$R/thp_on_$k.txt" &
+    local mon=$!
+    bench_cpu "huge_on_$k" 1M --steps 20 --warmup 3
+    kill "$mon"
+    echo "huge_on_$k: at most $(sort -n "$R/thp_on_$k.txt" | tail -1) kB in huge pages during the run"
   done
 }
 # cputopo: two threads on two cores run a step in about half of one thread's time, two

@@ -19,6 +19,7 @@
 #endif
 
 #include "cpu/counting_sort.h"
+#include "cpu/huge_pages.h"
 #include "vesph/sim/backend.h"
 #include "vesph/sim/setup.h"
 #include "vesph/sim/stages.h"
@@ -144,7 +145,7 @@ class CpuBackend final : public Backend {
       // Not zero-filled: every row is written before it is read, and the first sweep's
       // threads touch the pages (a serial fill cost ~65 ms at 268k particles, paid on
       // every step by a decomposed run's rank-local solver).
-      nlist_index_.reset(new uint32_t[size_t(init.params.n_fluid) * nlist_cap_]);
+      nlist_index_ = make_huge_array<uint32_t>(size_t(init.params.n_fluid) * nlist_cap_);
       nlist_count_.reset(new uint16_t[init.params.n_fluid]);
     }
     index_of_id_.assign(n, -1);
@@ -379,15 +380,16 @@ class CpuBackend final : public Backend {
   StageClock clock_;
   // State after a step, in the order of ids_.
   std::vector<Vec4> state_pos_, state_velrho_;
-  std::vector<Vec4> state_prev_, prev_;  // Verlet: the previous step's v, rho (state, sorted)
+  std::vector<Vec4> state_prev_;  // Verlet: the previous step's v, rho (state)
   std::vector<uint32_t> ids_;
-  // This step's sorted copies and temporaries.
-  std::vector<Vec4> pos_, velrho_, vstar_, pred_by_id_;
+  // This step's sorted copies and temporaries: the arrays the sweeps gather neighbours
+  // from sit on huge pages (huge_pages.h).
+  HugeVector<Vec4> pos_, velrho_, vstar_, pred_by_id_, prev_;
   std::vector<uint32_t> ids_tmp_, keys_, perm_, fluid_start_, boundary_start_;
   uint32_t n_boundary_ = 0;
-  std::vector<float> dt_bound_, p_over_rho2_, vstar_volume_;
+  HugeVector<float> dt_bound_, p_over_rho2_, vstar_volume_;
   // The sorted positions as x, y, z arrays for the candidate test (VESPH_CPU_SOA=0: off).
-  std::vector<float> soa_;
+  HugeVector<float> soa_;
   std::vector<int32_t> index_of_id_, wanted_;
   std::vector<uint8_t> free_slots_, near_connected_, boundary_near_;
   std::vector<uint16_t> merge_near_;
@@ -399,7 +401,7 @@ class CpuBackend final : public Backend {
   // Fluid neighbour lists (first sweep -> second sweep's XSPH), by sorted index - n_boundary.
   uint32_t nlist_cap_ = 0;
   bool hit_masks_ = false;
-  std::unique_ptr<uint32_t[]> nlist_index_;
+  HugeArray<uint32_t> nlist_index_;
   std::unique_ptr<uint16_t[]> nlist_count_;
 };
 
