@@ -41,7 +41,12 @@ if(VESPH_NATIVE)
 else()
   set(VESPH_ARCH_FLAG -march=x86-64-v2)
 endif()
-target_compile_options(vesph_core PRIVATE $<$<COMPILE_LANGUAGE:CXX>:-O3 ${VESPH_ARCH_FLAG} -Wall -Wextra>)
+# -fno-math-errno: sqrtf is the sqrtss instruction alone. With errno, gcc keeps a call to
+# libm on each neighbour's sqrt for r^2 < 0 (never taken), and since a call clobbers every
+# vector register, the neighbour loops kept their sums and invariants in memory. No result
+# changes: vesph never reads errno, and the square root is exact either way.
+target_compile_options(vesph_core PRIVATE
+  $<$<COMPILE_LANGUAGE:CXX>:-O3 ${VESPH_ARCH_FLAG} -fno-math-errno -Wall -Wextra>)
 if(VESPH_WITH_CUDA)
   target_sources(vesph_core PRIVATE cpp/src/cuda/cuda_backend.cu)
   set_target_properties(vesph_core PROPERTIES CUDA_SEPARABLE_COMPILATION OFF)

@@ -233,8 +233,8 @@ stage_cpuold() {
     --no-build-isolation --no-deps --no-index --target /tmp/vesph_old . > "$R/build_old.log" 2>&1) ||
     { tail -5 "$R/build_old.log"; return; }
   for k in 1 2; do
-    bench_cpu "cpu16_new$k" 1M
-    bench_cpu "cpu16_old$k" 1M PYTHONPATH=/tmp/vesph_old:/tmp/site
+    bench_cpu "cpu16_new$k" 1M --steps 20 --warmup 3
+    bench_cpu "cpu16_old$k" 1M --steps 20 --warmup 3 PYTHONPATH=/tmp/vesph_old:/tmp/site
   done
 }
 # cpusoa: Table 1's 100k and 1M on the CPU cores with the coordinate arrays for the
