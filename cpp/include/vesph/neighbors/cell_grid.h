@@ -9,6 +9,11 @@
 
 #include <cstdint>
 
+#if !defined(__CUDA_ARCH__) && defined(__AVX512F__) && defined(__AVX512VL__)
+#include <immintrin.h>
+#define VESPH_AVX512_MASKS 1
+#endif
+
 #include "vesph/core/vec.h"
 
 namespace vesph {
@@ -121,6 +126,32 @@ struct GridView {
   }
 
  private:
+#if defined(VESPH_AVX512_MASKS)
+  // The hit mask of m <= 32 candidates from the coordinate arrays (x at sx, y and z n
+  // floats on): 8-lane compares straight into mask registers, lanes past m neither loaded
+  // nor set (no scalar tail, no r^2 through the stack). 8 lanes, not 16: the 512-bit form
+  // measured 14% slower on sweep 1 (100k, one thread, this 2-core VM) where this one is
+  // 6% faster than the portable loop. r^2 is rounded as gcc rounds the portable loop's vector body,
+  // fma(dz, dz, fma(dx, dx, dy dy)), so the neighbours are the same.
+  static uint32_t soa_hits(const float* sx, uint32_t n, uint32_t m, const Vec3& x_i,
+                           float radius2) {
+    const __m256 xi = _mm256_set1_ps(x_i.x), yi = _mm256_set1_ps(x_i.y), zi = _mm256_set1_ps(x_i.z),
+                 r2 = _mm256_set1_ps(radius2);
+    uint32_t mask = 0;
+    for (uint32_t h = 0; h < m; h += 8) {
+      const uint32_t left = m - h;
+      const __mmask8 live = left >= 8 ? __mmask8(0xFF) : __mmask8((1u << left) - 1u);
+      const float* x = sx + h;
+      const __m256 dx = _mm256_sub_ps(xi, _mm256_maskz_loadu_ps(live, x));
+      const __m256 dy = _mm256_sub_ps(yi, _mm256_maskz_loadu_ps(live, x + n));
+      const __m256 dz = _mm256_sub_ps(zi, _mm256_maskz_loadu_ps(live, x + 2 * size_t(n)));
+      const __m256 d2 = _mm256_fmadd_ps(dz, dz, _mm256_fmadd_ps(dx, dx, _mm256_mul_ps(dy, dy)));
+      mask |= uint32_t(_mm256_mask_cmp_ps_mask(live, d2, r2, _CMP_LT_OQ)) << h;
+    }
+    return mask;
+  }
+#endif
+
   // fn(j, pos_j, x_ij, r2) for the hits of chunk c0 (bit c: candidate c0 + c), ascending.
   template <class Fn>
   VESPH_HD VESPH_INLINE static void visit_hits(uint32_t c0, uint32_t mask, const Vec3& x_i,
@@ -160,23 +191,30 @@ struct GridView {
           mask |= static_cast<uint32_t>(hit) << c;
         }
 #else
-        float r2s[32];
+#if defined(VESPH_AVX512_MASKS)
         if (soa) {
-          const float* sx = soa + c0;
-          const float* sy = sx + soa_n;
-          const float* sz = sy + soa_n;
-          for (uint32_t c = 0; c < m; ++c) {  // vectorises: three vector loads per chunk
-            const float dx = x_i.x - sx[c], dy = x_i.y - sy[c], dz = x_i.z - sz[c];
-            r2s[c] = dx * dx + dy * dy + dz * dz;
+          mask = soa_hits(soa + c0, soa_n, m, x_i, radius2);
+        } else
+#endif
+        {
+          float r2s[32];
+          if (soa) {
+            const float* sx = soa + c0;
+            const float* sy = sx + soa_n;
+            const float* sz = sy + soa_n;
+            for (uint32_t c = 0; c < m; ++c) {  // vectorises: three vector loads per chunk
+              const float dx = x_i.x - sx[c], dy = x_i.y - sy[c], dz = x_i.z - sz[c];
+              r2s[c] = dx * dx + dy * dy + dz * dz;
+            }
+          } else {
+            for (uint32_t c = 0; c < m; ++c) {  // vectorises
+              const Vec4& pj = pos[c0 + c];
+              const float dx = x_i.x - pj.x, dy = x_i.y - pj.y, dz = x_i.z - pj.z;
+              r2s[c] = dx * dx + dy * dy + dz * dz;
+            }
           }
-        } else {
-          for (uint32_t c = 0; c < m; ++c) {  // vectorises
-            const Vec4& pj = pos[c0 + c];
-            const float dx = x_i.x - pj.x, dy = x_i.y - pj.y, dz = x_i.z - pj.z;
-            r2s[c] = dx * dx + dy * dy + dz * dz;
-          }
+          for (uint32_t c = 0; c < m; ++c) mask |= static_cast<uint32_t>(r2s[c] < radius2) << c;
         }
-        for (uint32_t c = 0; c < m; ++c) mask |= static_cast<uint32_t>(r2s[c] < radius2) << c;
         if (i - c0 < m) mask &= ~(1u << (i - c0));
 #endif
         if constexpr (kRecord) {
