@@ -130,9 +130,9 @@ struct GridView {
   // The hit mask of m <= 32 candidates from the coordinate arrays (x at sx, y and z n
   // floats on): 8-lane compares straight into mask registers, lanes past m neither loaded
   // nor set (no scalar tail, no r^2 through the stack). 8 lanes, not 16: the 512-bit form
-  // measured 14% slower on sweep 1 (100k, one thread, this 2-core VM) where this one is
-  // 6% faster than the portable loop. r^2 is rounded as gcc rounds the portable loop's vector body,
-  // fma(dz, dz, fma(dx, dx, dy dy)), so the neighbours are the same.
+  // measured 14% slower on sweep 1 (100k, one thread, the 2-core development VM) where
+  // this one is 6% faster than the portable loop. r^2 is rounded as gcc rounds the
+  // portable loop's vector body, fma(dz, dz, fma(dx, dx, dy dy)): the same neighbours.
   static uint32_t soa_hits(const float* sx, uint32_t n, uint32_t m, const Vec3& x_i,
                            float radius2) {
     const __m256 xi = _mm256_set1_ps(x_i.x), yi = _mm256_set1_ps(x_i.y), zi = _mm256_set1_ps(x_i.z),
