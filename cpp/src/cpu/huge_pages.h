@@ -21,12 +21,10 @@
 
 namespace vesph {
 
+// Read at each allocation (a backend's few, at its construction), like the other knobs.
 inline bool huge_pages_setting() {
-  static const bool on = [] {
-    const char* e = std::getenv("VESPH_CPU_HUGE_PAGES");
-    return !(e && e[0] == '0');
-  }();
-  return on;
+  const char* e = std::getenv("VESPH_CPU_HUGE_PAGES");
+  return !(e && e[0] == '0');
 }
 
 // std::allocator's contract, with allocations of at least 2 MB aligned to 2 MB, rounded up
