@@ -75,6 +75,8 @@ if(VESPH_BUILD_TESTS)
   add_executable(vesph_cpp_tests tests/cpp/test_physics.cpp tests/cpp/test_grid.cpp)
   target_link_libraries(vesph_cpp_tests PRIVATE vesph_core GTest::gtest_main)
   target_include_directories(vesph_cpp_tests PRIVATE cpp/src)
+  # The header-only CPU paths (the grid's candidate test) as the core compiles them.
+  target_compile_options(vesph_cpp_tests PRIVATE -O2 ${VESPH_ARCH_FLAG} -fno-math-errno)
   include(GoogleTest)
   gtest_discover_tests(vesph_cpp_tests)
 endif()

@@ -46,8 +46,8 @@ TEST(CountingSort, ThreadsAgreeWithStableSort) {
       ASSERT_EQ(perm, want) << "kind " << kind << " threads " << threads;
       ASSERT_EQ(start.size(), n_keys + 2u);
       for (uint32_t k = 0; k <= n_keys; ++k) {
-        const auto first = std::lower_bound(want.begin(), want.end(), k,
-                                            [&](uint32_t i, uint32_t key) { return keys[i] < key; });
+        const auto first = std::lower_bound(
+            want.begin(), want.end(), k, [&](uint32_t i, uint32_t key) { return keys[i] < key; });
         ASSERT_EQ(start[k], 5u + (first - want.begin())) << "key " << k;
       }
       ASSERT_EQ(start[n_keys + 1], 5u + keys.size());
@@ -67,14 +67,16 @@ TEST(CountingSort, ThreadsAgreeWithStableSort) {
 // Every reach, with and without row clipping, over points in the box, on its faces and
 // beyond the grid (clamped into edge cells, as a rank's ghosts are): the neighbours are the
 // brute-force set, visited in ascending sorted order (the order every backend sums in).
-void check_against_brute_force(int reach, bool clip, bool outside) {
+// soa: the candidate test reads x, y, z arrays (the CPU backend's default; with AVX-512VL
+// the mask-register compares), n points (dense enough for rows of several 32-chunks).
+void check_against_brute_force(int reach, bool clip, bool outside, bool soa = false, int n = 4000) {
   std::mt19937 rng(7 + reach);
   const Vec3 lo{0.0f, 0.0f, 0.0f}, hi{0.3f, 0.2f, 0.25f};
   const float pad = outside ? 0.08f : 0.0f;
   std::uniform_real_distribution<float> ux(lo.x - pad, hi.x + pad), uy(lo.y - pad, hi.y + pad),
       uz(lo.z - pad, hi.z + pad);
   std::vector<Vec4> pts;
-  for (int i = 0; i < 4000; ++i) pts.push_back(Vec4{ux(rng), uy(rng), uz(rng), 0.0f});
+  for (int i = 0; i < n; ++i) pts.push_back(Vec4{ux(rng), uy(rng), uz(rng), 0.0f});
   // Points exactly on the box faces and corners.
   pts.push_back(Vec4{lo.x, lo.y, lo.z, 0.0f});
   pts.push_back(Vec4{hi.x, hi.y, hi.z, 0.0f});
@@ -92,7 +94,19 @@ void check_against_brute_force(int reach, bool clip, bool outside) {
   CountingSort().sort(keys, geo.n_cells(), perm, start);
   std::vector<Vec4> sorted(pts.size());
   for (size_t s = 0; s < pts.size(); ++s) sorted[s] = pts[perm[s]];
-  const GridView grid{geo, start.data()};
+  GridView grid{geo, start.data()};
+  std::vector<float> coords;
+  if (soa) {
+    const size_t m = sorted.size();
+    coords.resize(3 * m);
+    for (size_t s = 0; s < m; ++s) {
+      coords[s] = sorted[s].x;
+      coords[m + s] = sorted[s].y;
+      coords[2 * m + s] = sorted[s].z;
+    }
+    grid.soa = coords.data();
+    grid.soa_n = static_cast<uint32_t>(m);
+  }
   size_t checked = 0;
   for (uint32_t s = 0; s < sorted.size(); ++s) {
     std::vector<uint32_t> got, want;
@@ -100,15 +114,32 @@ void check_against_brute_force(int reach, bool clip, bool outside) {
                            [&](uint32_t j, const Vec4&, const Vec3&, float) { got.push_back(j); });
     for (uint32_t j = 0; j < sorted.size(); ++j)
       if (j != s && norm2(xyz(sorted[s]) - xyz(sorted[j])) < radius * radius) want.push_back(j);
-    ASSERT_EQ(got, want) << "particle " << s << " reach " << reach << " clip " << clip;
+    ASSERT_EQ(got, want) << "particle " << s << " reach " << reach << " clip " << clip << " soa "
+                         << soa;
     checked += want.size();
   }
   EXPECT_GT(checked, 5000u);
+  if (soa && n > 4000) {  // rows of more than one 32-chunk, so chunk ends and tails are met
+    size_t longest_row = 0;
+    for (uint32_t c = 0; c + 2 * reach + 1 < start.size(); ++c)
+      longest_row = std::max<size_t>(longest_row, start[c + 2 * reach + 1] - start[c]);
+    EXPECT_GT(longest_row, 32u);
+  }
 }
 
 TEST(CellGrid, NeighboursEqualBruteForce) {
   for (int reach = 1; reach <= 3; ++reach)
     for (bool clip : {false, true}) check_against_brute_force(reach, clip, false);
+}
+
+// The coordinate arrays' candidate test (AVX-512VL masks where the build has them, the
+// portable loop elsewhere), dense enough that rows span several chunks of 32 candidates
+// and end in partial vectors.
+TEST(CellGrid, CoordinateArraysEqualBruteForce) {
+  for (int reach = 1; reach <= 2; ++reach) {
+    check_against_brute_force(reach, false, true, true, 4000);
+    check_against_brute_force(reach, false, false, true, 16000);
+  }
 }
 
 TEST(CellGrid, ClampedParticlesBeyondTheGrid) {
@@ -144,8 +175,9 @@ TEST(CellGrid, BoundaryNearFlagsSkipOnlyEmptyQueries) {
     for (uint32_t i = 0; i < nf; ++i) {
       const Vec3 x = xyz(init.pos[i]);
       std::vector<uint32_t> got, want;
-      grid.for_each_neighbor(nb, x, sorted.data(), radius * radius,
-                             [&](uint32_t j, const Vec4&, const Vec3&, float) { got.push_back(j); });
+      grid.for_each_neighbor(
+          nb, x, sorted.data(), radius * radius,
+          [&](uint32_t j, const Vec4&, const Vec3&, float) { got.push_back(j); });
       for (uint32_t j = 0; j < nb; ++j)
         if (norm2(x - xyz(sorted[j])) < radius * radius) want.push_back(j);
       ASSERT_EQ(got, want) << "fluid point " << i << " reach " << reach;
