@@ -23,6 +23,8 @@
 #   cpusteal   the 1M on 16 threads with the hypervisor's steal time, OpenMP waits active/passive
 #   cpuhuge    the CPU's 1M on 16 threads: the sweeps' arrays on transparent huge pages
 #              (the default) against VESPH_CPU_HUGE_PAGES=0, interleaved
+#   cpuavx     the CPU's 1M on 16 threads: the candidate test in AVX-512VL mask registers
+#              (the default) against the portable loop (VESPH_CPU_AVX512=0), interleaved
 #   cputopo    are the 16 cores 8 with two hyperthreads each? 100k on two threads pinned
 #              to CPUs (0, 1), (0, 8), (0, 15), and on 8 threads
 #   cpu16ab    the CPU's 1M: default, VESPH_PRED_BY_ID=0, reach 3, default again
@@ -198,6 +200,14 @@ stage_cpuhuge() {
     bench_cpu "huge_on_$k" 1M --steps 20 --warmup 3
     kill "$mon"
     echo "huge_on_$k: at most $(sort -n "$R/thp_on_$k.txt" | tail -1) kB in huge pages during the run"
+  done
+}
+# cpuavx: do the mask-register compares cost the 16-thread step its slow tail (p90)?
+stage_cpuavx() {
+  local k
+  for k in 1 2 3; do
+    bench_cpu "avx_on_$k" 1M --steps 20 --warmup 3
+    bench_cpu "avx_off_$k" 1M --steps 20 --warmup 3 VESPH_CPU_AVX512=0
   done
 }
 # cputopo: two threads on two cores run a step in about half of one thread's time, two

@@ -86,6 +86,9 @@ struct GridView {
   // instead of assembling them lane by lane from the (x, y, z, w) records.
   const float* soa = nullptr;
   uint32_t soa_n = 0;
+  // With soa, where the build has AVX-512VL: compare in mask registers (soa_hits); false:
+  // the portable loop (VESPH_CPU_AVX512=0, the A/B; the same neighbours either way).
+  bool soa_masks = true;
 
   // Calls fn(j, pos_j, x_ij, r2) for every sorted particle j != i with |x_i - x_j|^2 < radius2
   // (radius at most reach cells), visiting cells z, y, x ascending and particles in sorted
@@ -192,7 +195,7 @@ struct GridView {
         }
 #else
 #if defined(VESPH_AVX512_MASKS)
-        if (soa) {
+        if (soa && soa_masks) {
           mask = soa_hits(soa + c0, soa_n, m, x_i, radius2);
         } else
 #endif
