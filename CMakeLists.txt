@@ -45,8 +45,9 @@ endif()
 # libm on each neighbour's sqrt for r^2 < 0 (never taken), and since a call clobbers every
 # vector register, the neighbour loops kept their sums and invariants in memory. No result
 # changes: vesph never reads errno, and the square root is exact either way.
+set(VESPH_CPU_FLAGS ${VESPH_ARCH_FLAG} -fno-math-errno)
 target_compile_options(vesph_core PRIVATE
-  $<$<COMPILE_LANGUAGE:CXX>:-O3 ${VESPH_ARCH_FLAG} -fno-math-errno -Wall -Wextra>)
+  $<$<COMPILE_LANGUAGE:CXX>:-O3 ${VESPH_CPU_FLAGS} -Wall -Wextra>)
 if(VESPH_WITH_CUDA)
   target_sources(vesph_core PRIVATE cpp/src/cuda/cuda_backend.cu)
   set_target_properties(vesph_core PROPERTIES CUDA_SEPARABLE_COMPILATION OFF)
@@ -76,7 +77,7 @@ if(VESPH_BUILD_TESTS)
   target_link_libraries(vesph_cpp_tests PRIVATE vesph_core GTest::gtest_main)
   target_include_directories(vesph_cpp_tests PRIVATE cpp/src)
   # The header-only CPU paths (the grid's candidate test) as the core compiles them.
-  target_compile_options(vesph_cpp_tests PRIVATE -O2 ${VESPH_ARCH_FLAG} -fno-math-errno)
+  target_compile_options(vesph_cpp_tests PRIVATE -O2 ${VESPH_CPU_FLAGS})
   include(GoogleTest)
   gtest_discover_tests(vesph_cpp_tests)
 endif()

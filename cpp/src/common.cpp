@@ -18,9 +18,13 @@ int grid_clip_setting(int backend_default) {
   return clip[0] == '0' ? 0 : 1;
 }
 
+bool env_switch_on(const char* name) {
+  const char* e = std::getenv(name);
+  return !(e && e[0] == '0');
+}
+
 bool pred_by_id_setting(const InitialState& init) {
-  const char* e = std::getenv("VESPH_PRED_BY_ID");
-  return init.conn_stride > 0 && !init.conn_count.empty() && !(e && e[0] == '0');
+  return init.conn_stride > 0 && !init.conn_count.empty() && env_switch_on("VESPH_PRED_BY_ID");
 }
 
 uint32_t neighbor_list_cap_setting(const SphParams& p, const char* env, bool default_on,

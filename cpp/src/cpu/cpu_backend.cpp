@@ -133,10 +133,8 @@ class CpuBackend final : public Backend {
       merge_near_.assign(init.params.n_fluid, 0);
     }
     dt_bound_.resize(n);
-    const char* soa = std::getenv("VESPH_CPU_SOA");
-    if (!(soa && soa[0] == '0')) soa_.resize(3 * size_t(n));
-    const char* avx512 = std::getenv("VESPH_CPU_AVX512");
-    soa_masks_ = !(avx512 && avx512[0] == '0');
+    if (env_switch_on("VESPH_CPU_SOA")) soa_.resize(3 * size_t(n));
+    soa_masks_ = env_switch_on("VESPH_CPU_AVX512");
     if (pred_by_id_setting(init)) pred_by_id_.resize(init.params.n_fluid);
     keys_.resize(init.params.n_fluid);
     // The second sweep replays the first sweep's fluid neighbours (XSPH) instead of

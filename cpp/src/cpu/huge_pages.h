@@ -15,6 +15,8 @@
 #include <new>
 #include <vector>
 
+#include "vesph/sim/setup.h"
+
 #if defined(__linux__)
 #include <sys/mman.h>
 #endif
@@ -22,10 +24,7 @@
 namespace vesph {
 
 // Read at each allocation (a backend's few, at its construction), like the other knobs.
-inline bool huge_pages_setting() {
-  const char* e = std::getenv("VESPH_CPU_HUGE_PAGES");
-  return !(e && e[0] == '0');
-}
+inline bool huge_pages_setting() { return env_switch_on("VESPH_CPU_HUGE_PAGES"); }
 
 // std::allocator's contract, with allocations of at least 2 MB aligned to 2 MB, rounded up
 // to whole huge pages and advised MADV_HUGEPAGE. Everything is released with free().

@@ -17,6 +17,10 @@ namespace vesph {
 // neighbours and results are the same either way.
 int grid_clip_setting(int backend_default);
 
+// An executor switch that is on unless the environment variable `name` starts with '0'
+// (VESPH_PRED_BY_ID, VESPH_CPU_SOA, VESPH_CPU_AVX512, VESPH_CPU_HUGE_PAGES: the A/Bs).
+bool env_switch_on(const char* name);
+
 // The CUDA sweeps' default occupancy variant (resident 128-thread blocks per SM the
 // register bound is built for): 10 for the two-sweep step from 300k fluid particles up,
 // else 8 (measured on the H100: cuda_backend.cu, docs/PERFORMANCE.md). Host code, so it is
