@@ -82,6 +82,17 @@ bench_cpu() {
   local name=$1 sizes=$2; shift 2
   bench "$name" --backends cpu --sizes "$sizes" --steps 5 --warmup 2 "$@"
 }
+# bench_cpu1m NAME [ARGS]: the CPU's 1M, 20 timed steps after 3 (the noisy hosts' steps
+# spread 2-3x, so 5 are too few). ab_cpu1m PAIRS A B SETTING: runs A (defaults) and B
+# (SETTING) interleaved, PAIRS times.
+bench_cpu1m() { local name=$1; shift; bench_cpu "$name" 1M --steps 20 --warmup 3 "$@"; }
+ab_cpu1m() {
+  local pairs=$1 a=$2 b=$3 setting=$4 k
+  for k in $(seq "$pairs"); do
+    bench_cpu1m "${a}_$k"
+    bench_cpu1m "${b}_$k" "$setting"
+  done
+}
 # bench_peer NAME [ARGS]: the peer dam break (c = 0, h = 2 dp, 1.37M particles) on the GPU.
 bench_peer() {
   local name=$1; shift
@@ -151,13 +162,7 @@ stage_cpu16() {
 }
 # cpumasks: the CPU's 1M on 16 threads with the neighbour lists as hit masks
 # (VESPH_CPU_HIT_MASKS=1, a third of the list traffic) against index lists, interleaved.
-stage_cpumasks() {
-  local k
-  for k in $(seq "${MASK_PAIRS:-2}"); do
-    bench_cpu "cpu16_index_$k" 1M --steps 20 --warmup 3
-    bench_cpu "cpu16_masks_$k" 1M --steps 20 --warmup 3 VESPH_CPU_HIT_MASKS=1
-  done
-}
+stage_cpumasks() { ab_cpu1m "${MASK_PAIRS:-2}" cpu16_index cpu16_masks VESPH_CPU_HIT_MASKS=1; }
 # cpuscale: strong scaling, so a slow 16-core step can be told apart from slow cores.
 stage_cpuscale() {
   local t
@@ -167,7 +172,7 @@ stage_cpuscale() {
 # (cpuscale's order), so one slow run can be told from a slow host.
 stage_cpu16steady() {
   local k
-  for k in 1 2 3; do bench_cpu "cpu16_steady_$k" 1M --steps 20 --warmup 3; done
+  for k in 1 2 3; do bench_cpu1m "cpu16_steady_$k"; done
   bench_cpu cpu16_after100k 100k,1M --steps 20 --warmup 3
 }
 # cpusteal: is a slow 16-core host the hypervisor's? The guest's steal time (/proc/stat,
@@ -180,7 +185,7 @@ stage_cpusteal() {
     local wait=()
     [[ $policy == default ]] || wait=(OMP_WAIT_POLICY=$policy)
     s0=$(steal_ticks); t0=$(date +%s.%N)
-    bench_cpu "steal_$policy" 1M --steps 20 --warmup 3 "${wait[@]}"
+    bench_cpu1m "steal_$policy" "${wait[@]}"
     s1=$(steal_ticks); t1=$(date +%s.%N)
     echo "steal_$policy: steal $(( s1 - s0 )) ticks of $(getconf CLK_TCK)/s over $(awk -v a="$t0" -v b="$t1" 'BEGIN{printf "%.1f", b - a}') s wall, $(nproc) CPUs" |
       tee -a "$R/steal.txt"
@@ -194,22 +199,16 @@ stage_cpuhuge() {
   cat "$R/thp.txt"
   local k
   for k in 1 2; do
-    bench_cpu "huge_off_$k" 1M --steps 20 --warmup 3 VESPH_CPU_HUGE_PAGES=0
+    bench_cpu1m "huge_off_$k" VESPH_CPU_HUGE_PAGES=0
     ( while sleep 2; do awk '/AnonHugePages/{print $2}' /proc/meminfo; done ) > "$R/thp_on_$k.txt" &
     local mon=$!
-    bench_cpu "huge_on_$k" 1M --steps 20 --warmup 3
+    bench_cpu1m "huge_on_$k"
     kill "$mon"
     echo "huge_on_$k: at most $(sort -n "$R/thp_on_$k.txt" | tail -1) kB in huge pages during the run"
   done
 }
 # cpuavx: do the mask-register compares cost the 16-thread step its slow tail (p90)?
-stage_cpuavx() {
-  local k
-  for k in 1 2 3; do
-    bench_cpu "avx_on_$k" 1M --steps 20 --warmup 3
-    bench_cpu "avx_off_$k" 1M --steps 20 --warmup 3 VESPH_CPU_AVX512=0
-  done
-}
+stage_cpuavx() { ab_cpu1m 3 avx_on avx_off VESPH_CPU_AVX512=0; }
 # cputopo: two threads on two cores run a step in about half of one thread's time, two
 # hyperthreads of one core in much more; the guest's lscpu may not show the host's pairs.
 stage_cputopo() {
@@ -243,8 +242,8 @@ stage_cpuold() {
     --no-build-isolation --no-deps --no-index --target /tmp/vesph_old . > "$R/build_old.log" 2>&1) ||
     { tail -5 "$R/build_old.log"; return; }
   for k in 1 2; do
-    bench_cpu "cpu16_new$k" 1M --steps 20 --warmup 3
-    bench_cpu "cpu16_old$k" 1M --steps 20 --warmup 3 PYTHONPATH=/tmp/vesph_old:/tmp/site
+    bench_cpu1m "cpu16_new$k"
+    bench_cpu1m "cpu16_old$k" PYTHONPATH=/tmp/vesph_old:/tmp/site
   done
 }
 # cpusoa: Table 1's 100k and 1M on the CPU cores with the coordinate arrays for the
