@@ -246,6 +246,7 @@ def runs_with_knob(monkeypatch, knob, value, scene, t_end):
                                          ("VESPH_CPU_SOA", "0"),
                                          ("VESPH_CPU_HUGE_PAGES", "0"),
                                          ("VESPH_CPU_AVX512", "0"),
+                                         ("VESPH_CPU_COLLECT", "0"),
                                          ("VESPH_GRID_REACH", "3")])
 def test_executor_knobs_do_not_change_results(monkeypatch, knob, value):
     # Executor choices that must not change a bit: the CPU backend's second sweep replays
@@ -256,7 +257,9 @@ def test_executor_knobs_do_not_change_results(monkeypatch, knob, value):
     # by id (default) or through index_of_id ("0"), the candidate test reading x, y, z
     # arrays (default; AVX-512VL mask compares where the CPU has them) or the (x, y, z, w)
     # records in the portable loop ("0"), the arrays in the portable loop
-    # (VESPH_CPU_AVX512=0), the sweeps' arrays on huge pages (default) or not ("0"). Cells of 2h/3 (the GPU's default
+    # (VESPH_CPU_AVX512=0), the sweeps' arrays on huge pages (default) or not ("0"), the
+    # first sweep's list collected before its pair loop (default) or recorded hit by hit
+    # in the loop over each chunk's hits (VESPH_CPU_COLLECT=0). Cells of 2h/3 (the GPU's default
     # at h = 1.5 dp) find the same neighbours in another order: same physics, float rounding.
     scene = vesph.load_scene(vesph.scene.builtin_scene_path("sphere"),
                              overrides={"simulation.dp": 0.03, "domain.stick": True})

@@ -117,6 +117,20 @@ void check_against_brute_force(int reach, bool clip, bool outside, bool soa = fa
     ASSERT_EQ(got, want) << "particle " << s << " reach " << reach << " clip " << clip << " soa "
                          << soa;
     checked += want.size();
+#if defined(VESPH_AVX512_MASKS)
+    if (soa) {  // collect(): the same list at once; a short row: counted, nothing written past it
+      const uint32_t n_want = static_cast<uint32_t>(want.size());
+      for (uint32_t cap : {n_want + 40, n_want, n_want / 2}) {
+        std::vector<uint32_t> row(cap + 16, 0xFFFFFFFFu);
+        const uint32_t n_got = grid.collect(s, xyz(sorted[s]), radius * radius, row.data(), cap);
+        ASSERT_EQ(n_got, n_want) << "particle " << s << " cap " << cap;
+        if (cap >= n_want)
+          ASSERT_EQ(std::vector<uint32_t>(row.begin(), row.begin() + n_want), want)
+              << "particle " << s;
+        for (uint32_t c = cap; c < cap + 16; ++c) ASSERT_EQ(row[c], 0xFFFFFFFFu) << "past the row";
+      }
+    }
+#endif
   }
   EXPECT_GT(checked, 5000u);
   if (soa && n > 4000) {  // rows of more than one 32-chunk, so chunk ends and tails are met

@@ -135,6 +135,7 @@ class CpuBackend final : public Backend {
     dt_bound_.resize(n);
     if (env_switch_on("VESPH_CPU_SOA")) soa_.resize(3 * size_t(n));
     soa_masks_ = env_switch_on("VESPH_CPU_AVX512");
+    collect_hits_ = env_switch_on("VESPH_CPU_COLLECT");
     if (pred_by_id_setting(init)) pred_by_id_.resize(init.params.n_fluid);
     keys_.resize(init.params.n_fluid);
     // The second sweep replays the first sweep's fluid neighbours (XSPH) instead of
@@ -316,6 +317,7 @@ class CpuBackend final : public Backend {
       grids.fluid.soa = grids.boundary.soa = soa_.data();
       grids.fluid.soa_n = grids.boundary.soa_n = n;
       grids.fluid.soa_masks = grids.boundary.soa_masks = soa_masks_;
+      grids.fluid.collect_hits = collect_hits_;
     }
     float min_bound;
     if (nlist_cap_ > 0) {
@@ -391,7 +393,8 @@ class CpuBackend final : public Backend {
   HugeVector<float> dt_bound_, p_over_rho2_, vstar_volume_;
   // The sorted positions as x, y, z arrays for the candidate test (VESPH_CPU_SOA=0: off).
   HugeVector<float> soa_;
-  bool soa_masks_ = true;  // VESPH_CPU_AVX512=0: the portable candidate loop on soa_
+  bool soa_masks_ = true;     // VESPH_CPU_AVX512=0: the portable candidate loop on soa_
+  bool collect_hits_ = true;  // VESPH_CPU_COLLECT=0: sweep 1's hit loop per chunk
   std::vector<int32_t> index_of_id_, wanted_;
   std::vector<uint8_t> free_slots_, near_connected_, boundary_near_;
   std::vector<uint16_t> merge_near_;

@@ -89,6 +89,9 @@ struct GridView {
   // With soa, where the build has AVX-512VL: compare in mask registers (soa_hits); false:
   // the portable loop (VESPH_CPU_AVX512=0, the A/B; the same neighbours either way).
   bool soa_masks = true;
+  // With soa_masks, host: the first sweep writes its index lists with collect() and runs the
+  // pair physics as one loop over the list (VESPH_CPU_COLLECT=0: the hit loop per chunk).
+  bool collect_hits = true;
 
   // Calls fn(j, pos_j, x_ij, r2) for every sorted particle j != i with |x_i - x_j|^2 < radius2
   // (radius at most reach cells), visiting cells z, y, x ascending and particles in sorted
@@ -115,6 +118,38 @@ struct GridView {
                                                         HitRecord* rec, Fn&& fn) const {
     search<true>(i, x_i, pos, radius2, rec, fn);
   }
+
+#if defined(VESPH_AVX512_MASKS)
+  // Host, with soa and soa_masks: the sorted indices of every j != i within radius2, in
+  // for_each_neighbor's order, written to out[0, min(n, cap)); returns n (n > cap: out is
+  // incomplete). Each chunk's hits are compressed into a vector of indices (vpcompressd)
+  // and stored whole, so a search is a branch-free scan and the pair loop a single loop
+  // over the list, instead of a loop over each chunk's bits (a mispredicted exit per row).
+  // Stores stay inside out[0, cap): a row may end where another thread's row begins.
+  uint32_t collect(uint32_t i, const Vec3& x_i, float radius2, uint32_t* out, uint32_t cap) const {
+    uint32_t n = 0;
+    const __m512i lane = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+    for_each_row(x_i, radius2, [&](uint32_t begin, uint32_t end) VESPH_LAMBDA_INLINE {
+      for (uint32_t c0 = begin; c0 < end; c0 += 32) {
+        const uint32_t m = end - c0 < 32u ? end - c0 : 32u;
+        uint32_t mask = soa_hits(soa + c0, soa_n, m, x_i, radius2);
+        if (i - c0 < m) mask &= ~(1u << (i - c0));
+        for (uint32_t h = 0; h < m; h += 16) {
+          const __mmask16 sub = static_cast<__mmask16>(mask >> h);
+          const __m512i idx = _mm512_maskz_compress_epi32(
+              sub, _mm512_add_epi32(lane, _mm512_set1_epi32(int(c0 + h))));
+          const uint32_t k = static_cast<uint32_t>(__builtin_popcount(sub));
+          if (n + 16 <= cap)
+            _mm512_storeu_si512(out + n, idx);
+          else if (n + k <= cap)
+            _mm512_mask_storeu_epi32(out + n, static_cast<__mmask16>((1u << k) - 1u), idx);
+          n += k;
+        }
+      }
+    });
+    return n;
+  }
+#endif
 
   // The neighbours a recorded search found (n_words <= the record's cap), again: the same
   // rows and chunks, each chunk's hits from its mask, fn(j, pos_j, x_ij, r2) with x_ij and

@@ -159,6 +159,10 @@ VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, con
   uint32_t* list =
       kRecord ? s.nlist.index + size_t(i - s.n_boundary) * s.nlist.row_stride : nullptr;
   const float conn_r2 = p.connection_radius * p.connection_radius;
+  auto fluid_pair = [&](uint32_t j, Vec3 x_ij, float r2) VESPH_LAMBDA_INLINE {
+    if constexpr (kCountNear) n_near += r2 < conn_r2 ? 1u : 0u;
+    pair(j, x_ij, r2, true);
+  };
   auto fluid_neighbor = [&](uint32_t j, const Vec4&, Vec3 x_ij, float r2) VESPH_LAMBDA_INLINE {
     if constexpr (kRecord) {
 #if !defined(__CUDA_ARCH__)
@@ -169,9 +173,27 @@ VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, con
         ++n_listed;
       }
     }
-    if constexpr (kCountNear) n_near += r2 < conn_r2 ? 1u : 0u;
-    pair(j, x_ij, r2, true);
+    fluid_pair(j, x_ij, r2);
   };
+#if defined(VESPH_AVX512_MASKS)
+  if (kRecord && !s.nlist.hit_masks && s.nlist.slot_stride == 1 && grids.fluid.soa &&
+      grids.fluid.soa_masks && grids.fluid.collect_hits) {
+    // The list first (a branch-free scan), then the pairs in its order: the same
+    // neighbours, order and values as the hit loop below.
+    n_listed = grids.fluid.collect(i, x_i, k.support2, list, s.nlist.cap);
+    if (n_listed <= s.nlist.cap) {
+      for (uint32_t c = 0; c < n_listed; ++c) {
+        const uint32_t j = list[c];
+        const Vec3 x_ij = pair_offset(x_i, s.pos[j]);
+        fluid_pair(j, x_ij, pair_r2(x_ij));
+      }
+    } else {  // the row overflowed: the pairs from a search (sweep 2 searches too)
+      grids.fluid.for_each_neighbor(i, x_i, s.pos, k.support2,
+                                    [&](uint32_t j, const Vec4&, Vec3 x_ij, float r2)
+                                        VESPH_LAMBDA_INLINE { fluid_pair(j, x_ij, r2); });
+    }
+  } else
+#endif
 #if !defined(__CUDA_ARCH__)
   if (kRecord && s.nlist.hit_masks) {  // the search's hit masks (CPU)
     GridView::HitRecord rec{list, s.nlist.cap, 0};
