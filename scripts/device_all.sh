@@ -25,6 +25,8 @@
 #              (the default) against VESPH_CPU_HUGE_PAGES=0, interleaved
 #   cpuavx     the CPU's 1M on 16 threads: the candidate test in AVX-512VL mask registers
 #              (the default) against the portable loop (VESPH_CPU_AVX512=0), interleaved
+#   cpucollect the CPU's 1M on 16 threads and 100k on one: sweep 1's list collected first
+#              (the default) against the hit loop per chunk (VESPH_CPU_COLLECT=0), interleaved
 #   cputopo    are the 16 cores 8 with two hyperthreads each? 100k on two threads pinned
 #              to CPUs (0, 1), (0, 8), (0, 15), and on 8 threads
 #   cpu16ab    the CPU's 1M: default, VESPH_PRED_BY_ID=0, reach 3, default again
@@ -163,6 +165,16 @@ stage_cpu16() {
 # cpumasks: the CPU's 1M on 16 threads with the neighbour lists as hit masks
 # (VESPH_CPU_HIT_MASKS=1, a third of the list traffic) against index lists, interleaved.
 stage_cpumasks() { ab_cpu1m "${MASK_PAIRS:-2}" cpu16_index cpu16_masks VESPH_CPU_HIT_MASKS=1; }
+# cpucollect: sweep 1 collecting each particle's list before its pair loop (default)
+# against recording hit by hit in the loop over each chunk's hits, interleaved.
+stage_cpucollect() {
+  local k
+  for k in 1 2; do
+    bench_cpu "collect_t1_on_$k" 100k --threads 1 --steps 8 --warmup 1
+    bench_cpu "collect_t1_off_$k" 100k --threads 1 --steps 8 --warmup 1 VESPH_CPU_COLLECT=0
+  done
+  ab_cpu1m "${COLLECT_PAIRS:-2}" cpu16_collect cpu16_nocollect VESPH_CPU_COLLECT=0
+}
 # cpuscale: strong scaling, so a slow 16-core step can be told apart from slow cores.
 stage_cpuscale() {
   local t
