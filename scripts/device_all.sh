@@ -27,6 +27,8 @@
 #              (the default) against the portable loop (VESPH_CPU_AVX512=0), interleaved
 #   cpucollect the CPU's 1M on 16 threads and 100k on one: sweep 1's list collected first
 #              (the default) against the hit loop per chunk (VESPH_CPU_COLLECT=0), interleaved
+#   cpulanes   the CPU's 100k on one thread and 1M on 16: the fluid pair loops in 8 lanes
+#              (the default) against one particle at a time (VESPH_CPU_LANES=0), interleaved
 #   cputopo    are the 16 cores 8 with two hyperthreads each? 100k on two threads pinned
 #              to CPUs (0, 1), (0, 8), (0, 15), and on 8 threads
 #   cpu16ab    the CPU's 1M: default, VESPH_PRED_BY_ID=0, reach 3, default again
@@ -174,6 +176,16 @@ stage_cpucollect() {
     bench_cpu "collect_t1_off_$k" 100k --threads 1 --steps 8 --warmup 1 VESPH_CPU_COLLECT=0
   done
   ab_cpu1m "${COLLECT_PAIRS:-2}" cpu16_collect cpu16_nocollect VESPH_CPU_COLLECT=0
+}
+# cpulanes: the sweeps' fluid pair loops 8 particles at a time (default) against one at a
+# time, interleaved.
+stage_cpulanes() {
+  local k
+  for k in 1 2; do
+    bench_cpu "lanes_t1_on_$k" 100k --threads 1 --steps 8 --warmup 1
+    bench_cpu "lanes_t1_off_$k" 100k --threads 1 --steps 8 --warmup 1 VESPH_CPU_LANES=0
+  done
+  ab_cpu1m "${LANES_PAIRS:-3}" cpu16_lanes cpu16_nolanes VESPH_CPU_LANES=0
 }
 # cpuscale: strong scaling, so a slow 16-core step can be told apart from slow cores.
 stage_cpuscale() {

@@ -247,6 +247,7 @@ def runs_with_knob(monkeypatch, knob, value, scene, t_end):
                                          ("VESPH_CPU_HUGE_PAGES", "0"),
                                          ("VESPH_CPU_AVX512", "0"),
                                          ("VESPH_CPU_COLLECT", "0"),
+                                         ("VESPH_CPU_LANES", "0"),
                                          ("VESPH_GRID_REACH", "3")])
 def test_executor_knobs_do_not_change_results(monkeypatch, knob, value):
     # Executor choices that must not change a bit: the CPU backend's second sweep replays
@@ -259,7 +260,8 @@ def test_executor_knobs_do_not_change_results(monkeypatch, knob, value):
     # records in the portable loop ("0"), the arrays in the portable loop
     # (VESPH_CPU_AVX512=0), the sweeps' arrays on huge pages (default) or not ("0"), the
     # first sweep's list collected before its pair loop (default) or recorded hit by hit
-    # in the loop over each chunk's hits (VESPH_CPU_COLLECT=0). Cells of 2h/3 (the GPU's default
+    # in the loop over each chunk's hits (VESPH_CPU_COLLECT=0), the fluid pairs of 8
+    # particles in 8 lanes (default) or one particle at a time (VESPH_CPU_LANES=0). Cells of 2h/3 (the GPU's default
     # at h = 1.5 dp) find the same neighbours in another order: same physics, float rounding.
     scene = vesph.load_scene(vesph.scene.builtin_scene_path("sphere"),
                              overrides={"simulation.dp": 0.03, "domain.stick": True})
@@ -272,6 +274,26 @@ def test_executor_knobs_do_not_change_results(monkeypatch, knob, value):
         assert 0.0 < dx < 1e-4 * a.initial.dp, dx  # another summation order, that is all
         np.testing.assert_allclose(a.densities(), b.densities(), rtol=1e-5)
         return
+    np.testing.assert_array_equal(a.positions(), b.positions())
+    np.testing.assert_array_equal(a.velocities(), b.velocities())
+    np.testing.assert_array_equal(a.densities(), b.densities())
+
+
+@pytest.mark.parametrize("scene_name, overrides, t_end", [
+    ("dam_break", {"simulation.dp": 0.01}, 0.15),  # Verlet: one sweep, walls, alpha, delta
+    ("dam_break", {"simulation.dp": 0.01, "simulation.integrator": "euler",
+                   "simulation.density_update": "symplectic"}, 0.15),
+    ("gel_merge", {"simulation.dp": 0.02}, 0.5),  # merging counts near neighbours
+    ("two_gels", {"simulation.dp": 0.02}, 0.3)])  # two materials
+def test_cpu_lanes_give_the_same_bits(monkeypatch, scenes_dir, scene_name, overrides, t_end):
+    # The CPU's 8-lane pair loops (cpu/fluid_lanes.h; VESPH_CPU_LANES=0: one particle at a
+    # time) on the cases the sphere knob test does not reach: the Verlet step, the density
+    # from v* in the second sweep, delta-SPH and artificial viscosity, merging's near
+    # counts, two materials. Same pair templates, same order: the same bits.
+    scene = vesph.load_scene(scenes_dir / f"{scene_name}.toml", overrides=overrides)
+    a, b = runs_with_knob(monkeypatch, "VESPH_CPU_LANES", "0", scene, t_end)
+    assert a.step_count == b.step_count > 20
+    assert a.connection_stats() == b.connection_stats()
     np.testing.assert_array_equal(a.positions(), b.positions())
     np.testing.assert_array_equal(a.velocities(), b.velocities())
     np.testing.assert_array_equal(a.densities(), b.densities())

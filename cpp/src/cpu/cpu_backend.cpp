@@ -19,6 +19,7 @@
 #endif
 
 #include "cpu/counting_sort.h"
+#include "cpu/fluid_lanes.h"
 #include "cpu/huge_pages.h"
 #include "vesph/sim/backend.h"
 #include "vesph/sim/setup.h"
@@ -136,6 +137,7 @@ class CpuBackend final : public Backend {
     if (env_switch_on("VESPH_CPU_SOA")) soa_.resize(3 * size_t(n));
     soa_masks_ = env_switch_on("VESPH_CPU_AVX512");
     collect_hits_ = env_switch_on("VESPH_CPU_COLLECT");
+    lanes_ = env_switch_on("VESPH_CPU_LANES");
     if (pred_by_id_setting(init)) pred_by_id_.resize(init.params.n_fluid);
     keys_.resize(init.params.n_fluid);
     // The second sweep replays the first sweep's fluid neighbours (XSPH) instead of
@@ -333,6 +335,74 @@ class CpuBackend final : public Backend {
     st_.dt = next_time_step(init_.params, init_.time_step, min_bound);
   }
 
+  // Stage 2-3 over every particle. With index lists collected by the AVX-512 search, blocks
+  // of 8 particles: their lists first, then their fluid pairs in 8 lanes (fluid_lanes.h),
+  // then each particle's boundary pairs and the rest of the stage from those sums.
+  template <bool kLists, bool kCountNear, bool kVerlet>
+  void sweep1(const SphParams& p, const StepGrids& grids, const StepViews& v, float dt) {
+    const uint32_t n = init_.n_total();
+#if defined(VESPH_CPU_LANES)
+    if (kLists && lanes_ && !v.nlist.hit_masks && grids.fluid.soa && grids.fluid.soa_masks &&
+        grids.fluid.collect_hits) {
+      const uint32_t nb = v.n_boundary, blocks = (n + 7) / 8;
+#pragma omp parallel for schedule(dynamic, 64) num_threads(threads_)
+      for (int64_t b = 0; b < static_cast<int64_t>(blocks); ++b) {
+        const uint32_t i0 = static_cast<uint32_t>(b) * 8;
+        uint32_t listed[8] = {};
+        FluidSums sums[8];
+        __mmask8 lanes = 0;
+        for (uint32_t l = 0; l < 8 && i0 + l < n; ++l) {
+          const uint32_t i = i0 + l;
+          if (i < nb || i >= v.n_active || !is_fluid(v.pos[i])) continue;
+          uint32_t* row = v.nlist.index + size_t(i - nb) * v.nlist.row_stride;
+          listed[l] = grids.fluid.collect(i, xyz(v.pos[i]), kernel_.support2, row, v.nlist.cap);
+          if (listed[l] <= v.nlist.cap) lanes = static_cast<__mmask8>(lanes | (1u << l));
+        }
+        if (lanes) fluid_sums8<kCountNear>(i0, lanes, listed, p, kernel_, v, sums);
+        for (uint32_t l = 0; l < 8 && i0 + l < n; ++l)
+          interact_particle<kLists, kCountNear, kVerlet>(i0 + l, p, kernel_, grids, v, dt,
+                                                         (lanes >> l) & 1u ? &sums[l] : nullptr);
+      }
+      return;
+    }
+#endif
+    parallel_for(threads_, n, [&](uint32_t i) {
+      interact_particle<kLists, kCountNear, kVerlet>(i, p, kernel_, grids, v, dt);
+    });
+  }
+
+  // Stage 4-5 over every particle. With index lists, blocks of 8 particles: the sums over
+  // their listed fluid neighbours in 8 lanes (fluid_lanes.h), then each particle's rest.
+  template <bool kLists>
+  void sweep2(const SphParams& p, const StepGrids& grids, const StepViews& v, float dt) {
+    const uint32_t n = init_.n_total();
+#if defined(VESPH_CPU_LANES)
+    if (kLists && lanes_ && !v.nlist.hit_masks) {
+      const uint32_t nb = v.n_boundary, blocks = (n + 7) / 8;
+#pragma omp parallel for schedule(dynamic, 64) num_threads(threads_)
+      for (int64_t b = 0; b < static_cast<int64_t>(blocks); ++b) {
+        const uint32_t i0 = static_cast<uint32_t>(b) * 8;
+        uint32_t listed[8] = {};
+        XsphSums sums[8];
+        __mmask8 lanes = 0;
+        for (uint32_t l = 0; l < 8 && i0 + l < n; ++l) {
+          const uint32_t i = i0 + l;
+          if (i < nb || i >= v.n_active || !is_fluid(v.pos[i])) continue;
+          listed[l] = v.nlist.count[i - nb];
+          if (listed[l] <= v.nlist.cap) lanes = static_cast<__mmask8>(lanes | (1u << l));
+        }
+        if (lanes) xsph_sums8(i0, lanes, listed, p, kernel_, v, sums);
+        for (uint32_t l = 0; l < 8 && i0 + l < n; ++l)
+          correct_particle<kLists>(i0 + l, p, kernel_, grids, v, dt,
+                                   (lanes >> l) & 1u ? &sums[l] : nullptr);
+      }
+      return;
+    }
+#endif
+    parallel_for(threads_, n,
+                 [&](uint32_t i) { correct_particle<kLists>(i, p, kernel_, grids, v, dt); });
+  }
+
   // Stages 2-6 of a step; kLists: sweep 1 records the neighbour lists that sweep 2 and
   // merging replay. Returns the smallest particle step bound.
   template <bool kLists>
@@ -340,16 +410,11 @@ class CpuBackend final : public Backend {
     const uint32_t n = init_.n_total();
     // 2-3. Density, forces, v*, and the particles' step bounds.
     if (p.verlet)  // the whole step: writes the next state
-      parallel_for(threads_, n, [&](uint32_t i) {
-        interact_particle<kLists, false, true>(i, p, kernel_, grids, v, dt);
-      });
+      sweep1<kLists, false, true>(p, grids, v, dt);
     else if (p.merging)  // counts each particle's near neighbours for merging as well
-      parallel_for(threads_, n, [&](uint32_t i) {
-        interact_particle<kLists, true>(i, p, kernel_, grids, v, dt);
-      });
+      sweep1<kLists, true, false>(p, grids, v, dt);
     else
-      parallel_for(threads_, n,
-                   [&](uint32_t i) { interact_particle<kLists>(i, p, kernel_, grids, v, dt); });
+      sweep1<kLists, false, false>(p, grids, v, dt);
     clock_.lap(StageClock::kSweep1);
     if (p.stick) {
       parallel_for(threads_, n, [&](uint32_t i) { rebuild_boundary_connections(i, p, grids, v); });
@@ -362,8 +427,7 @@ class CpuBackend final : public Backend {
     clock_.lap(StageClock::kMinBound);
     // 4-5. XSPH, connection correction, position update (Verlet: done in sweep 1).
     if (!p.verlet) {
-      parallel_for(threads_, n,
-                   [&](uint32_t i) { correct_particle<kLists>(i, p, kernel_, grids, v, dt); });
+      sweep2<kLists>(p, grids, v, dt);
       clock_.lap(StageClock::kSweep2);
     }
     // 6. Merging: requests, then the mutual ones connect.
@@ -395,6 +459,7 @@ class CpuBackend final : public Backend {
   HugeVector<float> soa_;
   bool soa_masks_ = true;     // VESPH_CPU_AVX512=0: the portable candidate loop on soa_
   bool collect_hits_ = true;  // VESPH_CPU_COLLECT=0: sweep 1's hit loop per chunk
+  bool lanes_ = true;         // VESPH_CPU_LANES=0: sweep 1's fluid pairs one particle at a time
   std::vector<int32_t> index_of_id_, wanted_;
   std::vector<uint8_t> free_slots_, near_connected_, boundary_near_;
   std::vector<uint16_t> merge_near_;

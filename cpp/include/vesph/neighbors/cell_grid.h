@@ -70,8 +70,9 @@ VESPH_HD VESPH_INLINE bool inside_box(const Vec3& x, const Vec3& lo, const Vec3&
 VESPH_HD VESPH_INLINE Vec3 pair_offset(const Vec3& x_i, const Vec4& pj) {
   return Vec3{x_i.x - pj.x, x_i.y - pj.y, x_i.z - pj.z};
 }
-VESPH_HD VESPH_INLINE float pair_r2(const Vec3& x_ij) {
-  return x_ij.x * x_ij.x + x_ij.y * x_ij.y + x_ij.z * x_ij.z;
+template <class F>  // F: float, or 8 lanes on the CPU (vec.h); rounded as dot() rounds
+VESPH_HD VESPH_INLINE F pair_r2(const Vec3T<F>& x_ij) {
+  return dot(x_ij, x_ij);
 }
 
 // Read-only view of a built grid: geometry plus cell offsets (n_cells + 1 entries).

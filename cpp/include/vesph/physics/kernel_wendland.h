@@ -27,16 +27,19 @@ struct WendlandC2 {
   }
 
   // W(r) for r in [0, 2h].
-  VESPH_HD VESPH_INLINE float w(float r) const {
-    const float q = r * inv_h;
-    const float t = 1.0f - 0.5f * q;
-    const float t2 = t * t;
+  // (F: float, or 8 lanes of floats on the CPU, vec.h.)
+  template <class F>
+  VESPH_HD VESPH_INLINE F w(F r) const {
+    const F q = r * inv_h;
+    const F t = 1.0f - 0.5f * q;
+    const F t2 = t * t;
     return a_d * t2 * t2 * (2.0f * q + 1.0f);
   }
 
   // F(r) with grad_i W_ij = x_ij F(r), r in [0, 2h].
-  VESPH_HD VESPH_INLINE float grad_factor(float r) const {
-    const float t = 1.0f - 0.5f * r * inv_h;
+  template <class F>
+  VESPH_HD VESPH_INLINE F grad_factor(F r) const {
+    const F t = 1.0f - 0.5f * r * inv_h;
     return grad_coef * t * t * t;
   }
 };

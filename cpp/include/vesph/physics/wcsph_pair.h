@@ -12,70 +12,88 @@ namespace vesph {
 // max_j |mu_ij| = max_j h |v_ij . x_ij| / (r_ij^2 + 0.01 h^2) for the CFL step, without a
 // division per pair: the largest fraction so far is kept as (numerator, denominator) and
 // compared by cross-multiplying (both positive); one division at the end.
-struct MuMax {
-  float num = 0.0f;  // |v_ij . x_ij| of the largest so far
-  float den = 1.0f;  // its r^2 + 0.01 h^2
-  VESPH_HD VESPH_INLINE void add(float vx_abs, float d) {
-    if (vx_abs * den > num * d) {
-      num = vx_abs;
-      den = d;
-    }
+// F: float, or on the CPU 8 lanes of floats (one particle per lane, vec.h): the pair
+// functions below are written once for both.
+template <class F>
+struct MuMaxT {
+  F num = 0.0f;  // |v_ij . x_ij| of the largest so far
+  F den = 1.0f;  // its r^2 + 0.01 h^2
+  VESPH_HD VESPH_INLINE void add(F vx_abs, F d) {
+    const auto larger = vx_abs * den > num * d;
+    num = select(larger, vx_abs, num);
+    den = select(larger, d, den);
   }
-  VESPH_HD VESPH_INLINE float value(float h) const { return h * num / den; }
+  VESPH_HD VESPH_INLINE F value(float h) const { return h * num / den; }
 };
+using MuMax = MuMaxT<float>;
 
 // What the first sweep gathers for particle i.
-struct ForceAccumulator {
-  float drho_dt;  // continuity (Eq. 2)
-  Vec3 acc;       // pressure + artificial viscosity acceleration (Eq. 4), gravity added later
-  MuMax mu;       // for the CFL step
+template <class F>
+struct ForceAccumulatorT {
+  F drho_dt;     // continuity (Eq. 2)
+  Vec3T<F> acc;  // pressure + artificial viscosity acceleration (Eq. 4), gravity added later
+  MuMaxT<F> mu;  // for the CFL step
 };
+using ForceAccumulator = ForceAccumulatorT<float>;
 
-struct PairGeometry {
-  Vec3 x_ij;   // x_i - x_j
-  float r2;    // |x_ij|^2
-  float r;     // |x_ij|
-  float f;     // kernel factor F(r): grad_i W_ij = x_ij f
+template <class F>
+struct PairGeometryT {
+  Vec3T<F> x_ij;  // x_i - x_j
+  F r2;           // |x_ij|^2
+  F r;            // |x_ij|
+  F f;            // kernel factor F(r): grad_i W_ij = x_ij f
 };
+using PairGeometry = PairGeometryT<float>;
 
-VESPH_HD VESPH_INLINE PairGeometry make_pair(const WendlandC2& k, const Vec3& x_ij, float r2) {
-  PairGeometry g;
+template <class F>
+VESPH_HD VESPH_INLINE PairGeometryT<F> make_pair(const WendlandC2& k, const Vec3T<F>& x_ij, F r2) {
+  PairGeometryT<F> g;
   g.x_ij = x_ij;
   g.r2 = r2;
-  g.r = sqrtf(r2);
+  g.r = lane_sqrt(r2);
   g.f = k.grad_factor(g.r);
   return g;
 }
 
 // drho_i/dt += m_j v_ij . grad_i W_ij                                    (seed Eq. 2)
-VESPH_HD VESPH_INLINE float continuity_term(const SphParams& p, const PairGeometry& g,
-                                            const Vec3& v_ij) {
+template <class F>
+VESPH_HD VESPH_INLINE F continuity_term(const SphParams& p, const PairGeometryT<F>& g,
+                                        const Vec3T<F>& v_ij) {
   return p.mass * dot(v_ij, g.x_ij) * g.f;
 }
 
 // Molteni-Colagrossi delta-SPH diffusion, fluid-fluid pairs only:
 // drho_i/dt += 2 delta h c0 (rho_j - rho_i) (x_ji . grad_i W_ij) / (r^2 + 0.01 h^2) m_j / rho_j
-VESPH_HD VESPH_INLINE float density_diffusion_term(const SphParams& p, const PairGeometry& g,
-                                                   float rho_i, float rho_j) {
+template <class F>
+VESPH_HD VESPH_INLINE F density_diffusion_term(const SphParams& p, const PairGeometryT<F>& g,
+                                               F rho_i, F rho_j) {
   const float eta2 = 0.01f * p.h * p.h;
-  return 2.0f * p.delta * p.h * p.c0 * (rho_j - rho_i) * (-g.r2 * g.f) / (g.r2 + eta2) *
-         p.mass / rho_j;
+  return 2.0f * p.delta * p.h * p.c0 * (rho_j - rho_i) * (-g.r2 * g.f) / (g.r2 + eta2) * p.mass /
+         rho_j;
 }
 
 // a_i += -m_j (P_i / rho_i^2 + P_j / rho_j^2 + Pi_ij) grad_i W_ij        (seed Eq. 4)
 // with Monaghan's Pi_ij = -alpha c0 mu_ij / rho_ij for approaching pairs (alpha = 0: off),
 // mu_ij = h v_ij . x_ij / (r^2 + 0.01 h^2), rho_ij = (rho_i + rho_j) / 2.
-VESPH_HD VESPH_INLINE Vec3 momentum_term(const SphParams& p, const PairGeometry& g,
-                                         const Vec3& v_ij, float rho_i, float p_over_rho2_i,
-                                         float rho_j, float p_over_rho2_j, MuMax* mu_max) {
+template <class F>
+VESPH_HD VESPH_INLINE Vec3T<F> momentum_term(const SphParams& p, const PairGeometryT<F>& g,
+                                             const Vec3T<F>& v_ij, F rho_i, F p_over_rho2_i,
+                                             F rho_j, F p_over_rho2_j, MuMaxT<F>* mu_max) {
   const float eta2 = 0.01f * p.h * p.h;
-  const float vx = dot(v_ij, g.x_ij);
-  const float den = g.r2 + eta2;
-  mu_max->add(fabsf(vx), den);
-  float coef = p_over_rho2_i + p_over_rho2_j;
-  if (p.alpha > 0.0f && vx < 0.0f) {
-    const float mu = p.h * vx / den;
-    coef += -p.alpha * p.c0 * mu / (0.5f * (rho_i + rho_j));
+  const F vx = dot(v_ij, g.x_ij);
+  const F den = g.r2 + eta2;
+  mu_max->add(lane_abs(vx), den);
+  F coef = p_over_rho2_i + p_over_rho2_j;
+  if (p.alpha > 0.0f) {
+    auto viscous = [&]() VESPH_LAMBDA_INLINE {
+      const F mu = p.h * vx / den;
+      return coef + -p.alpha * p.c0 * mu / (0.5f * (rho_i + rho_j));
+    };
+    if constexpr (sizeof(F) == sizeof(float)) {  // one pair: only approaching pairs divide
+      if (vx < 0.0f) coef = viscous();
+    } else {
+      coef = select(vx < 0.0f, viscous(), coef);
+    }
   }
   return (-p.mass * coef * g.f) * g.x_ij;
 }

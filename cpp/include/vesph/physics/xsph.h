@@ -16,8 +16,10 @@ namespace vesph {
 VESPH_HD VESPH_INLINE float xsph_volume(const SphParams& p, float rho_j) { return p.mass / rho_j; }
 
 // One neighbour's share of sum_j (m_j / rho_j) (v*_i - v*_j) W_ij, volume_j = m_j / rho_j.
-VESPH_HD VESPH_INLINE Vec3 xsph_term(const WendlandC2& k, float r, const Vec3& vstar_ij,
-                                     float volume_j) {
+// F: float, or 8 lanes on the CPU (vec.h).
+template <class F>
+VESPH_HD VESPH_INLINE Vec3T<F> xsph_term(const WendlandC2& k, F r, const Vec3T<F>& vstar_ij,
+                                         F volume_j) {
   return (volume_j * k.w(r)) * vstar_ij;
 }
 

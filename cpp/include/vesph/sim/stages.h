@@ -88,6 +88,27 @@ VESPH_HD VESPH_INLINE float wall_density(uint32_t i, const Vec3& x_i, float rho_
   return clamp_boundary_density(p, rho_i + drho_dt * dt);
 }
 
+// Stage 2's terms of neighbour j for particle i (seed Eqs. 2, 4, delta-SPH), added to f in
+// this order. F: float, or on the CPU 8 particles' lanes (cpu/fluid_lanes.h).
+template <class F>
+VESPH_HD VESPH_INLINE void add_pair_terms(const SphParams& p, const WendlandC2& k,
+                                          const Vec3T<F>& x_ij, F r2, const Vec3T<F>& v_ij,
+                                          F rho_i, F rho_j, F p_over_rho2_i, F p_over_rho2_j,
+                                          bool fluid_j, ForceAccumulatorT<F>* f) {
+  const PairGeometryT<F> g = make_pair(k, x_ij, r2);
+  if (!p.symplectic_density) f->drho_dt += continuity_term(p, g, v_ij);
+  if (fluid_j && p.delta > 0.0f) f->drho_dt += density_diffusion_term(p, g, rho_i, rho_j);
+  f->acc += momentum_term(p, g, v_ij, rho_i, p_over_rho2_i, rho_j, p_over_rho2_j, &f->mu);
+}
+
+// Sweep 1's sums over fluid particle i's fluid neighbours, when an executor has them
+// already (the CPU's 8-lane pair loop): its list is written, its count not yet.
+struct FluidSums {
+  ForceAccumulator f;
+  uint32_t n_listed;
+  uint32_t n_near;
+};
+
 // Stage 2 + 3: continuity for every particle, momentum for fluid, then
 //   v*_i = v_i + a_i dt (seed Eq. 5), rho_i += drho_i/dt dt, boundary rho >= rho0,
 // and the particle's CFL bound. With p.symplectic_density the continuity sum (not the
@@ -98,9 +119,11 @@ VESPH_HD VESPH_INLINE float wall_density(uint32_t i, const Vec3& x_i, float rho_
 // (<= 2h) into s.merge.near, merging's first question, so it needs no search of its own.
 // kVerlet (p.verlet on): this is the whole step: it writes the next state (pos_out, velrho_out,
 // prev_out) and the executor runs no stage 4-5.
+// pre (CPU): i's fluid sums, already computed (kRecord, index lists): no fluid search here.
 template <bool kRecord = false, bool kCountNear = false, bool kVerlet = false>
 VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, const WendlandC2& k,
-                                             const StepGrids& grids, const StepViews& s, float dt) {
+                                             const StepGrids& grids, const StepViews& s, float dt,
+                                             const FluidSums* pre = nullptr) {
   if (i >= s.n_active) {  // removed particles keep their last state
     // (dt_bound written in each branch: hoisted, nvcc spills in one sweep variant.)
     if constexpr (kVerlet) {  // the whole next state is written here (there is no second sweep)
@@ -148,12 +171,8 @@ VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, con
   ForceAccumulator f{0.0f, Vec3{0.0f, 0.0f, 0.0f}, MuMax{}};
   auto pair = [&](uint32_t j, Vec3 x_ij, float r2, bool fluid_j) {
     const Vec4 vr_j = s.velrho[j];
-    const Vec3 v_ij = v_i - xyz(vr_j);
-    const float rho_j = vr_j.w;
-    const PairGeometry g = make_pair(k, x_ij, r2);
-    if (!p.symplectic_density) f.drho_dt += continuity_term(p, g, v_ij);
-    if (fluid_j && p.delta > 0.0f) f.drho_dt += density_diffusion_term(p, g, rho_i, rho_j);
-    f.acc += momentum_term(p, g, v_ij, rho_i, p_over_rho2_i, rho_j, s.p_over_rho2[j], &f.mu);
+    add_pair_terms(p, k, x_ij, r2, v_i - xyz(vr_j), rho_i, vr_j.w, p_over_rho2_i,
+                   s.p_over_rho2[j], fluid_j, &f);
   };
   uint32_t n_listed = 0, n_near = 0;
   uint32_t* list =
@@ -175,6 +194,15 @@ VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, con
     }
     fluid_pair(j, x_ij, r2);
   };
+#if !defined(__CUDA_ARCH__)
+  if (pre) {
+    f = pre->f;
+    n_listed = pre->n_listed;
+    n_near = pre->n_near;
+  } else
+#else
+  (void)pre;
+#endif
 #if defined(VESPH_AVX512_MASKS)
   if (kRecord && !s.nlist.hit_masks && s.nlist.slot_stride == 1 && grids.fluid.soa &&
       grids.fluid.soa_masks && grids.fluid.collect_hits) {
@@ -262,13 +290,33 @@ VESPH_HD VESPH_INLINE void rebuild_boundary_connections(uint32_t i, const SphPar
   s.bconn.best[id_i] = static_cast<uint16_t>(n_found > 65535u ? 65535u : n_found);
 }
 
+// Stage 4's terms of fluid neighbour j for particle i: XSPH's share and, with
+// p.symplectic_density, continuity from v*. F: float, or 8 particles' lanes on the CPU.
+template <class F>
+VESPH_HD VESPH_INLINE void add_xsph_terms(const SphParams& p, const WendlandC2& k,
+                                          const Vec3T<F>& x_ij, F r2, const Vec3T<F>& v_ij,
+                                          F volume_j, bool with_xsph, Vec3T<F>* xsph,
+                                          F* drho_dt) {
+  if (with_xsph) *xsph += xsph_term(k, lane_sqrt(r2), v_ij, volume_j);
+  if (p.symplectic_density) *drho_dt += continuity_term(p, make_pair(k, x_ij, r2), v_ij);
+}
+
+// Stage 4's sums over fluid particle i's listed fluid neighbours, when an executor has them
+// already (the CPU's 8-lane loop); xsph is read only where i's material has XSPH.
+struct XsphSums {
+  Vec3 xsph;
+  float drho_dt;
+};
+
 // Stage 4 + 5: XSPH from v* (seed Eq. 6), the connection correction from predicted
 // positions p = x + dt v* (seed Eqs. 9, 10), then v_i = v_xsph + dv_i and x_i += v_i dt
 // (seed Eqs. 7, 8). kList: the XSPH sum replays s.nlist instead of searching the grid
 // (same neighbours, same order, same values).
+// pre (CPU): i's sums over its listed fluid neighbours, already computed.
 template <bool kList = false>
 VESPH_HD VESPH_INLINE void correct_particle(uint32_t i, const SphParams& p, const WendlandC2& k,
-                                            const StepGrids& grids, const StepViews& s, float dt) {
+                                            const StepGrids& grids, const StepViews& s, float dt,
+                                            const XsphSums* pre = nullptr) {
   const Vec4 pos_i = s.pos[i];
   const Vec4 vs_i = s.vstar[i];
   if (i >= s.n_active || !is_fluid(pos_i)) {  // walls stay put, removed particles frozen
@@ -287,13 +335,18 @@ VESPH_HD VESPH_INLINE void correct_particle(uint32_t i, const SphParams& p, cons
   Vec3 xsph{0.0f, 0.0f, 0.0f};
   float drho_dt = 0.0f;
   const bool with_xsph = mat_i.xsph_eps > 0.0f;
+#if !defined(__CUDA_ARCH__)
+  if (pre) {
+    if (with_xsph) xsph = pre->xsph;
+    if (p.symplectic_density) drho_dt = pre->drho_dt;
+  } else
+#else
+  (void)pre;
+#endif
   if (with_xsph || p.symplectic_density) {
     auto term = [&](uint32_t j, const Vec4& pos_j, float r2) {
-      const Vec4 vs_j = s.vstar[j];
-      const Vec3 v_ij = vstar_i - xyz(vs_j);
-      if (with_xsph) xsph += xsph_term(k, sqrtf(r2), v_ij, s.vstar_volume[j]);
-      if (p.symplectic_density)
-        drho_dt += continuity_term(p, make_pair(k, pair_offset(x_i, pos_j), r2), v_ij);
+      add_xsph_terms(p, k, pair_offset(x_i, pos_j), r2, vstar_i - xyz(s.vstar[j]),
+                     s.vstar_volume[j], with_xsph, &xsph, &drho_dt);
     };
     bool searched = false;
     if constexpr (kList) searched = replay_neighbor_list(i, x_i, grids.fluid, s, term);

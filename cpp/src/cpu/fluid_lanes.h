@@ -1,0 +1,188 @@
+// Sweep 1's fluid pair loop for 8 particles at once (CPU, AVX-512VL): one particle per lane
+// of 8 floats, each lane walking its own neighbour list in its own order, so every lane
+// computes what the one-particle loop computes for it, operation for operation (the pair
+// functions are the same templates, physics/wcsph_pair.h, instantiated for F8), and the
+// sums come out bit for bit the same. The neighbours' data is gathered (vgatherdps); the
+// scalar loop's cost was its ~75 instructions per pair, here shared by 8 pairs.
+#pragma once
+
+#include <cstdint>
+
+#include "vesph/sim/stages.h"
+
+#if defined(VESPH_AVX512_MASKS)
+#define VESPH_CPU_LANES 1
+
+namespace vesph {
+
+// 8 floats, one particle each. The arithmetic is GCC's generic vector arithmetic, which
+// rounds (and contracts a * b + c into an FMA) exactly as the float code does.
+typedef float V8f __attribute__((vector_size(32)));
+
+struct Mask8 {
+  __mmask8 m;
+};
+
+struct F8 {
+  V8f v;
+  F8() = default;
+  F8(float s) : v(V8f{} + s) {}  // NOLINT: implicit, as float constants mix with lanes
+  explicit F8(V8f x) : v(x) {}
+  __m256 m() const { return __m256(v); }
+};
+
+VESPH_INLINE F8 operator+(F8 a, F8 b) { return F8(a.v + b.v); }
+VESPH_INLINE F8 operator-(F8 a, F8 b) { return F8(a.v - b.v); }
+VESPH_INLINE F8 operator*(F8 a, F8 b) { return F8(a.v * b.v); }
+VESPH_INLINE F8 operator/(F8 a, F8 b) { return F8(a.v / b.v); }
+VESPH_INLINE F8 operator-(F8 a) { return F8(-a.v); }
+VESPH_INLINE F8& operator+=(F8& a, F8 b) { return a = a + b; }
+VESPH_INLINE F8& operator-=(F8& a, F8 b) { return a = a - b; }
+VESPH_INLINE Mask8 operator<(F8 a, F8 b) { return {_mm256_cmp_ps_mask(a.m(), b.m(), _CMP_LT_OQ)}; }
+VESPH_INLINE Mask8 operator>(F8 a, F8 b) { return {_mm256_cmp_ps_mask(a.m(), b.m(), _CMP_GT_OQ)}; }
+VESPH_INLINE F8 select(Mask8 c, F8 a, F8 b) { return F8(_mm256_mask_blend_ps(c.m, b.m(), a.m())); }
+VESPH_INLINE F8 lane_fma(F8 a, F8 b, F8 c) { return F8(_mm256_fmadd_ps(a.m(), b.m(), c.m())); }
+VESPH_INLINE F8 lane_sqrt(F8 x) { return F8(_mm256_sqrt_ps(x.m())); }
+VESPH_INLINE F8 lane_abs(F8 x) {
+  return F8(_mm256_castsi256_ps(
+      _mm256_and_si256(_mm256_castps_si256(x.m()), _mm256_set1_epi32(0x7FFFFFFF))));
+}
+
+// Keeps lane values of a where live, of b elsewhere, field by field.
+VESPH_INLINE ForceAccumulatorT<F8> select(Mask8 live, const ForceAccumulatorT<F8>& a,
+                                          const ForceAccumulatorT<F8>& b) {
+  ForceAccumulatorT<F8> r;
+  r.drho_dt = select(live, a.drho_dt, b.drho_dt);
+  r.acc = Vec3T<F8>{select(live, a.acc.x, b.acc.x), select(live, a.acc.y, b.acc.y),
+                    select(live, a.acc.z, b.acc.z)};
+  r.mu.num = select(live, a.mu.num, b.mu.num);
+  r.mu.den = select(live, a.mu.den, b.mu.den);
+  return r;
+}
+
+// The list rows of particles i0 + l (l < 8) whose bit is set in `lanes`, n[l] entries each,
+// and the index of each lane's particle (lanes off: the first listed one's, never summed).
+struct LaneRows {
+  const uint32_t* rows;  // the first listed particle's row; the others at row offsets
+  __m256i row;           // each lane's row offset from `rows`, in entries
+  __m256i count;         // each lane's entries (0: lane off)
+  __m256i self;          // each lane's particle index
+  __mmask8 lanes;
+  uint32_t longest;
+
+  LaneRows(uint32_t i0, __mmask8 on, const uint32_t n[8], const StepViews& s) : lanes(on) {
+    const uint32_t first = static_cast<uint32_t>(__builtin_ctz(on));
+    rows = s.nlist.index + size_t(i0 + first - s.n_boundary) * s.nlist.row_stride;
+    alignas(32) int32_t row_at[8], n_at[8];
+    longest = 0;
+    for (int l = 0; l < 8; ++l) {
+      const bool lane_on = (on >> l) & 1u;
+      row_at[l] = lane_on ? (l - int(first)) * int(s.nlist.row_stride) : 0;
+      n_at[l] = lane_on ? int(n[l]) : 0;
+      longest = lane_on && n[l] > longest ? n[l] : longest;
+    }
+    row = _mm256_load_si256(reinterpret_cast<const __m256i*>(row_at));
+    count = _mm256_load_si256(reinterpret_cast<const __m256i*>(n_at));
+    self = _mm256_mask_mov_epi32(
+        _mm256_set1_epi32(int(i0 + first)), on,
+        _mm256_add_epi32(_mm256_set1_epi32(int(i0)), _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7)));
+  }
+  // The lanes whose list has an entry c, and those entries (0 in the other lanes).
+  __mmask8 live(uint32_t c) const {
+    return _mm256_mask_cmplt_epi32_mask(lanes, _mm256_set1_epi32(int(c)), count);
+  }
+  __m256i at(uint32_t c, __mmask8 live) const {
+    return _mm256_mmask_i32gather_epi32(_mm256_setzero_si256(), live,
+                                        _mm256_add_epi32(row, _mm256_set1_epi32(int(c))),
+                                        reinterpret_cast<const int*>(rows), 4);
+  }
+};
+
+// Lane l of field k (0-3) of the Vec4 records a[idx_l], and of a float array.
+VESPH_INLINE F8 gather4(const Vec4* a, __m256i idx, int k) {
+  return F8(_mm256_i32gather_ps(&a[0].x + k, _mm256_slli_epi32(idx, 2), 4));
+}
+VESPH_INLINE Vec3T<F8> gather_xyz(const Vec4* a, __m256i idx) {
+  return Vec3T<F8>{gather4(a, idx, 0), gather4(a, idx, 1), gather4(a, idx, 2)};
+}
+VESPH_INLINE F8 gather1(const float* a, __m256i idx) { return F8(_mm256_i32gather_ps(a, idx, 4)); }
+
+// Lane l of v, for l < 8.
+struct Lanes8 {
+  alignas(32) float a[8];
+  explicit Lanes8(F8 v) { _mm256_store_ps(a, v.m()); }
+  float operator[](int l) const { return a[l]; }
+};
+
+// Sweep 1: the fluid-fluid sums of the particles i0 + l (l < 8) whose bit is set in `lanes`
+// (fluid, in the run, their list rows collected and complete, n[l] entries each), into
+// out[l]: what interact_particle's fluid loop adds for each, in its order.
+template <bool kCountNear>
+void fluid_sums8(uint32_t i0, __mmask8 lanes, const uint32_t n[8], const SphParams& p,
+                 const WendlandC2& k, const StepViews& s, FluidSums out[8]) {
+  const LaneRows lr(i0, lanes, n, s);
+  const Vec3T<F8> x_i = gather_xyz(s.pos, lr.self);
+  const Vec3T<F8> v_i = gather_xyz(s.velrho, lr.self);
+  const F8 rho_i = gather4(s.velrho, lr.self, 3);
+  const F8 p_over_rho2_i = gather1(s.p_over_rho2, lr.self);
+  ForceAccumulatorT<F8> f{0.0f, Vec3T<F8>{0.0f, 0.0f, 0.0f}, MuMaxT<F8>{}};
+  __m256i near = _mm256_setzero_si256();
+  const F8 conn_r2 = p.connection_radius * p.connection_radius;
+  for (uint32_t c = 0; c < lr.longest; ++c) {
+    const __mmask8 live = lr.live(c);
+    const __m256i j = lr.at(c, live);
+    const Vec3T<F8> x_ij = x_i - gather_xyz(s.pos, j);
+    const F8 r2 = pair_r2(x_ij);
+    if constexpr (kCountNear)
+      near = _mm256_mask_add_epi32(near, static_cast<__mmask8>(live & (r2 < conn_r2).m), near,
+                                   _mm256_set1_epi32(1));
+    ForceAccumulatorT<F8> g = f;
+    add_pair_terms(p, k, x_ij, r2, v_i - gather_xyz(s.velrho, j), rho_i, gather4(s.velrho, j, 3),
+                   p_over_rho2_i, gather1(s.p_over_rho2, j), true, &g);
+    f = select(Mask8{live}, g, f);
+  }
+  const Lanes8 drho(f.drho_dt), ax(f.acc.x), ay(f.acc.y), az(f.acc.z), num(f.mu.num), den(f.mu.den);
+  alignas(32) int32_t near_l[8];
+  _mm256_store_si256(reinterpret_cast<__m256i*>(near_l), near);
+  for (int l = 0; l < 8; ++l) {
+    if (!((lanes >> l) & 1u)) continue;
+    out[l].f.drho_dt = drho[l];
+    out[l].f.acc = Vec3{ax[l], ay[l], az[l]};
+    out[l].f.mu.num = num[l];
+    out[l].f.mu.den = den[l];
+    out[l].n_listed = n[l];
+    out[l].n_near = static_cast<uint32_t>(near_l[l]);
+  }
+}
+
+// Sweep 2: XSPH's sums (and continuity from v* with p.symplectic_density) over the listed
+// fluid neighbours of the particles i0 + l whose bit is set in `lanes`, into out[l]: what
+// correct_particle's fluid loop adds for each, in its order (XSPH for every lane: a lane
+// whose material has none ignores it).
+inline void xsph_sums8(uint32_t i0, __mmask8 lanes, const uint32_t n[8], const SphParams& p,
+                       const WendlandC2& k, const StepViews& s, XsphSums out[8]) {
+  const LaneRows lr(i0, lanes, n, s);
+  const Vec3T<F8> x_i = gather_xyz(s.pos, lr.self);
+  const Vec3T<F8> vstar_i = gather_xyz(s.vstar, lr.self);
+  Vec3T<F8> xsph{0.0f, 0.0f, 0.0f};
+  F8 drho_dt = 0.0f;
+  for (uint32_t c = 0; c < lr.longest; ++c) {
+    const __mmask8 live = lr.live(c);
+    const __m256i j = lr.at(c, live);
+    const Vec3T<F8> x_ij = x_i - gather_xyz(s.pos, j);
+    Vec3T<F8> xs = xsph;
+    F8 d = drho_dt;
+    add_xsph_terms(p, k, x_ij, pair_r2(x_ij), vstar_i - gather_xyz(s.vstar, j),
+                   gather1(s.vstar_volume, j), true, &xs, &d);
+    const Mask8 m{live};
+    xsph = Vec3T<F8>{select(m, xs.x, xsph.x), select(m, xs.y, xsph.y), select(m, xs.z, xsph.z)};
+    drho_dt = select(m, d, drho_dt);
+  }
+  const Lanes8 sx(xsph.x), sy(xsph.y), sz(xsph.z), dr(drho_dt);
+  for (int l = 0; l < 8; ++l)
+    if ((lanes >> l) & 1u) out[l] = XsphSums{Vec3{sx[l], sy[l], sz[l]}, dr[l]};
+}
+
+}  // namespace vesph
+
+#endif
