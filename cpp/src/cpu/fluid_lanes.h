@@ -107,6 +107,26 @@ VESPH_INLINE Vec3T<F8> gather_xyz(const Vec4* a, __m256i idx) {
 }
 VESPH_INLINE F8 gather1(const float* a, __m256i idx) { return F8(_mm256_i32gather_ps(a, idx, 4)); }
 
+// The records a[idx_l] as four lane vectors (x, y, z, w): eight 16-byte loads and a 4 x 4
+// transpose in each 128-bit half, instead of four gathers.
+struct Records8 {
+  F8 x, y, z, w;
+  Vec3T<F8> xyz() const { return Vec3T<F8>{x, y, z}; }
+};
+VESPH_INLINE Records8 load_records(const Vec4* a, __m256i idx) {
+  alignas(32) int32_t j[8];
+  _mm256_store_si256(reinterpret_cast<__m256i*>(j), idx);
+  auto pair = [&](int l) VESPH_LAMBDA_INLINE {  // records of lanes l and l + 4
+    return _mm256_insertf128_ps(_mm256_castps128_ps256(_mm_load_ps(&a[j[l]].x)),
+                                _mm_load_ps(&a[j[l + 4]].x), 1);
+  };
+  const __m256 r0 = pair(0), r1 = pair(1), r2 = pair(2), r3 = pair(3);
+  const __m256 t0 = _mm256_unpacklo_ps(r0, r1), t1 = _mm256_unpackhi_ps(r0, r1);
+  const __m256 t2 = _mm256_unpacklo_ps(r2, r3), t3 = _mm256_unpackhi_ps(r2, r3);
+  return Records8{F8(_mm256_shuffle_ps(t0, t2, 0x44)), F8(_mm256_shuffle_ps(t0, t2, 0xEE)),
+                  F8(_mm256_shuffle_ps(t1, t3, 0x44)), F8(_mm256_shuffle_ps(t1, t3, 0xEE))};
+}
+
 // Lane l of v, for l < 8.
 struct Lanes8 {
   alignas(32) float a[8];
@@ -131,14 +151,15 @@ void fluid_sums8(uint32_t i0, __mmask8 lanes, const uint32_t n[8], const SphPara
   for (uint32_t c = 0; c < lr.longest; ++c) {
     const __mmask8 live = lr.live(c);
     const __m256i j = lr.at(c, live);
-    const Vec3T<F8> x_ij = x_i - gather_xyz(s.pos, j);
+    const Records8 pos_j = load_records(s.pos, j), vr_j = load_records(s.velrho, j);
+    const Vec3T<F8> x_ij = x_i - pos_j.xyz();
     const F8 r2 = pair_r2(x_ij);
     if constexpr (kCountNear)
       near = _mm256_mask_add_epi32(near, static_cast<__mmask8>(live & (r2 < conn_r2).m), near,
                                    _mm256_set1_epi32(1));
     ForceAccumulatorT<F8> g = f;
-    add_pair_terms(p, k, x_ij, r2, v_i - gather_xyz(s.velrho, j), rho_i, gather4(s.velrho, j, 3),
-                   p_over_rho2_i, gather1(s.p_over_rho2, j), true, &g);
+    add_pair_terms(p, k, x_ij, r2, v_i - vr_j.xyz(), rho_i, vr_j.w, p_over_rho2_i,
+                   gather1(s.p_over_rho2, j), true, &g);
     f = select(Mask8{live}, g, f);
   }
   const Lanes8 drho(f.drho_dt), ax(f.acc.x), ay(f.acc.y), az(f.acc.z), num(f.mu.num), den(f.mu.den);
@@ -169,10 +190,10 @@ inline void xsph_sums8(uint32_t i0, __mmask8 lanes, const uint32_t n[8], const S
   for (uint32_t c = 0; c < lr.longest; ++c) {
     const __mmask8 live = lr.live(c);
     const __m256i j = lr.at(c, live);
-    const Vec3T<F8> x_ij = x_i - gather_xyz(s.pos, j);
+    const Vec3T<F8> x_ij = x_i - load_records(s.pos, j).xyz();
     Vec3T<F8> xs = xsph;
     F8 d = drho_dt;
-    add_xsph_terms(p, k, x_ij, pair_r2(x_ij), vstar_i - gather_xyz(s.vstar, j),
+    add_xsph_terms(p, k, x_ij, pair_r2(x_ij), vstar_i - load_records(s.vstar, j).xyz(),
                    gather1(s.vstar_volume, j), true, &xs, &d);
     const Mask8 m{live};
     xsph = Vec3T<F8>{select(m, xs.x, xsph.x), select(m, xs.y, xsph.y), select(m, xs.z, xsph.z)};
