@@ -76,4 +76,40 @@ TEST(Lanes, PairTermsEqualTheFloatCodeBitForBit) {
     }
   }
 }
+
+TEST(Lanes, XsphTermsEqualTheFloatCodeBitForBit) {
+  std::mt19937 rng(9);
+  std::uniform_real_distribution<float> u(-1.0f, 1.0f), vol(0.9e-6f, 1.1e-6f);
+  for (bool symplectic : {false, true}) {
+    SphParams p{};
+    p.h = 0.015f;
+    p.mass = 1e-3f;
+    p.symplectic_density = symplectic;
+    const WendlandC2 k = WendlandC2::make(p.h);
+    Vec3 want[8];
+    float want_drho[8] = {};
+    for (auto& w : want) w = Vec3{0.0f, 0.0f, 0.0f};
+    Vec3T<F8> got{0.0f, 0.0f, 0.0f};
+    F8 got_drho = 0.0f;
+    for (int pair = 0; pair < 40; ++pair) {
+      float xs[3][8], vs[3][8], vols[8];
+      for (int l = 0; l < 8; ++l) {
+        for (int d = 0; d < 3; ++d) xs[d][l] = 0.02f * u(rng), vs[d][l] = u(rng);
+        vols[l] = vol(rng);
+        const Vec3 x{xs[0][l], xs[1][l], xs[2][l]};
+        add_xsph_terms(p, k, x, pair_r2(x), Vec3{vs[0][l], vs[1][l], vs[2][l]}, vols[l], true,
+                       &want[l], &want_drho[l]);
+      }
+      const Vec3T<F8> x8{load8(xs[0]), load8(xs[1]), load8(xs[2])};
+      add_xsph_terms(p, k, x8, pair_r2(x8), Vec3T<F8>{load8(vs[0]), load8(vs[1]), load8(vs[2])},
+                     load8(vols), true, &got, &got_drho);
+    }
+    for (int l = 0; l < 8; ++l) {
+      EXPECT_EQ(bits(lane(got.x, l)), bits(want[l].x));
+      EXPECT_EQ(bits(lane(got.y, l)), bits(want[l].y));
+      EXPECT_EQ(bits(lane(got.z, l)), bits(want[l].z));
+      EXPECT_EQ(bits(lane(got_drho, l)), bits(want_drho[l]));
+    }
+  }
+}
 #endif
