@@ -70,6 +70,24 @@ void parallel_for(int threads, uint32_t n, Fn&& fn) {
   for (int64_t i = 0; i < static_cast<int64_t>(n); ++i) fn(static_cast<uint32_t>(i));
 }
 
+// fn(i0, m) for the blocks [i0, i0 + m) of 8 particles covering [0, n) (m < 8 only for the
+// last), on `threads` threads: the CPU's 8-lane sweeps (fluid_lanes.h).
+template <class Fn>
+void parallel_for_blocks8(int threads, uint32_t n, Fn&& fn) {
+  const int64_t blocks = (int64_t(n) + 7) / 8;
+#pragma omp parallel for schedule(dynamic, 64) num_threads(threads)
+  for (int64_t b = 0; b < blocks; ++b) {
+    const uint32_t i0 = static_cast<uint32_t>(b) * 8;
+    fn(i0, n - i0 < 8 ? n - i0 : 8u);
+  }
+}
+
+// Whether sorted particle i takes a lane: fluid in the run (walls and removed particles
+// take the one-particle path).
+bool lane_particle(uint32_t i, const StepViews& v) {
+  return i >= v.n_boundary && i < v.n_active && is_fluid(v.pos[i]);
+}
+
 // Wall time per stage of the step, summed over steps (Backend::stage_times): a lap ends a
 // stage that ran (one steady-clock read, ~20 ns, between stages that take milliseconds);
 // stages that did not run since the last take are left out.
@@ -344,25 +362,22 @@ class CpuBackend final : public Backend {
 #if defined(VESPH_CPU_LANES)
     if (kLists && lanes_ && !v.nlist.hit_masks && grids.fluid.soa && grids.fluid.soa_masks &&
         grids.fluid.collect_hits) {
-      const uint32_t nb = v.n_boundary, blocks = (n + 7) / 8;
-#pragma omp parallel for schedule(dynamic, 64) num_threads(threads_)
-      for (int64_t b = 0; b < static_cast<int64_t>(blocks); ++b) {
-        const uint32_t i0 = static_cast<uint32_t>(b) * 8;
+      parallel_for_blocks8(threads_, n, [&](uint32_t i0, uint32_t m) {
         uint32_t listed[8] = {};
         FluidSums sums[8];
         __mmask8 lanes = 0;
-        for (uint32_t l = 0; l < 8 && i0 + l < n; ++l) {
+        for (uint32_t l = 0; l < m; ++l) {
           const uint32_t i = i0 + l;
-          if (i < nb || i >= v.n_active || !is_fluid(v.pos[i])) continue;
-          uint32_t* row = v.nlist.index + size_t(i - nb) * v.nlist.row_stride;
+          if (!lane_particle(i, v)) continue;
+          uint32_t* row = v.nlist.index + size_t(i - v.n_boundary) * v.nlist.row_stride;
           listed[l] = grids.fluid.collect(i, xyz(v.pos[i]), kernel_.support2, row, v.nlist.cap);
           if (listed[l] <= v.nlist.cap) lanes = static_cast<__mmask8>(lanes | (1u << l));
         }
         if (lanes) fluid_sums8<kCountNear>(i0, lanes, listed, p, kernel_, v, sums);
-        for (uint32_t l = 0; l < 8 && i0 + l < n; ++l)
+        for (uint32_t l = 0; l < m; ++l)
           interact_particle<kLists, kCountNear, kVerlet>(i0 + l, p, kernel_, grids, v, dt,
                                                          (lanes >> l) & 1u ? &sums[l] : nullptr);
-      }
+      });
       return;
     }
 #endif
@@ -378,24 +393,20 @@ class CpuBackend final : public Backend {
     const uint32_t n = init_.n_total();
 #if defined(VESPH_CPU_LANES)
     if (kLists && lanes_ && !v.nlist.hit_masks) {
-      const uint32_t nb = v.n_boundary, blocks = (n + 7) / 8;
-#pragma omp parallel for schedule(dynamic, 64) num_threads(threads_)
-      for (int64_t b = 0; b < static_cast<int64_t>(blocks); ++b) {
-        const uint32_t i0 = static_cast<uint32_t>(b) * 8;
+      parallel_for_blocks8(threads_, n, [&](uint32_t i0, uint32_t m) {
         uint32_t listed[8] = {};
         XsphSums sums[8];
         __mmask8 lanes = 0;
-        for (uint32_t l = 0; l < 8 && i0 + l < n; ++l) {
-          const uint32_t i = i0 + l;
-          if (i < nb || i >= v.n_active || !is_fluid(v.pos[i])) continue;
-          listed[l] = v.nlist.count[i - nb];
+        for (uint32_t l = 0; l < m; ++l) {
+          if (!lane_particle(i0 + l, v)) continue;
+          listed[l] = v.nlist.count[i0 + l - v.n_boundary];
           if (listed[l] <= v.nlist.cap) lanes = static_cast<__mmask8>(lanes | (1u << l));
         }
         if (lanes) xsph_sums8(i0, lanes, listed, p, kernel_, v, sums);
-        for (uint32_t l = 0; l < 8 && i0 + l < n; ++l)
+        for (uint32_t l = 0; l < m; ++l)
           correct_particle<kLists>(i0 + l, p, kernel_, grids, v, dt,
                                    (lanes >> l) & 1u ? &sums[l] : nullptr);
-      }
+      });
       return;
     }
 #endif
