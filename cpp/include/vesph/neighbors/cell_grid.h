@@ -123,29 +123,30 @@ struct GridView {
 #if defined(VESPH_AVX512_MASKS)
   // Host, with soa and soa_masks: the sorted indices of every j != i within radius2, in
   // for_each_neighbor's order, written to out[0, min(n, cap)); returns n (n > cap: out is
-  // incomplete). Each chunk's hits are compressed into a vector of indices (vpcompressd)
-  // and stored whole, so a search is a branch-free scan and the pair loop a single loop
-  // over the list, instead of a loop over each chunk's bits (a mispredicted exit per row).
-  // Stores stay inside out[0, cap): a row may end where another thread's row begins.
+  // incomplete). Each 8 candidates are compared as soa_hits compares them (the same
+  // neighbours) and their hits compressed into a vector of indices (vpcompressd) stored
+  // whole, so a search is a branch-free scan and the pair loop a single loop over the list,
+  // instead of a loop over each chunk's bits (a mispredicted exit per row). Stores stay
+  // inside out[0, cap): a row may end where another thread's row begins.
   uint32_t collect(uint32_t i, const Vec3& x_i, float radius2, uint32_t* out, uint32_t cap) const {
     uint32_t n = 0;
-    const __m512i lane = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+    const __m256 xi = _mm256_set1_ps(x_i.x), yi = _mm256_set1_ps(x_i.y), zi = _mm256_set1_ps(x_i.z),
+                 r2 = _mm256_set1_ps(radius2);
+    const __m256i lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
     for_each_row(x_i, radius2, [&](uint32_t begin, uint32_t end) VESPH_LAMBDA_INLINE {
-      for (uint32_t c0 = begin; c0 < end; c0 += 32) {
-        const uint32_t m = end - c0 < 32u ? end - c0 : 32u;
-        uint32_t mask = soa_hits(soa + c0, soa_n, m, x_i, radius2);
-        if (i - c0 < m) mask &= ~(1u << (i - c0));
-        for (uint32_t h = 0; h < m; h += 16) {
-          const __mmask16 sub = static_cast<__mmask16>(mask >> h);
-          const __m512i idx = _mm512_maskz_compress_epi32(
-              sub, _mm512_add_epi32(lane, _mm512_set1_epi32(int(c0 + h))));
-          const uint32_t k = static_cast<uint32_t>(__builtin_popcount(sub));
-          if (n + 16 <= cap)
-            _mm512_storeu_si512(out + n, idx);
-          else if (n + k <= cap)
-            _mm512_mask_storeu_epi32(out + n, static_cast<__mmask16>((1u << k) - 1u), idx);
-          n += k;
-        }
+      for (uint32_t c0 = begin; c0 < end; c0 += 8) {
+        const uint32_t left = end - c0;
+        __mmask8 live = left >= 8 ? __mmask8(0xFF) : __mmask8((1u << left) - 1u);
+        if (i - c0 < 8) live = static_cast<__mmask8>(live & ~(1u << (i - c0)));
+        const __mmask8 hit = hits8(soa + c0, soa_n, live, xi, yi, zi, r2);
+        const __m256i idx =
+            _mm256_maskz_compress_epi32(hit, _mm256_add_epi32(lane, _mm256_set1_epi32(int(c0))));
+        const uint32_t k = static_cast<uint32_t>(__builtin_popcount(hit));
+        if (n + 8 <= cap)
+          _mm256_storeu_si256(reinterpret_cast<__m256i*>(out + n), idx);
+        else if (n + k <= cap)
+          _mm256_mask_storeu_epi32(out + n, static_cast<__mmask8>((1u << k) - 1u), idx);
+        n += k;
       }
     });
     return n;
@@ -180,14 +181,18 @@ struct GridView {
     for (uint32_t h = 0; h < m; h += 8) {
       const uint32_t left = m - h;
       const __mmask8 live = left >= 8 ? __mmask8(0xFF) : __mmask8((1u << left) - 1u);
-      const float* x = sx + h;
-      const __m256 dx = _mm256_sub_ps(xi, _mm256_maskz_loadu_ps(live, x));
-      const __m256 dy = _mm256_sub_ps(yi, _mm256_maskz_loadu_ps(live, x + n));
-      const __m256 dz = _mm256_sub_ps(zi, _mm256_maskz_loadu_ps(live, x + 2 * size_t(n)));
-      const __m256 d2 = _mm256_fmadd_ps(dz, dz, _mm256_fmadd_ps(dx, dx, _mm256_mul_ps(dy, dy)));
-      mask |= uint32_t(_mm256_mask_cmp_ps_mask(live, d2, r2, _CMP_LT_OQ)) << h;
+      mask |= uint32_t(hits8(sx + h, n, live, xi, yi, zi, r2)) << h;
     }
     return mask;
+  }
+  // The hits among the `live` lanes of 8 candidates at x (y and z n floats on).
+  static __mmask8 hits8(const float* x, uint32_t n, __mmask8 live, __m256 xi, __m256 yi, __m256 zi,
+                        __m256 r2) {
+    const __m256 dx = _mm256_sub_ps(xi, _mm256_maskz_loadu_ps(live, x));
+    const __m256 dy = _mm256_sub_ps(yi, _mm256_maskz_loadu_ps(live, x + n));
+    const __m256 dz = _mm256_sub_ps(zi, _mm256_maskz_loadu_ps(live, x + 2 * size_t(n)));
+    const __m256 d2 = _mm256_fmadd_ps(dz, dz, _mm256_fmadd_ps(dx, dx, _mm256_mul_ps(dy, dy)));
+    return _mm256_mask_cmp_ps_mask(live, d2, r2, _CMP_LT_OQ);
   }
 #endif
 
