@@ -40,6 +40,10 @@ uint32_t neighbor_list_cap_setting(const SphParams& p, const char* env, bool def
   }
   if (!default_on) return 0;
   if (default_cap > 0) return default_cap;
+  return neighbor_row_length(p);
+}
+
+uint32_t neighbor_row_length(const SphParams& p) {
   const double q = 2.0 * double(p.h) / double(p.dp);
   const double at_rest = 4.0 / 3.0 * 3.14159265358979 * q * q * q;
   return static_cast<uint32_t>(std::min(65000.0, std::ceil(1.5 * at_rest) + 16.0));

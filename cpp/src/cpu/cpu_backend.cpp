@@ -162,6 +162,7 @@ class CpuBackend final : public Backend {
     // searching again: about a quarter of the candidates a search tests are neighbours.
     hit_masks_ = hit_masks_setting();
     nlist_cap_ = neighbor_list_cap(init.params, init_.grid, hit_masks_);
+    scratch_cap_ = neighbor_row_length(init.params);
     if (nlist_cap_ > 0) {
       // Not zero-filled: every row is written before it is read, and the first sweep's
       // threads touch the pages (a serial fill cost ~65 ms at 268k particles, paid on
@@ -353,27 +354,40 @@ class CpuBackend final : public Backend {
     st_.dt = next_time_step(init_.params, init_.time_step, min_bound);
   }
 
-  // Stage 2-3 over every particle. With index lists collected by the AVX-512 search, blocks
-  // of 8 particles: their lists first, then their fluid pairs in 8 lanes (fluid_lanes.h),
-  // then each particle's boundary pairs and the rest of the stage from those sums.
+  // Stage 2-3 over every particle. With the AVX-512 search, blocks of 8 particles: their
+  // lists collected first (into the index lists, or scratch rows), then their fluid pairs
+  // in 8 lanes (fluid_lanes.h), then each particle's boundary pairs and the rest of the
+  // stage from those sums.
   template <bool kLists, bool kCountNear, bool kVerlet>
   void sweep1(const SphParams& p, const StepGrids& grids, const StepViews& v, float dt) {
     const uint32_t n = init_.n_total();
 #if defined(VESPH_CPU_LANES)
-    if (kLists && lanes_ && !v.nlist.hit_masks && grids.fluid.soa && grids.fluid.soa_masks &&
+    // Without lists (the Verlet step keeps none: one sweep), each thread collects into 8
+    // scratch rows of the lists' default length.
+    if (lanes_ && (!kLists || !v.nlist.hit_masks) && grids.fluid.soa && grids.fluid.soa_masks &&
         grids.fluid.collect_hits) {
+      const uint32_t cap = kLists ? v.nlist.cap : scratch_cap_;
       parallel_for_blocks8(threads_, n, [&](uint32_t i0, uint32_t m) {
+        thread_local std::vector<uint32_t> scratch;
+        if (!kLists && scratch.size() < 8 * size_t(cap)) scratch.resize(8 * size_t(cap));
+        auto row_of = [&](uint32_t i) VESPH_LAMBDA_INLINE {
+          return kLists ? v.nlist.index + size_t(i - v.n_boundary) * v.nlist.row_stride
+                        : scratch.data() + size_t(i - i0) * cap;
+        };
         uint32_t listed[8] = {};
         FluidSums sums[8];
         __mmask8 lanes = 0;
         for (uint32_t l = 0; l < m; ++l) {
           const uint32_t i = i0 + l;
           if (!lane_particle(i, v)) continue;
-          uint32_t* row = v.nlist.index + size_t(i - v.n_boundary) * v.nlist.row_stride;
-          listed[l] = grids.fluid.collect(i, xyz(v.pos[i]), kernel_.support2, row, v.nlist.cap);
-          if (listed[l] <= v.nlist.cap) lanes = static_cast<__mmask8>(lanes | (1u << l));
+          listed[l] = grids.fluid.collect(i, xyz(v.pos[i]), kernel_.support2, row_of(i), cap);
+          if (listed[l] <= cap) lanes = static_cast<__mmask8>(lanes | (1u << l));
         }
-        if (lanes) fluid_sums8<kCountNear>(i0, lanes, listed, p, kernel_, v, sums);
+        if (lanes) {
+          const uint32_t first = static_cast<uint32_t>(__builtin_ctz(lanes));
+          const BlockRows rows{row_of(i0 + first), kLists ? v.nlist.row_stride : cap};
+          fluid_sums8<kCountNear>(i0, lanes, listed, rows, p, kernel_, v, sums);
+        }
         for (uint32_t l = 0; l < m; ++l)
           interact_particle<kLists, kCountNear, kVerlet>(i0 + l, p, kernel_, grids, v, dt,
                                                          (lanes >> l) & 1u ? &sums[l] : nullptr);
@@ -481,6 +495,7 @@ class CpuBackend final : public Backend {
   std::vector<uint16_t> bbest_;
   // Fluid neighbour lists (first sweep -> second sweep's XSPH), by sorted index - n_boundary.
   uint32_t nlist_cap_ = 0;
+  uint32_t scratch_cap_ = 0;  // the 8-lane sweep's scratch rows where there are no lists
   bool hit_masks_ = false;
   HugeArray<uint32_t> nlist_index_;
   std::unique_ptr<uint16_t[]> nlist_count_;

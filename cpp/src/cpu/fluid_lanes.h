@@ -60,6 +60,20 @@ VESPH_INLINE ForceAccumulatorT<F8> select(Mask8 live, const ForceAccumulatorT<F8
   return r;
 }
 
+// The rows of a block's lanes: lane l's row at `first_row` + (l - first) `stride`, where
+// `first` is the block's first lane on (rows of lanes before it may not exist).
+struct BlockRows {
+  const uint32_t* first_row;
+  uint32_t stride;
+};
+
+// The block's rows in the neighbour lists (sorted particle i's row: i - n_boundary).
+inline BlockRows list_rows(const StepViews& s, uint32_t i0, __mmask8 lanes) {
+  const uint32_t first = static_cast<uint32_t>(__builtin_ctz(lanes));
+  return BlockRows{s.nlist.index + size_t(i0 + first - s.n_boundary) * s.nlist.row_stride,
+                   s.nlist.row_stride};
+}
+
 // The list rows of particles i0 + l (l < 8) whose bit is set in `lanes`, n[l] entries each,
 // and the index of each lane's particle (lanes off: the first listed one's, never summed).
 struct LaneRows {
@@ -70,14 +84,14 @@ struct LaneRows {
   __mmask8 lanes;
   uint32_t longest;
 
-  LaneRows(uint32_t i0, __mmask8 on, const uint32_t n[8], const StepViews& s) : lanes(on) {
+  LaneRows(uint32_t i0, __mmask8 on, const uint32_t n[8], BlockRows br) : lanes(on) {
     const uint32_t first = static_cast<uint32_t>(__builtin_ctz(on));
-    rows = s.nlist.index + size_t(i0 + first - s.n_boundary) * s.nlist.row_stride;
+    rows = br.first_row;
     alignas(32) int32_t row_at[8], n_at[8];
     longest = 0;
     for (int l = 0; l < 8; ++l) {
       const bool lane_on = (on >> l) & 1u;
-      row_at[l] = lane_on ? (l - int(first)) * int(s.nlist.row_stride) : 0;
+      row_at[l] = lane_on ? (l - int(first)) * int(br.stride) : 0;
       n_at[l] = lane_on ? int(n[l]) : 0;
       longest = lane_on && n[l] > longest ? n[l] : longest;
     }
@@ -135,12 +149,13 @@ struct Lanes8 {
 };
 
 // Sweep 1: the fluid-fluid sums of the particles i0 + l (l < 8) whose bit is set in `lanes`
-// (fluid, in the run, their list rows collected and complete, n[l] entries each), into
-// out[l]: what interact_particle's fluid loop adds for each, in its order.
+// (fluid, in the run, their rows collected and complete, n[l] entries each: the neighbour
+// lists, or scratch rows where a step keeps none), into out[l]: what interact_particle's
+// fluid loop adds for each, in its order.
 template <bool kCountNear>
-void fluid_sums8(uint32_t i0, __mmask8 lanes, const uint32_t n[8], const SphParams& p,
-                 const WendlandC2& k, const StepViews& s, FluidSums out[8]) {
-  const LaneRows lr(i0, lanes, n, s);
+void fluid_sums8(uint32_t i0, __mmask8 lanes, const uint32_t n[8], BlockRows rows,
+                 const SphParams& p, const WendlandC2& k, const StepViews& s, FluidSums out[8]) {
+  const LaneRows lr(i0, lanes, n, rows);
   const Vec3T<F8> x_i = gather_xyz(s.pos, lr.self);
   const Vec3T<F8> v_i = gather_xyz(s.velrho, lr.self);
   const F8 rho_i = gather4(s.velrho, lr.self, 3);
@@ -182,7 +197,7 @@ void fluid_sums8(uint32_t i0, __mmask8 lanes, const uint32_t n[8], const SphPara
 // whose material has none ignores it).
 inline void xsph_sums8(uint32_t i0, __mmask8 lanes, const uint32_t n[8], const SphParams& p,
                        const WendlandC2& k, const StepViews& s, XsphSums out[8]) {
-  const LaneRows lr(i0, lanes, n, s);
+  const LaneRows lr(i0, lanes, n, list_rows(s, i0, lanes));
   const Vec3T<F8> x_i = gather_xyz(s.pos, lr.self);
   const Vec3T<F8> vstar_i = gather_xyz(s.vstar, lr.self);
   Vec3T<F8> xsph{0.0f, 0.0f, 0.0f};

@@ -43,6 +43,9 @@ bool pred_by_id_setting(const InitialState& init);
 uint32_t neighbor_list_cap_setting(const SphParams& p, const char* env, bool default_on,
                                    uint32_t default_cap = 0);
 
+// That default row length: 1.5 times the neighbours at rest, 4/3 pi (2h / dp)^3, plus 16.
+uint32_t neighbor_row_length(const SphParams& p);
+
 // Bytes of those lists at row capacity `cap` (0 for none): per fluid particle, cap indices
 // of 4 B and a 2 B count.
 std::size_t neighbor_list_bytes(const SphParams& p, uint32_t cap);
