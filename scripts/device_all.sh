@@ -167,26 +167,23 @@ stage_cpu16() {
 # cpumasks: the CPU's 1M on 16 threads with the neighbour lists as hit masks
 # (VESPH_CPU_HIT_MASKS=1, a third of the list traffic) against index lists, interleaved.
 stage_cpumasks() { ab_cpu1m "${MASK_PAIRS:-2}" cpu16_index cpu16_masks VESPH_CPU_HIT_MASKS=1; }
+# ab_knob NAME SETTING PAIRS: 100k on one thread twice and the 1M on 16 threads PAIRS
+# times, the default against SETTING, interleaved (files NAME_t1_on/off_K, cpu16_NAME_K,
+# cpu16_noNAME_K).
+ab_knob() {
+  local name=$1 setting=$2 pairs=$3 k
+  for k in 1 2; do
+    bench_cpu "${name}_t1_on_$k" 100k --threads 1 --steps 8 --warmup 1
+    bench_cpu "${name}_t1_off_$k" 100k --threads 1 --steps 8 --warmup 1 "$setting"
+  done
+  ab_cpu1m "$pairs" "cpu16_$name" "cpu16_no$name" "$setting"
+}
 # cpucollect: sweep 1 collecting each particle's list before its pair loop (default)
-# against recording hit by hit in the loop over each chunk's hits, interleaved.
-stage_cpucollect() {
-  local k
-  for k in 1 2; do
-    bench_cpu "collect_t1_on_$k" 100k --threads 1 --steps 8 --warmup 1
-    bench_cpu "collect_t1_off_$k" 100k --threads 1 --steps 8 --warmup 1 VESPH_CPU_COLLECT=0
-  done
-  ab_cpu1m "${COLLECT_PAIRS:-2}" cpu16_collect cpu16_nocollect VESPH_CPU_COLLECT=0
-}
+# against recording hit by hit in the loop over each chunk's hits.
+stage_cpucollect() { ab_knob collect VESPH_CPU_COLLECT=0 "${COLLECT_PAIRS:-2}"; }
 # cpulanes: the sweeps' fluid pair loops 8 particles at a time (default) against one at a
-# time, interleaved.
-stage_cpulanes() {
-  local k
-  for k in 1 2; do
-    bench_cpu "lanes_t1_on_$k" 100k --threads 1 --steps 8 --warmup 1
-    bench_cpu "lanes_t1_off_$k" 100k --threads 1 --steps 8 --warmup 1 VESPH_CPU_LANES=0
-  done
-  ab_cpu1m "${LANES_PAIRS:-3}" cpu16_lanes cpu16_nolanes VESPH_CPU_LANES=0
-}
+# time.
+stage_cpulanes() { ab_knob lanes VESPH_CPU_LANES=0 "${LANES_PAIRS:-3}"; }
 # cpuscale: strong scaling, so a slow 16-core step can be told apart from slow cores.
 stage_cpuscale() {
   local t
