@@ -82,11 +82,13 @@ void parallel_for_blocks8(int threads, uint32_t n, Fn&& fn) {
   }
 }
 
+#if defined(VESPH_CPU_LANES)
 // Whether sorted particle i takes a lane: fluid in the run (walls and removed particles
 // take the one-particle path).
 bool lane_particle(uint32_t i, const StepViews& v) {
   return i >= v.n_boundary && i < v.n_active && is_fluid(v.pos[i]);
 }
+#endif
 
 // Wall time per stage of the step, summed over steps (Backend::stage_times): a lap ends a
 // stage that ran (one steady-clock read, ~20 ns, between stages that take milliseconds);
