@@ -366,8 +366,7 @@ class CpuBackend final : public Backend {
 #if defined(VESPH_CPU_LANES)
     // Without lists (the Verlet step keeps none: one sweep), each thread collects into 8
     // scratch rows of the lists' default length.
-    if (lanes_ && (!kLists || !v.nlist.hit_masks) && grids.fluid.soa && grids.fluid.soa_masks &&
-        grids.fluid.collect_hits) {
+    if (lanes_ && (!kLists || !v.nlist.hit_masks) && grids.fluid.collects()) {
       const uint32_t cap = kLists ? v.nlist.cap : scratch_cap_;
       parallel_for_blocks8(threads_, n, [&](uint32_t i0, uint32_t m) {
         thread_local std::vector<uint32_t> scratch;
@@ -413,12 +412,19 @@ class CpuBackend final : public Backend {
         uint32_t listed[8] = {};
         XsphSums sums[8];
         __mmask8 lanes = 0;
+        bool with_xsph = false;  // does any lane's material smooth (else its sum is not read)
         for (uint32_t l = 0; l < m; ++l) {
-          if (!lane_particle(i0 + l, v)) continue;
-          listed[l] = v.nlist.count[i0 + l - v.n_boundary];
-          if (listed[l] <= v.nlist.cap) lanes = static_cast<__mmask8>(lanes | (1u << l));
+          const uint32_t i = i0 + l;
+          if (!lane_particle(i, v)) continue;
+          listed[l] = v.nlist.count[i - v.n_boundary];
+          if (listed[l] > v.nlist.cap) continue;
+          lanes = static_cast<__mmask8>(lanes | (1u << l));
+          with_xsph = with_xsph || p.materials[material_of(v.pos[i])].xsph_eps > 0.0f;
         }
-        if (lanes) xsph_sums8(i0, lanes, listed, p, kernel_, v, sums);
+        if (lanes && (with_xsph || p.symplectic_density))
+          xsph_sums8(i0, lanes, listed, with_xsph, p, kernel_, v, sums);
+        else
+          lanes = 0;  // nothing to sum: correct_particle skips its loop too
         for (uint32_t l = 0; l < m; ++l)
           correct_particle<kLists>(i0 + l, p, kernel_, grids, v, dt,
                                    (lanes >> l) & 1u ? &sums[l] : nullptr);
@@ -486,7 +492,7 @@ class CpuBackend final : public Backend {
   HugeVector<float> soa_;
   bool soa_masks_ = true;     // VESPH_CPU_AVX512=0: the portable candidate loop on soa_
   bool collect_hits_ = true;  // VESPH_CPU_COLLECT=0: sweep 1's hit loop per chunk
-  bool lanes_ = true;         // VESPH_CPU_LANES=0: sweep 1's fluid pairs one particle at a time
+  bool lanes_ = true;         // VESPH_CPU_LANES=0: the sweeps' fluid pairs one particle at a time
   std::vector<int32_t> index_of_id_, wanted_;
   std::vector<uint8_t> free_slots_, near_connected_, boundary_near_;
   std::vector<uint16_t> merge_near_;

@@ -1,9 +1,9 @@
-// Sweep 1's fluid pair loop for 8 particles at once (CPU, AVX-512VL): one particle per lane
-// of 8 floats, each lane walking its own neighbour list in its own order, so every lane
+// The sweeps' fluid pair loops for 8 particles at once (CPU, AVX-512VL): one particle per
+// lane of 8 floats, each lane walking its own neighbour list in its own order, so every lane
 // computes what the one-particle loop computes for it, operation for operation (the pair
-// functions are the same templates, physics/wcsph_pair.h, instantiated for F8), and the
-// sums come out bit for bit the same. The neighbours' data is gathered (vgatherdps); the
-// scalar loop's cost was its ~75 instructions per pair, here shared by 8 pairs.
+// functions are the same templates, stages.h and physics/, instantiated for F8), and the
+// sums come out bit for bit the same. The one-particle loop's ~75 instructions per pair are
+// shared by 8 pairs here; the neighbours' records come in as 16-byte loads and a transpose.
 #pragma once
 
 #include <cstdint>
@@ -49,12 +49,14 @@ VESPH_INLINE F8 lane_abs(F8 x) {
 }
 
 // Keeps lane values of a where live, of b elsewhere, field by field.
+VESPH_INLINE Vec3T<F8> select(Mask8 live, const Vec3T<F8>& a, const Vec3T<F8>& b) {
+  return Vec3T<F8>{select(live, a.x, b.x), select(live, a.y, b.y), select(live, a.z, b.z)};
+}
 VESPH_INLINE ForceAccumulatorT<F8> select(Mask8 live, const ForceAccumulatorT<F8>& a,
                                           const ForceAccumulatorT<F8>& b) {
   ForceAccumulatorT<F8> r;
   r.drho_dt = select(live, a.drho_dt, b.drho_dt);
-  r.acc = Vec3T<F8>{select(live, a.acc.x, b.acc.x), select(live, a.acc.y, b.acc.y),
-                    select(live, a.acc.z, b.acc.z)};
+  r.acc = select(live, a.acc, b.acc);
   r.mu.num = select(live, a.mu.num, b.mu.num);
   r.mu.den = select(live, a.mu.den, b.mu.den);
   return r;
@@ -193,10 +195,11 @@ void fluid_sums8(uint32_t i0, __mmask8 lanes, const uint32_t n[8], BlockRows row
 
 // Sweep 2: XSPH's sums (and continuity from v* with p.symplectic_density) over the listed
 // fluid neighbours of the particles i0 + l whose bit is set in `lanes`, into out[l]: what
-// correct_particle's fluid loop adds for each, in its order (XSPH for every lane: a lane
-// whose material has none ignores it).
-inline void xsph_sums8(uint32_t i0, __mmask8 lanes, const uint32_t n[8], const SphParams& p,
-                       const WendlandC2& k, const StepViews& s, XsphSums out[8]) {
+// correct_particle's fluid loop adds for each, in its order (XSPH for every lane where any
+// lane's material has it: a lane whose material has none ignores its sum).
+inline void xsph_sums8(uint32_t i0, __mmask8 lanes, const uint32_t n[8], bool with_xsph,
+                       const SphParams& p, const WendlandC2& k, const StepViews& s,
+                       XsphSums out[8]) {
   const LaneRows lr(i0, lanes, n, list_rows(s, i0, lanes));
   const Vec3T<F8> x_i = gather_xyz(s.pos, lr.self);
   const Vec3T<F8> vstar_i = gather_xyz(s.vstar, lr.self);
@@ -209,10 +212,9 @@ inline void xsph_sums8(uint32_t i0, __mmask8 lanes, const uint32_t n[8], const S
     Vec3T<F8> xs = xsph;
     F8 d = drho_dt;
     add_xsph_terms(p, k, x_ij, pair_r2(x_ij), vstar_i - load_records(s.vstar, j).xyz(),
-                   gather1(s.vstar_volume, j), true, &xs, &d);
-    const Mask8 m{live};
-    xsph = Vec3T<F8>{select(m, xs.x, xsph.x), select(m, xs.y, xsph.y), select(m, xs.z, xsph.z)};
-    drho_dt = select(m, d, drho_dt);
+                   gather1(s.vstar_volume, j), with_xsph, &xs, &d);
+    xsph = select(Mask8{live}, xs, xsph);
+    drho_dt = select(Mask8{live}, d, drho_dt);
   }
   const Lanes8 sx(xsph.x), sy(xsph.y), sz(xsph.z), dr(drho_dt);
   for (int l = 0; l < 8; ++l)

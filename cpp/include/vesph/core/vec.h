@@ -9,7 +9,7 @@
 namespace vesph {
 
 // Vec3T<F>: three numbers of type F. F = float everywhere, and on the CPU also a vector of
-// 8 floats (cpu/lanes8.h), one particle per lane, so the pair physics written once for F
+// 8 floats (cpu/fluid_lanes.h), one particle per lane, so the pair physics written once for F
 // runs 8 particles at a time there.
 template <class F>
 struct Vec3T {
@@ -85,7 +85,7 @@ VESPH_HD VESPH_INLINE F norm2(const Vec3T<F>& a) {
 }
 VESPH_HD VESPH_INLINE float norm(const Vec3& a) { return sqrtf(norm2(a)); }
 
-// The float forms of what lane-generic physics calls (cpu/lanes8.h has the 8-lane ones):
+// The float forms of what lane-generic physics calls (cpu/fluid_lanes.h has the 8-lane ones):
 // a square root, |x|, and c ? a : b.
 VESPH_HD VESPH_INLINE float lane_sqrt(float x) { return sqrtf(x); }
 VESPH_HD VESPH_INLINE float lane_abs(float x) { return fabsf(x); }

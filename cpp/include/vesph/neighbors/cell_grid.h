@@ -128,6 +128,8 @@ struct GridView {
   // whole, so a search is a branch-free scan and the pair loop a single loop over the list,
   // instead of a loop over each chunk's bits (a mispredicted exit per row). Stores stay
   // inside out[0, cap): a row may end where another thread's row begins.
+  // Whether collect() is on: the coordinate arrays, the mask compares, VESPH_CPU_COLLECT.
+  bool collects() const { return soa && soa_masks && collect_hits; }
   uint32_t collect(uint32_t i, const Vec3& x_i, float radius2, uint32_t* out, uint32_t cap) const {
     uint32_t n = 0;
     const __m256 xi = _mm256_set1_ps(x_i.x), yi = _mm256_set1_ps(x_i.y), zi = _mm256_set1_ps(x_i.z),

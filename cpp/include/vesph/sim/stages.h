@@ -119,7 +119,8 @@ struct FluidSums {
 // (<= 2h) into s.merge.near, merging's first question, so it needs no search of its own.
 // kVerlet (p.verlet on): this is the whole step: it writes the next state (pos_out, velrho_out,
 // prev_out) and the executor runs no stage 4-5.
-// pre (CPU): i's fluid sums, already computed (kRecord, index lists): no fluid search here.
+// pre (CPU): i's fluid sums, already computed (the 8-lane loop, from index lists or scratch
+// rows): no fluid search here.
 template <bool kRecord = false, bool kCountNear = false, bool kVerlet = false>
 VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, const WendlandC2& k,
                                              const StepGrids& grids, const StepViews& s, float dt,
@@ -204,8 +205,7 @@ VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, con
   (void)pre;
 #endif
 #if defined(VESPH_AVX512_MASKS)
-  if (kRecord && !s.nlist.hit_masks && s.nlist.slot_stride == 1 && grids.fluid.soa &&
-      grids.fluid.soa_masks && grids.fluid.collect_hits) {
+  if (kRecord && !s.nlist.hit_masks && s.nlist.slot_stride == 1 && grids.fluid.collects()) {
     // The list first (a branch-free scan), then the pairs in its order: the same
     // neighbours, order and values as the hit loop below.
     n_listed = grids.fluid.collect(i, x_i, k.support2, list, s.nlist.cap);
