@@ -36,7 +36,13 @@ message(STATUS "vesph: CUDA backend ${VESPH_WITH_CUDA}")
 add_library(vesph_core STATIC cpp/src/common.cpp cpp/src/cpu/cpu_backend.cpp)
 target_include_directories(vesph_core PUBLIC cpp/include PRIVATE cpp/src)
 target_link_libraries(vesph_core PUBLIC OpenMP::OpenMP_CXX)
-if(VESPH_NATIVE)
+# VESPH_MARCH names the target CPU for gcc's -march (x86-64-v3: AVX2 + FMA, the CPU
+# backend's 8-lane loops; x86-64-v4: AVX-512) for a build run on other machines than the
+# one it is made on; empty: this machine's (-march=native), or x86-64-v2 with VESPH_NATIVE OFF.
+set(VESPH_MARCH "" CACHE STRING "gcc -march for the CPU code (empty: native)")
+if(NOT VESPH_MARCH STREQUAL "")
+  set(VESPH_ARCH_FLAG -march=${VESPH_MARCH})
+elseif(VESPH_NATIVE)
   set(VESPH_ARCH_FLAG -march=native)
 else()
   set(VESPH_ARCH_FLAG -march=x86-64-v2)
@@ -81,4 +87,19 @@ if(VESPH_BUILD_TESTS)
   target_compile_options(vesph_cpp_tests PRIVATE -O2 ${VESPH_CPU_FLAGS})
   include(GoogleTest)
   gtest_discover_tests(vesph_cpp_tests)
+  # The 8-lane code as an AVX2-only CPU compiles it (simd8.h's other half), where this
+  # machine's build takes AVX-512: the candidate test, collect() and the lanes against the
+  # float code. Its own executable (not linked with vesph_core, whose inline functions are
+  # this machine's build of the same names); it skips itself on a CPU without AVX2.
+  include(CheckCXXCompilerFlag)
+  check_cxx_compiler_flag(-march=x86-64-v3 VESPH_HAS_MARCH_V3)
+  if(VESPH_HAS_MARCH_V3 AND CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64")
+    add_executable(vesph_cpp_tests_avx2 tests/cpp/test_grid.cpp tests/cpp/test_lanes.cpp
+                   tests/cpp/main_avx2.cpp cpp/src/common.cpp)
+    target_include_directories(vesph_cpp_tests_avx2 PRIVATE cpp/include cpp/src)
+    target_link_libraries(vesph_cpp_tests_avx2 PRIVATE OpenMP::OpenMP_CXX GTest::gtest)
+    target_compile_options(vesph_cpp_tests_avx2 PRIVATE -O2 -march=x86-64-v3 -fno-math-errno)
+    target_compile_definitions(vesph_cpp_tests_avx2 PRIVATE VESPH_TEST_AVX2=1)
+    gtest_discover_tests(vesph_cpp_tests_avx2 TEST_PREFIX avx2.)
+  endif()
 endif()

@@ -117,7 +117,7 @@ void check_against_brute_force(int reach, bool clip, bool outside, bool soa = fa
     ASSERT_EQ(got, want) << "particle " << s << " reach " << reach << " clip " << clip << " soa "
                          << soa;
     checked += want.size();
-#if defined(VESPH_AVX512_MASKS)
+#if defined(VESPH_SIMD8)
     if (soa) {  // collect(): the same list at once; a short row: counted, nothing written past it
       const uint32_t n_want = static_cast<uint32_t>(want.size());
       for (uint32_t cap : {n_want + 40, n_want, n_want / 2}) {

@@ -377,12 +377,12 @@ class CpuBackend final : public Backend {
         };
         uint32_t listed[8] = {};
         FluidSums sums[8];
-        __mmask8 lanes = 0;
+        uint32_t lanes = 0;
         for (uint32_t l = 0; l < m; ++l) {
           const uint32_t i = i0 + l;
           if (!lane_particle(i, v)) continue;
           listed[l] = grids.fluid.collect(i, xyz(v.pos[i]), kernel_.support2, row_of(i), cap);
-          if (listed[l] <= cap) lanes = static_cast<__mmask8>(lanes | (1u << l));
+          if (listed[l] <= cap) lanes |= 1u << l;
         }
         if (lanes) {
           const uint32_t first = static_cast<uint32_t>(__builtin_ctz(lanes));
@@ -411,14 +411,14 @@ class CpuBackend final : public Backend {
       parallel_for_blocks8(threads_, n, [&](uint32_t i0, uint32_t m) {
         uint32_t listed[8] = {};
         XsphSums sums[8];
-        __mmask8 lanes = 0;
+        uint32_t lanes = 0;
         bool with_xsph = false;  // does any lane's material smooth (else its sum is not read)
         for (uint32_t l = 0; l < m; ++l) {
           const uint32_t i = i0 + l;
           if (!lane_particle(i, v)) continue;
           listed[l] = v.nlist.count[i - v.n_boundary];
           if (listed[l] > v.nlist.cap) continue;
-          lanes = static_cast<__mmask8>(lanes | (1u << l));
+          lanes |= 1u << l;
           with_xsph = with_xsph || p.materials[material_of(v.pos[i])].xsph_eps > 0.0f;
         }
         if (lanes && (with_xsph || p.symplectic_density))

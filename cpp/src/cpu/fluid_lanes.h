@@ -1,6 +1,6 @@
-// The sweeps' fluid pair loops for 8 particles at once (CPU, AVX-512VL): one particle per
-// lane of 8 floats, each lane walking its own neighbour list in its own order, so every lane
-// computes what the one-particle loop computes for it, operation for operation (the pair
+// The sweeps' fluid pair loops for 8 particles at once (CPU, AVX2 or AVX-512VL: simd8.h): one
+// particle per lane of 8 floats, each lane walking its own neighbour list in its own order, so
+// every lane computes what the one-particle loop computes for it, operation for operation (the pair
 // functions are the same templates, stages.h and physics/, instantiated for F8), and the
 // sums come out bit for bit the same. The one-particle loop's ~75 instructions per pair are
 // shared by 8 pairs here; the neighbours' records come in as 16-byte loads and a transpose.
@@ -10,7 +10,7 @@
 
 #include "vesph/sim/stages.h"
 
-#if defined(VESPH_AVX512_MASKS)
+#if defined(VESPH_SIMD8)
 #define VESPH_CPU_LANES 1
 
 namespace vesph {
@@ -18,10 +18,6 @@ namespace vesph {
 // 8 floats, one particle each. The arithmetic is GCC's generic vector arithmetic, which
 // rounds (and contracts a * b + c into an FMA) exactly as the float code does.
 typedef float V8f __attribute__((vector_size(32)));
-
-struct Mask8 {
-  __mmask8 m;
-};
 
 struct F8 {
   V8f v;
@@ -38,9 +34,9 @@ VESPH_INLINE F8 operator/(F8 a, F8 b) { return F8(a.v / b.v); }
 VESPH_INLINE F8 operator-(F8 a) { return F8(-a.v); }
 VESPH_INLINE F8& operator+=(F8& a, F8 b) { return a = a + b; }
 VESPH_INLINE F8& operator-=(F8& a, F8 b) { return a = a - b; }
-VESPH_INLINE Mask8 operator<(F8 a, F8 b) { return {_mm256_cmp_ps_mask(a.m(), b.m(), _CMP_LT_OQ)}; }
-VESPH_INLINE Mask8 operator>(F8 a, F8 b) { return {_mm256_cmp_ps_mask(a.m(), b.m(), _CMP_GT_OQ)}; }
-VESPH_INLINE F8 select(Mask8 c, F8 a, F8 b) { return F8(_mm256_mask_blend_ps(c.m, b.m(), a.m())); }
+VESPH_INLINE Mask8 operator<(F8 a, F8 b) { return lanes_lt(a.m(), b.m()); }
+VESPH_INLINE Mask8 operator>(F8 a, F8 b) { return lanes_gt(a.m(), b.m()); }
+VESPH_INLINE F8 select(Mask8 c, F8 a, F8 b) { return F8(blend(c, a.m(), b.m())); }
 VESPH_INLINE F8 lane_fma(F8 a, F8 b, F8 c) { return F8(_mm256_fmadd_ps(a.m(), b.m(), c.m())); }
 VESPH_INLINE F8 lane_sqrt(F8 x) { return F8(_mm256_sqrt_ps(x.m())); }
 VESPH_INLINE F8 lane_abs(F8 x) {
@@ -70,7 +66,7 @@ struct BlockRows {
 };
 
 // The block's rows in the neighbour lists (sorted particle i's row: i - n_boundary).
-inline BlockRows list_rows(const StepViews& s, uint32_t i0, __mmask8 lanes) {
+inline BlockRows list_rows(const StepViews& s, uint32_t i0, uint32_t lanes) {
   const uint32_t first = static_cast<uint32_t>(__builtin_ctz(lanes));
   return BlockRows{s.nlist.index + size_t(i0 + first - s.n_boundary) * s.nlist.row_stride,
                    s.nlist.row_stride};
@@ -83,10 +79,9 @@ struct LaneRows {
   __m256i row;           // each lane's row offset from `rows`, in entries
   __m256i count;         // each lane's entries (0: lane off)
   __m256i self;          // each lane's particle index
-  __mmask8 lanes;
   uint32_t longest;
 
-  LaneRows(uint32_t i0, __mmask8 on, const uint32_t n[8], BlockRows br) : lanes(on) {
+  LaneRows(uint32_t i0, uint32_t on, const uint32_t n[8], BlockRows br) {
     const uint32_t first = static_cast<uint32_t>(__builtin_ctz(on));
     rows = br.first_row;
     alignas(32) int32_t row_at[8], n_at[8];
@@ -99,18 +94,14 @@ struct LaneRows {
     }
     row = _mm256_load_si256(reinterpret_cast<const __m256i*>(row_at));
     count = _mm256_load_si256(reinterpret_cast<const __m256i*>(n_at));
-    self = _mm256_mask_mov_epi32(
-        _mm256_set1_epi32(int(i0 + first)), on,
-        _mm256_add_epi32(_mm256_set1_epi32(int(i0)), _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7)));
+    self = blend(mask_from_bits(on), _mm256_add_epi32(_mm256_set1_epi32(int(i0)), lane_iota()),
+                 _mm256_set1_epi32(int(i0 + first)));
   }
-  // The lanes whose list has an entry c, and those entries (0 in the other lanes).
-  __mmask8 live(uint32_t c) const {
-    return _mm256_mask_cmplt_epi32_mask(lanes, _mm256_set1_epi32(int(c)), count);
-  }
-  __m256i at(uint32_t c, __mmask8 live) const {
-    return _mm256_mmask_i32gather_epi32(_mm256_setzero_si256(), live,
-                                        _mm256_add_epi32(row, _mm256_set1_epi32(int(c))),
-                                        reinterpret_cast<const int*>(rows), 4);
+  // The lanes whose list has an entry c (a lane off counts 0), and those entries (0 in the
+  // other lanes).
+  Mask8 live(uint32_t c) const { return lanes_lt(_mm256_set1_epi32(int(c)), count); }
+  __m256i at(uint32_t c, Mask8 live) const {
+    return gather_live(live, rows, _mm256_add_epi32(row, _mm256_set1_epi32(int(c))));
   }
 };
 
@@ -155,7 +146,7 @@ struct Lanes8 {
 // lists, or scratch rows where a step keeps none), into out[l]: what interact_particle's
 // fluid loop adds for each, in its order.
 template <bool kCountNear>
-void fluid_sums8(uint32_t i0, __mmask8 lanes, const uint32_t n[8], BlockRows rows,
+void fluid_sums8(uint32_t i0, uint32_t lanes, const uint32_t n[8], BlockRows rows,
                  const SphParams& p, const WendlandC2& k, const StepViews& s, FluidSums out[8]) {
   const LaneRows lr(i0, lanes, n, rows);
   const Vec3T<F8> x_i = gather_xyz(s.pos, lr.self);
@@ -166,18 +157,16 @@ void fluid_sums8(uint32_t i0, __mmask8 lanes, const uint32_t n[8], BlockRows row
   __m256i near = _mm256_setzero_si256();
   const F8 conn_r2 = p.connection_radius * p.connection_radius;
   for (uint32_t c = 0; c < lr.longest; ++c) {
-    const __mmask8 live = lr.live(c);
+    const Mask8 live = lr.live(c);
     const __m256i j = lr.at(c, live);
     const Records8 pos_j = load_records(s.pos, j), vr_j = load_records(s.velrho, j);
     const Vec3T<F8> x_ij = x_i - pos_j.xyz();
     const F8 r2 = pair_r2(x_ij);
-    if constexpr (kCountNear)
-      near = _mm256_mask_add_epi32(near, static_cast<__mmask8>(live & (r2 < conn_r2).m), near,
-                                   _mm256_set1_epi32(1));
+    if constexpr (kCountNear) near = count_lanes(near, live & (r2 < conn_r2));
     ForceAccumulatorT<F8> g = f;
     add_pair_terms(p, k, x_ij, r2, v_i - vr_j.xyz(), rho_i, vr_j.w, p_over_rho2_i,
                    gather1(s.p_over_rho2, j), true, &g);
-    f = select(Mask8{live}, g, f);
+    f = select(live, g, f);
   }
   const Lanes8 drho(f.drho_dt), ax(f.acc.x), ay(f.acc.y), az(f.acc.z), num(f.mu.num), den(f.mu.den);
   alignas(32) int32_t near_l[8];
@@ -197,7 +186,7 @@ void fluid_sums8(uint32_t i0, __mmask8 lanes, const uint32_t n[8], BlockRows row
 // fluid neighbours of the particles i0 + l whose bit is set in `lanes`, into out[l]: what
 // correct_particle's fluid loop adds for each, in its order (XSPH for every lane where any
 // lane's material has it: a lane whose material has none ignores its sum).
-inline void xsph_sums8(uint32_t i0, __mmask8 lanes, const uint32_t n[8], bool with_xsph,
+inline void xsph_sums8(uint32_t i0, uint32_t lanes, const uint32_t n[8], bool with_xsph,
                        const SphParams& p, const WendlandC2& k, const StepViews& s,
                        XsphSums out[8]) {
   const LaneRows lr(i0, lanes, n, list_rows(s, i0, lanes));
@@ -206,15 +195,15 @@ inline void xsph_sums8(uint32_t i0, __mmask8 lanes, const uint32_t n[8], bool wi
   Vec3T<F8> xsph{0.0f, 0.0f, 0.0f};
   F8 drho_dt = 0.0f;
   for (uint32_t c = 0; c < lr.longest; ++c) {
-    const __mmask8 live = lr.live(c);
+    const Mask8 live = lr.live(c);
     const __m256i j = lr.at(c, live);
     const Vec3T<F8> x_ij = x_i - load_records(s.pos, j).xyz();
     Vec3T<F8> xs = xsph;
     F8 d = drho_dt;
     add_xsph_terms(p, k, x_ij, pair_r2(x_ij), vstar_i - load_records(s.vstar, j).xyz(),
                    gather1(s.vstar_volume, j), with_xsph, &xs, &d);
-    xsph = select(Mask8{live}, xs, xsph);
-    drho_dt = select(Mask8{live}, d, drho_dt);
+    xsph = select(live, xs, xsph);
+    drho_dt = select(live, d, drho_dt);
   }
   const Lanes8 sx(xsph.x), sy(xsph.y), sz(xsph.z), dr(drho_dt);
   for (int l = 0; l < 8; ++l)

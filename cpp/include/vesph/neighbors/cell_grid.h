@@ -9,11 +9,7 @@
 
 #include <cstdint>
 
-#if !defined(__CUDA_ARCH__) && defined(__AVX512F__) && defined(__AVX512VL__)
-#include <immintrin.h>
-#define VESPH_AVX512_MASKS 1
-#endif
-
+#include "vesph/core/simd8.h"
 #include "vesph/core/vec.h"
 
 namespace vesph {
@@ -120,34 +116,34 @@ struct GridView {
     search<true>(i, x_i, pos, radius2, rec, fn);
   }
 
-#if defined(VESPH_AVX512_MASKS)
+#if defined(VESPH_SIMD8)
   // Host, with soa and soa_masks: the sorted indices of every j != i within radius2, in
   // for_each_neighbor's order, written to out[0, min(n, cap)); returns n (n > cap: out is
   // incomplete). Each 8 candidates are compared as soa_hits compares them (the same
-  // neighbours) and their hits compressed into a vector of indices (vpcompressd) stored
-  // whole, so a search is a branch-free scan and the pair loop a single loop over the list,
-  // instead of a loop over each chunk's bits (a mispredicted exit per row). Stores stay
-  // inside out[0, cap): a row may end where another thread's row begins.
+  // neighbours) and their hits compressed into a vector of indices (simd8.h: vpcompressd,
+  // or a permutation on AVX2) stored whole, so a search is a branch-free scan and the pair
+  // loop a single loop over the list, instead of a loop over each chunk's bits (a
+  // mispredicted exit per row). Stores stay inside out[0, cap): a row may end where another
+  // thread's row begins.
   // Whether collect() is on: the coordinate arrays, the mask compares, VESPH_CPU_COLLECT.
   bool collects() const { return soa && soa_masks && collect_hits; }
   uint32_t collect(uint32_t i, const Vec3& x_i, float radius2, uint32_t* out, uint32_t cap) const {
     uint32_t n = 0;
     const __m256 xi = _mm256_set1_ps(x_i.x), yi = _mm256_set1_ps(x_i.y), zi = _mm256_set1_ps(x_i.z),
                  r2 = _mm256_set1_ps(radius2);
-    const __m256i lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
     for_each_row(x_i, radius2, [&](uint32_t begin, uint32_t end) VESPH_LAMBDA_INLINE {
       for (uint32_t c0 = begin; c0 < end; c0 += 8) {
         const uint32_t left = end - c0;
-        __mmask8 live = left >= 8 ? __mmask8(0xFF) : __mmask8((1u << left) - 1u);
-        if (i - c0 < 8) live = static_cast<__mmask8>(live & ~(1u << (i - c0)));
-        const __mmask8 hit = hits8(soa + c0, soa_n, live, xi, yi, zi, r2);
+        uint32_t live = left >= 8 ? 0xFFu : (1u << left) - 1u;
+        if (i - c0 < 8) live &= ~(1u << (i - c0));
+        const uint32_t hit = hits8(soa + c0, soa_n, mask_from_bits(live), xi, yi, zi, r2);
         const __m256i idx =
-            _mm256_maskz_compress_epi32(hit, _mm256_add_epi32(lane, _mm256_set1_epi32(int(c0))));
+            compress(hit, _mm256_add_epi32(lane_iota(), _mm256_set1_epi32(int(c0))));
         const uint32_t k = static_cast<uint32_t>(__builtin_popcount(hit));
         if (n + 8 <= cap)
           _mm256_storeu_si256(reinterpret_cast<__m256i*>(out + n), idx);
         else if (n + k <= cap)
-          _mm256_mask_storeu_epi32(out + n, static_cast<__mmask8>((1u << k) - 1u), idx);
+          store_first(out + n, k, idx);
         n += k;
       }
     });
@@ -168,11 +164,11 @@ struct GridView {
   }
 
  private:
-#if defined(VESPH_AVX512_MASKS)
+#if defined(VESPH_SIMD8)
   // The hit mask of m <= 32 candidates from the coordinate arrays (x at sx, y and z n
-  // floats on): 8-lane compares straight into mask registers, lanes past m neither loaded
-  // nor set (no scalar tail, no r^2 through the stack). 8 lanes, not 16: the 512-bit form
-  // measured 14% slower on sweep 1 (100k, one thread, the 2-core development VM) where
+  // floats on): 8-lane compares (into mask registers with AVX-512VL), lanes past m neither
+  // loaded nor set (no scalar tail, no r^2 through the stack). 8 lanes, not 16: the 512-bit
+  // form measured 14% slower on sweep 1 (100k, one thread, the 2-core development VM) where
   // this one is 6% faster than the portable loop. r^2 is rounded as gcc rounds the
   // portable loop's vector body, fma(dz, dz, fma(dx, dx, dy dy)): the same neighbours.
   static uint32_t soa_hits(const float* sx, uint32_t n, uint32_t m, const Vec3& x_i,
@@ -182,19 +178,19 @@ struct GridView {
     uint32_t mask = 0;
     for (uint32_t h = 0; h < m; h += 8) {
       const uint32_t left = m - h;
-      const __mmask8 live = left >= 8 ? __mmask8(0xFF) : __mmask8((1u << left) - 1u);
-      mask |= uint32_t(hits8(sx + h, n, live, xi, yi, zi, r2)) << h;
+      const uint32_t live = left >= 8 ? 0xFFu : (1u << left) - 1u;
+      mask |= hits8(sx + h, n, mask_from_bits(live), xi, yi, zi, r2) << h;
     }
     return mask;
   }
-  // The hits among the `live` lanes of 8 candidates at x (y and z n floats on).
-  static __mmask8 hits8(const float* x, uint32_t n, __mmask8 live, __m256 xi, __m256 yi, __m256 zi,
+  // The hits (bit l: lane l) among the `live` lanes of 8 candidates at x (y and z n floats on).
+  static uint32_t hits8(const float* x, uint32_t n, Mask8 live, __m256 xi, __m256 yi, __m256 zi,
                         __m256 r2) {
-    const __m256 dx = _mm256_sub_ps(xi, _mm256_maskz_loadu_ps(live, x));
-    const __m256 dy = _mm256_sub_ps(yi, _mm256_maskz_loadu_ps(live, x + n));
-    const __m256 dz = _mm256_sub_ps(zi, _mm256_maskz_loadu_ps(live, x + 2 * size_t(n)));
+    const __m256 dx = _mm256_sub_ps(xi, load_live(live, x));
+    const __m256 dy = _mm256_sub_ps(yi, load_live(live, x + n));
+    const __m256 dz = _mm256_sub_ps(zi, load_live(live, x + 2 * size_t(n)));
     const __m256 d2 = _mm256_fmadd_ps(dz, dz, _mm256_fmadd_ps(dx, dx, _mm256_mul_ps(dy, dy)));
-    return _mm256_mask_cmp_ps_mask(live, d2, r2, _CMP_LT_OQ);
+    return bits(lanes_lt(d2, r2) & live);
   }
 #endif
 
@@ -237,7 +233,7 @@ struct GridView {
           mask |= static_cast<uint32_t>(hit) << c;
         }
 #else
-#if defined(VESPH_AVX512_MASKS)
+#if defined(VESPH_SIMD8)
         if (soa && soa_masks) {
           mask = soa_hits(soa + c0, soa_n, m, x_i, radius2);
         } else

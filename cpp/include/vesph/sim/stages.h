@@ -204,7 +204,7 @@ VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, con
 #else
   (void)pre;
 #endif
-#if defined(VESPH_AVX512_MASKS)
+#if defined(VESPH_SIMD8)
   if (kRecord && !s.nlist.hit_masks && s.nlist.slot_stride == 1 && grids.fluid.collects()) {
     // The list first (a branch-free scan), then the pairs in its order: the same
     // neighbours, order and values as the hit loop below.
