@@ -72,6 +72,37 @@ if(VESPH_PYTHON)
   nanobind_add_module(_core NB_STATIC cpp/src/bindings/module.cpp)
   target_link_libraries(_core PRIVATE vesph_core)
   install(TARGETS _core LIBRARY DESTINATION vesph)
+  # vesph/_build.py: the x86 instruction-set extensions the CPU code was compiled for (gcc's
+  # predefined macros under VESPH_ARCH_FLAG, as /proc/cpuinfo names them), so that importing
+  # vesph on a CPU without one of them fails with that said (vesph/cpu_check.py) instead of
+  # an illegal instruction: -march=native on one machine of a farm, run on an older one.
+  set(VESPH_CPU_FEATURES "")
+  if(CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64")
+    execute_process(COMMAND ${CMAKE_CXX_COMPILER} ${VESPH_ARCH_FLAG} -dM -E -x c++ /dev/null
+                    OUTPUT_VARIABLE _vesph_macros ERROR_QUIET)
+    foreach(pair SSE3:pni SSSE3:ssse3 SSE4_1:sse4_1 SSE4_2:sse4_2 POPCNT:popcnt AVX:avx
+                 AVX2:avx2 FMA:fma F16C:f16c BMI:bmi1 BMI2:bmi2 LZCNT:abm MOVBE:movbe
+                 AVX512F:avx512f AVX512VL:avx512vl AVX512BW:avx512bw AVX512DQ:avx512dq
+                 AVX512CD:avx512cd AVX512IFMA:avx512ifma AVX512VBMI:avx512vbmi
+                 AVX512VBMI2:avx512_vbmi2 AVX512VNNI:avx512_vnni AVX512BITALG:avx512_bitalg
+                 AVX512VPOPCNTDQ:avx512_vpopcntdq AVX512BF16:avx512_bf16
+                 AVX512FP16:avx512_fp16 AVXVNNI:avx_vnni GFNI:gfni VAES:vaes
+                 VPCLMULQDQ:vpclmulqdq)
+      string(REPLACE ":" ";" kv ${pair})
+      list(GET kv 0 macro)
+      list(GET kv 1 flag)
+      if(_vesph_macros MATCHES "#define __${macro}__ 1")
+        string(APPEND VESPH_CPU_FEATURES "\"${flag}\", ")
+      endif()
+    endforeach()
+  endif()
+  file(CONFIGURE OUTPUT ${CMAKE_CURRENT_BINARY_DIR}/_build.py CONTENT
+"\"\"\"Written at build time (CMakeLists.txt): what vesph's CPU code was compiled for.\"\"\"
+
+MARCH = \"${VESPH_ARCH_FLAG}\"
+CPU_FEATURES = (${VESPH_CPU_FEATURES})
+")
+  install(FILES ${CMAKE_CURRENT_BINARY_DIR}/_build.py DESTINATION vesph)
   # The scenes ship inside the package (vesph/scenes/*.toml).
   install(DIRECTORY scenes/ DESTINATION vesph/scenes FILES_MATCHING PATTERN "*.toml")
 endif()

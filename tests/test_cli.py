@@ -116,3 +116,34 @@ def test_info():
     assert "cpu" in info["backends_compiled"] and info["cpu_threads"] >= 1
     # make installs the MPI wheels, and vesph reports them without starting MPI.
     assert "mpi4py" in info["mpi"] and "mpich" in info["mpi"]
+    # The build's -march and its lane loops: this CPU has AVX2 + FMA and the default build is
+    # native, so the lanes are compiled in; the plain text says which.
+    assert info["cpu_build"].startswith("-march=")
+    assert info["cpu_lanes"] in ("AVX-512VL", "AVX2")
+    text = vesph("info").stdout
+    assert f"8-particle lane loops ({info['cpu_lanes']})" in text
+
+
+def test_cpu_check_names_what_this_cpu_lacks(tmp_path, monkeypatch):
+    """An install built for extensions this CPU lacks fails on import with what is missing
+    and how to rebuild, not with an illegal instruction (vesph/cpu_check.py)."""
+    from vesph import _build, cpu_check
+    from vesph.errors import BackendError
+
+    flags = cpu_check.cpu_flags()
+    assert flags and "sse2" in flags  # /proc/cpuinfo read
+    assert cpu_check.missing_features(_build.CPU_FEATURES, flags) == []  # built here, runs here
+    assert "avx2" in _build.CPU_FEATURES  # native on this CPU (AVX2 + FMA or AVX-512)
+    cpu_check.check(flags)  # passes
+    older = flags - {"avx2", "fma", "avx512f", "avx512vl"}
+    with pytest.raises(BackendError, match=r"with avx2, fma.*which this CPU lacks") as e:
+        cpu_check.check(older)
+    assert "VESPH_MARCH=x86-64-v3" in str(e.value) and "\n" not in str(e.value)
+    monkeypatch.setenv("VESPH_CPU_CHECK", "0")  # the way out where a kernel hides a flag
+    cpu_check.check(older)
+    monkeypatch.delenv("VESPH_CPU_CHECK")
+    # A /proc/cpuinfo without flags (or none at all): nothing to compare, no error.
+    (tmp_path / "cpuinfo").write_text("processor\t: 0\n")
+    assert cpu_check.cpu_flags(tmp_path / "cpuinfo") is None
+    assert cpu_check.cpu_flags(tmp_path / "absent") is None
+    cpu_check.check(set(_build.CPU_FEATURES))

@@ -64,14 +64,18 @@ def _same_everywhere(exc: VesphError) -> bool:
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
-    from vesph import __version__, _core
+    from vesph import __version__
+    from vesph.simulation import _core as load_core
 
+    _core = load_core()
     gpus = [_core.cuda_device_name(i) for i in range(_core.cuda_device_count())]
     info = {
         "version": __version__,
         "backends_compiled": ["cpu"] + (["cuda"] if _core.cuda_compiled() else []),
         "gpus": gpus,
         "cpu_threads": _core.openmp_threads(),
+        "cpu_build": _cpu_build(),
+        "cpu_lanes": _core.cpu_lane_isa(),
         "python": sys.version.split()[0],
         "mpi": _mpi_versions(),
     }
@@ -82,11 +86,24 @@ def _cmd_info(args: argparse.Namespace) -> int:
         print(f"backends compiled in: {', '.join(info['backends_compiled'])}")
         print(f"GPUs found: {', '.join(gpus) if gpus else 'none'}")
         print(f"CPU threads (OpenMP): {info['cpu_threads']}")
+        lanes = info["cpu_lanes"]
+        print(f"CPU code: {info['cpu_build']}; " + (
+            f"8-particle lane loops ({lanes})" if lanes else
+            "one particle at a time (no AVX2 + FMA in the build: VESPH_MARCH=x86-64-v3)"))
         mpi = info["mpi"]
         print("MPI (several ranks): " + (
             ", ".join(f"{k} {v}" for k, v in mpi.items()) + " (mpirun -n K vesph run ...)"
             if "mpi4py" in mpi else "not installed (pip install 'vesph[mpi]')"))
     return 0
+
+
+def _cpu_build() -> str:
+    """The -march the CPU code was built with (vesph/_build.py, written by CMake)."""
+    try:
+        from vesph import _build
+    except ImportError:
+        return "unknown"
+    return _build.MARCH
 
 
 def _mpi_versions() -> dict:

@@ -23,6 +23,9 @@ BACKENDS = ("auto", "cpu", "cuda")
 
 
 def _core():
+    from vesph.cpu_check import check
+
+    check()  # before the module loads: its code may use extensions this CPU lacks
     try:
         from vesph import _core as core
     except ImportError as exc:  # pragma: no cover - only on a broken install

@@ -511,6 +511,16 @@ class CpuBackend final : public Backend {
 
 }  // namespace
 
+const char* cpu_lane_isa() {
+#if defined(VESPH_SIMD8_AVX512)
+  return "AVX-512VL";
+#elif defined(VESPH_CPU_LANES)
+  return "AVX2";
+#else
+  return "";
+#endif
+}
+
 std::unique_ptr<Backend> make_cpu_backend(const InitialState& init, int threads) {
   return std::make_unique<CpuBackend>(init, threads);
 }

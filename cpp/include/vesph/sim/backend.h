@@ -115,6 +115,9 @@ class Backend {
 };
 
 std::unique_ptr<Backend> make_cpu_backend(const InitialState& init, int threads);
+// The instruction set of the CPU backend's 8-lane loops as built: "AVX-512VL", "AVX2" or ""
+// (none: the one-particle loops everywhere).
+const char* cpu_lane_isa();
 bool cuda_compiled();
 int cuda_device_count();  // 0 when not compiled or no GPU
 std::string cuda_device_name(int device);
