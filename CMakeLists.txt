@@ -78,8 +78,17 @@ if(VESPH_PYTHON)
   # an illegal instruction: -march=native on one machine of a farm, run on an older one.
   set(VESPH_CPU_FEATURES "")
   if(CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64")
-    execute_process(COMMAND ${CMAKE_CXX_COMPILER} ${VESPH_ARCH_FLAG} -dM -E -x c++ /dev/null
+    separate_arguments(_vesph_user_flags UNIX_COMMAND "${CMAKE_CXX_FLAGS}")
+    execute_process(COMMAND ${CMAKE_CXX_COMPILER} ${_vesph_user_flags} ${VESPH_ARCH_FLAG} -dM -E
+                            -x c++ /dev/null
                     OUTPUT_VARIABLE _vesph_macros ERROR_QUIET)
+    # A native build needs only what this machine's kernel lists: a feature the CPU has but
+    # an older kernel does not name would otherwise stop the import on this very machine.
+    set(_vesph_cpuinfo "")
+    if(VESPH_ARCH_FLAG STREQUAL "-march=native" AND EXISTS /proc/cpuinfo)
+      file(STRINGS /proc/cpuinfo _vesph_cpuinfo REGEX "^flags" LIMIT_COUNT 1)
+      string(APPEND _vesph_cpuinfo " ")
+    endif()
     foreach(pair SSE3:pni SSSE3:ssse3 SSE4_1:sse4_1 SSE4_2:sse4_2 POPCNT:popcnt AVX:avx
                  AVX2:avx2 FMA:fma F16C:f16c BMI:bmi1 BMI2:bmi2 LZCNT:abm MOVBE:movbe
                  AVX512F:avx512f AVX512VL:avx512vl AVX512BW:avx512bw AVX512DQ:avx512dq
@@ -87,12 +96,15 @@ if(VESPH_PYTHON)
                  AVX512VBMI2:avx512_vbmi2 AVX512VNNI:avx512_vnni AVX512BITALG:avx512_bitalg
                  AVX512VPOPCNTDQ:avx512_vpopcntdq AVX512BF16:avx512_bf16
                  AVX512FP16:avx512_fp16 AVXVNNI:avx_vnni GFNI:gfni VAES:vaes
-                 VPCLMULQDQ:vpclmulqdq)
+                 VPCLMULQDQ:vpclmulqdq SSE4A:sse4a FMA4:fma4 XOP:xop TBM:tbm
+                 LAHF_SAHF:lahf_lm PRFCHW:3dnowprefetch)
       string(REPLACE ":" ";" kv ${pair})
       list(GET kv 0 macro)
       list(GET kv 1 flag)
       if(_vesph_macros MATCHES "#define __${macro}__ 1")
-        string(APPEND VESPH_CPU_FEATURES "\"${flag}\", ")
+        if(_vesph_cpuinfo STREQUAL "" OR _vesph_cpuinfo MATCHES "[ \t]${flag}[ \t]")
+          string(APPEND VESPH_CPU_FEATURES "\"${flag}\", ")
+        endif()
       endif()
     endforeach()
   endif()

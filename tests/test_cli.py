@@ -116,9 +116,14 @@ def test_info():
     assert "cpu" in info["backends_compiled"] and info["cpu_threads"] >= 1
     # make installs the MPI wheels, and vesph reports them without starting MPI.
     assert "mpi4py" in info["mpi"] and "mpich" in info["mpi"]
-    # The build's -march and its lane loops: this CPU has AVX2 + FMA and the default build is
-    # native, so the lanes are compiled in; the plain text says which.
+    # The build's -march and its lane loops: built with AVX2 + FMA (the default build is
+    # native, and this CPU has them), the lanes are compiled in; the plain text says which.
+    from vesph import _build
+
     assert info["cpu_build"].startswith("-march=")
+    if "avx2" not in _build.CPU_FEATURES or "fma" not in _build.CPU_FEATURES:
+        assert info["cpu_lanes"] == ""
+        return
     assert info["cpu_lanes"] in ("AVX-512VL", "AVX2")
     text = vesph("info").stdout
     assert f"8-particle lane loops ({info['cpu_lanes']})" in text
@@ -133,12 +138,15 @@ def test_cpu_check_names_what_this_cpu_lacks(tmp_path, monkeypatch):
     flags = cpu_check.cpu_flags()
     assert flags and "sse2" in flags  # /proc/cpuinfo read
     assert cpu_check.missing_features(_build.CPU_FEATURES, flags) == []  # built here, runs here
-    assert "avx2" in _build.CPU_FEATURES  # native on this CPU (AVX2 + FMA or AVX-512)
     cpu_check.check(flags)  # passes
+    if "avx2" not in _build.CPU_FEATURES:
+        pytest.skip("a build without AVX2 (VESPH_MARCH / VESPH_NATIVE=OFF)")
     older = flags - {"avx2", "fma", "avx512f", "avx512vl"}
     with pytest.raises(BackendError, match=r"with avx2, fma.*which this CPU lacks") as e:
         cpu_check.check(older)
-    assert "VESPH_MARCH=x86-64-v3" in str(e.value) and "\n" not in str(e.value)
+    hint = "VESPH_MARCH=x86-64-v2" if _build.MARCH == "-march=x86-64-v3" else "VESPH_MARCH=x86-64-v3"
+    assert hint in str(e.value) and "\n" not in str(e.value)
+    assert "x86-64-v2" in cpu_check.rebuild_hint("-march=x86-64-v3")
     monkeypatch.setenv("VESPH_CPU_CHECK", "0")  # the way out where a kernel hides a flag
     cpu_check.check(older)
     monkeypatch.delenv("VESPH_CPU_CHECK")

@@ -65,9 +65,14 @@ def _same_everywhere(exc: VesphError) -> bool:
 
 def _cmd_info(args: argparse.Namespace) -> int:
     from vesph import __version__
+    from vesph.errors import BackendError
     from vesph.simulation import _core as load_core
 
-    _core = load_core()
+    try:
+        _core = load_core()
+    except BackendError as exc:  # e.g. a build for extensions this CPU lacks: say which build
+        print(f"vesph {__version__}; CPU code: {_cpu_build()}")
+        raise exc
     gpus = [_core.cuda_device_name(i) for i in range(_core.cuda_device_count())]
     info = {
         "version": __version__,

@@ -11,13 +11,20 @@ from __future__ import annotations
 
 import os
 import platform
+import sys
 from pathlib import Path
 
 from vesph.errors import BackendError
 
-REBUILD = ("rebuild on this machine (pip install .), or for every CPU of x86-64-v3 "
-           "(AVX2) and newer: VESPH_MARCH=x86-64-v3 pip install . (VESPH_CPU_CHECK=0 skips "
-           "this check where the kernel does not list a feature the CPU has)")
+
+def rebuild_hint(march: str) -> str:
+    """How to get a build this CPU runs: here, or for a level every such CPU has."""
+    level = "x86-64-v2" if march in ("-march=x86-64-v3", "-march=x86-64-v4") else "x86-64-v3"
+    what = "any x86-64 CPU since 2009, one particle at a time" if level == "x86-64-v2" else \
+        "every CPU with AVX2 + FMA, with the 8-lane loops"
+    return (f"rebuild on this machine (pip install .), or for {what}: VESPH_MARCH={level} "
+            "pip install . (VESPH_CPU_CHECK=0 skips this check where the kernel does not list "
+            "a feature the CPU has)")
 
 
 def cpu_flags(cpuinfo: Path = Path("/proc/cpuinfo")) -> set[str] | None:
@@ -43,6 +50,8 @@ def check(flags: set[str] | None = None) -> None:
     """Raise BackendError when this CPU lacks an extension the CPU code was built for."""
     if os.environ.get("VESPH_CPU_CHECK", "1") == "0":
         return
+    if flags is None and "vesph._core" in sys.modules:  # loaded, so it passed before
+        return
     try:
         from vesph import _build
     except ImportError:  # a source tree without a build: nothing to compare
@@ -53,4 +62,4 @@ def check(flags: set[str] | None = None) -> None:
     if missing:
         raise BackendError(
             f"vesph's CPU code was built with {_build.MARCH} for a CPU with "
-            f"{', '.join(missing)}, which this CPU lacks: {REBUILD}")
+            f"{', '.join(missing)}, which this CPU lacks: {rebuild_hint(_build.MARCH)}")

@@ -4,6 +4,8 @@
 // this machine compiles the core, and for AVX2 only (vesph_cpp_tests_avx2), so both halves
 // of simd8.h are tested on an AVX-512 machine.
 #include <gtest/gtest.h>
+#include <sys/mman.h>
+#include <unistd.h>
 
 #include <cstring>
 #include <random>
@@ -84,13 +86,20 @@ TEST(Simd8, StoreFirstWritesOnlyItsLanes) {
 }
 
 TEST(Simd8, LoadsAndGathersReadOnlyTheLiveLanes) {
-  // The live lanes at the very end of a page-sized array: a lane read past it would fault
-  // no less than give a wrong value; the dead lanes come back 0.
-  std::vector<float> xs(1024);
-  for (size_t c = 0; c < xs.size(); ++c) xs[c] = float(c);
+  // The live lanes at the very end of a readable page, the next page unreadable: a lane
+  // read past them faults; the dead lanes come back 0.
+  const size_t page = static_cast<size_t>(sysconf(_SC_PAGESIZE));
+  void* mem = mmap(nullptr, 2 * page, PROT_READ | PROT_WRITE, MAP_PRIVATE | MAP_ANONYMOUS, -1, 0);
+  ASSERT_NE(mem, MAP_FAILED);
+  ASSERT_EQ(mprotect(static_cast<char*>(mem) + page, page, PROT_NONE), 0);
+  float* end = reinterpret_cast<float*>(static_cast<char*>(mem) + page);
+  for (int c = 1; c <= 8; ++c) end[-c] = float(1000 - c);
   alignas(32) float got[8];
-  _mm256_store_ps(got, load_live(mask_from_bits(0x07u), xs.data() + 1021));
-  for (int l = 0; l < 8; ++l) EXPECT_EQ(got[l], l < 3 ? float(1021 + l) : 0.0f);
+  _mm256_store_ps(got, load_live(mask_from_bits(0x07u), end - 3));
+  for (int l = 0; l < 8; ++l) EXPECT_EQ(got[l], l < 3 ? float(997 + l) : 0.0f) << "lane " << l;
+  _mm256_store_ps(got, load_live(mask_from_bits(0xFFu), end - 8));  // a whole vector, last
+  for (int l = 0; l < 8; ++l) EXPECT_EQ(got[l], float(992 + l));
+  munmap(mem, 2 * page);
   std::vector<uint32_t> table(64);
   for (uint32_t c = 0; c < 64; ++c) table[c] = 1000 + c;
   // Dead lanes' indices far outside the table: not read.
@@ -213,5 +222,98 @@ TEST(Lanes, XsphTermsEqualTheFloatCodeBitForBit) {
       EXPECT_EQ(bits(lane(got_drho, l)), bits(want_drho[l]));
     }
   }
+}
+// fluid_sums8 and xsph_sums8 on a block of 8 particles (some lanes off, lists of unequal
+// lengths in their own orders) against the one-particle loops' sums over the same lists:
+// the rows, the live masks, the record loads and the per-lane selects, bit for bit.
+TEST(Lanes, BlockSumsEqualTheOneParticleSums) {
+  std::mt19937 rng(11);
+  std::uniform_real_distribution<float> u(-1.0f, 1.0f), rho(990.0f, 1010.0f);
+  SphParams p{};
+  p.dp = 0.01f;
+  p.h = 0.015f;
+  p.mass = 1e-3f;
+  p.c0 = 20.0f;
+  p.alpha = 0.01f;
+  p.delta = 0.1f;
+  p.connection_radius = 0.012f;
+  const WendlandC2 k = WendlandC2::make(p.h);
+  const uint32_t n_boundary = 5, n = 70, cap = 24, i0 = 13;
+  std::vector<Vec4> pos(n), velrho(n), vstar(n);
+  std::vector<float> por(n), vol(n);
+  for (uint32_t i = 0; i < n; ++i) {  // within a ball of radius h: every pair inside 2h
+    Vec3 x;
+    do x = Vec3{u(rng), u(rng), u(rng)};
+    while (norm2(x) > 1.0f);
+    pos[i] = Vec4{p.h * x.x, p.h * x.y, p.h * x.z, 0.0f};
+    velrho[i] = Vec4{u(rng), u(rng), u(rng), rho(rng)};
+    vstar[i] = Vec4{u(rng), u(rng), u(rng), rho(rng)};
+    por[i] = 1e-3f * u(rng);
+    vol[i] = 1e-6f * (1.0f + 0.1f * u(rng));
+  }
+  std::vector<uint32_t> index(size_t(n - n_boundary) * cap, 0xFFFFFFFFu);
+  StepViews s{};
+  s.n_total = s.n_active = n;
+  s.n_boundary = n_boundary;
+  s.pos = pos.data();
+  s.velrho = velrho.data();
+  s.p_over_rho2 = por.data();
+  s.vstar = vstar.data();
+  s.vstar_volume = vol.data();
+  s.nlist = NeighborListView{index.data(), nullptr, cap, cap, 1};
+  const uint32_t on = 0xDBu;  // lanes 0, 1, 3, 4, 6, 7
+  uint32_t listed[8] = {};
+  for (uint32_t l = 0; l < 8; ++l) {
+    if (!((on >> l) & 1u)) continue;
+    listed[l] = 3 + (l * 7) % (cap - 3);  // unequal lengths up to the cap
+    uint32_t* row = index.data() + size_t(i0 + l - n_boundary) * cap;
+    for (uint32_t c = 0; c < listed[l]; ++c) {
+      uint32_t j;
+      do j = rng() % n;
+      while (j == i0 + l);
+      row[c] = j;
+    }
+  }
+  FluidSums got1[8];
+  XsphSums got2[8];
+  fluid_sums8<true>(i0, on, listed, list_rows(s, i0, on), p, k, s, got1);
+  xsph_sums8(i0, on, listed, true, p, k, s, got2);
+  const float conn_r2 = p.connection_radius * p.connection_radius;
+  uint32_t near_total = 0, listed_total = 0;
+  for (uint32_t l = 0; l < 8; ++l) {
+    if (!((on >> l) & 1u)) continue;
+    const uint32_t i = i0 + l;
+    const uint32_t* row = index.data() + size_t(i - n_boundary) * cap;
+    const Vec3 x_i = xyz(pos[i]);
+    ForceAccumulator f{0.0f, Vec3{0.0f, 0.0f, 0.0f}, MuMax{}};
+    Vec3 xsph{0.0f, 0.0f, 0.0f};
+    float drho = 0.0f;
+    uint32_t near = 0;
+    for (uint32_t c = 0; c < listed[l]; ++c) {
+      const uint32_t j = row[c];
+      const Vec3 x_ij = pair_offset(x_i, pos[j]);
+      const float r2 = pair_r2(x_ij);
+      near += r2 < conn_r2 ? 1u : 0u;
+      add_pair_terms(p, k, x_ij, r2, xyz(velrho[i]) - xyz(velrho[j]), velrho[i].w, velrho[j].w,
+                     por[i], por[j], true, &f);
+      add_xsph_terms(p, k, x_ij, r2, xyz(vstar[i]) - xyz(vstar[j]), vol[j], true, &xsph, &drho);
+    }
+    EXPECT_EQ(got1[l].n_listed, listed[l]);
+    EXPECT_EQ(got1[l].n_near, near) << "lane " << l;
+    near_total += near;
+    listed_total += listed[l];
+    EXPECT_EQ(bits(got1[l].f.drho_dt), bits(f.drho_dt)) << "lane " << l;
+    EXPECT_EQ(bits(got1[l].f.acc.x), bits(f.acc.x)) << "lane " << l;
+    EXPECT_EQ(bits(got1[l].f.acc.y), bits(f.acc.y)) << "lane " << l;
+    EXPECT_EQ(bits(got1[l].f.acc.z), bits(f.acc.z)) << "lane " << l;
+    EXPECT_EQ(bits(got1[l].f.mu.num), bits(f.mu.num)) << "lane " << l;
+    EXPECT_EQ(bits(got1[l].f.mu.den), bits(f.mu.den)) << "lane " << l;
+    EXPECT_EQ(bits(got2[l].xsph.x), bits(xsph.x)) << "lane " << l;
+    EXPECT_EQ(bits(got2[l].xsph.y), bits(xsph.y)) << "lane " << l;
+    EXPECT_EQ(bits(got2[l].xsph.z), bits(xsph.z)) << "lane " << l;
+    EXPECT_EQ(bits(got2[l].drho_dt), bits(drho)) << "lane " << l;
+  }
+  EXPECT_GT(near_total, 0u);  // the near count is tested on both sides of its radius
+  EXPECT_LT(near_total, listed_total);
 }
 #endif

@@ -5,8 +5,10 @@
 //     masked loads, gathers and a compress instruction;
 //   AVX2 + FMA (x86-64-v3: most desktop and laptop CPUs since 2013): lane masks are vectors
 //     of all-ones / all-zero lanes, and the compress is a permutation from a 2 KB table.
-// Both give the same lanes the same values (only the registers differ), so the neighbours,
-// their order and every sum are the same on either, and the same as the one-particle loops.
+// Both give every lane that is read the same value (only the registers differ; compress's
+// lanes past its count, never read, are 0 on one and lane 0's on the other), so the
+// neighbours, their order and every sum are the same on either, and the same as the
+// one-particle loops.
 // VESPH_SIMD8 is defined where either is available; elsewhere the portable loops run.
 #pragma once
 
@@ -62,7 +64,8 @@ VESPH_INLINE __m256i gather_live(Mask8 live, const uint32_t* base, __m256i idx) 
 VESPH_INLINE __m256i count_lanes(__m256i acc, Mask8 c) {
   return _mm256_mask_add_epi32(acc, c.m, acc, _mm256_set1_epi32(1));
 }
-// The lanes of v whose bit is set in b, moved down to lanes 0, 1, ... in order (vpcompressd).
+// The lanes of v whose bit is set in b, moved down to lanes 0, 1, ... in order (vpcompressd;
+// the lanes past them: 0).
 VESPH_INLINE __m256i compress(uint32_t b, __m256i v) {
   return _mm256_maskz_compress_epi32(static_cast<__mmask8>(b), v);
 }
@@ -98,7 +101,7 @@ VESPH_INLINE __m256i gather_live(Mask8 live, const uint32_t* base, __m256i idx) 
 VESPH_INLINE __m256i count_lanes(__m256i acc, Mask8 c) { return _mm256_sub_epi32(acc, c.m); }
 
 // For each 8-bit set b: the lanes of its bits in ascending order, one byte each (lanes past
-// the count: 0), built at compile time.
+// the count: 0, so compress leaves lane 0's value there), built at compile time.
 struct CompressTable {
   uint64_t perm[256];
   constexpr CompressTable() : perm() {
