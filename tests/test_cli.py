@@ -81,6 +81,8 @@ def test_run_writes_frames_and_metadata(tmp_path):
     meta = json.loads((out / "run.json").read_text())
     assert meta["status"] == "finished"
     assert meta["backend"] in ("cpu", "cuda")
+    if meta["backend"] == "cpu":
+        assert meta["cpu_build"]["march"].startswith("-march=")
     assert meta["steps"] > 0 and meta["time"] >= 0.1
     assert meta["fluid_count"] == meta["fluid_count_initial"] == 64
     assert meta["wall_time_s"] > 0 and meta["ms_per_step"] > 0

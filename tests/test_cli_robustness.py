@@ -150,6 +150,9 @@ def test_bench_table_and_json_when_piped(tmp_path):
     lines = info.read_text().splitlines() if info.exists() else []
     model = [line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")]
     assert cpu and (not model or cpu == model[0])
+    # Which CPU code it timed: the build's -march and the lane loops' instruction set.
+    build = json.loads(out.read_text())["cpu_build"]
+    assert build["march"].startswith("-march=") and build["lanes"] in ("AVX-512VL", "AVX2", "")
     # The CPU rows break the step into its stages: printed, and in the JSON.
     row = json.loads(out.read_text())["results"][0]
     assert set(row["stages_ms_mean"]) >= {"bin + sort", "sweep 1 (density, forces)"}

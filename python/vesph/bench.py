@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from vesph.errors import VesphError
-from vesph.provenance import git_commit
+from vesph.provenance import cpu_build, git_commit
 from vesph.scene import builtin_scene_path, load_scene
 from vesph.simulation import Simulation, available_backends
 
@@ -228,6 +228,7 @@ def run_bench_cli(args: argparse.Namespace) -> int:
     out.write_text(json.dumps({
         "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "commit": git_commit(), "host": platform.node(), "cpu": _cpu_name(),
+        "cpu_build": cpu_build(),
         "results": rows}, indent=2))
     console.print(f"wrote {out}")
     return 0

@@ -22,3 +22,17 @@ def git_commit() -> str:
         return head + ("+dirty" if dirty else "")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
+
+
+def cpu_build() -> dict:
+    """What the CPU backend was built as: gcc's -march (vesph/_build.py, written by CMake;
+    "unknown" without it) and the instruction set of its 8-lane loops ("AVX-512VL", "AVX2",
+    or "" for none), so a CPU timing says which code it timed."""
+    try:
+        from vesph import _build
+        march = _build.MARCH
+    except ImportError:
+        march = "unknown"
+    from vesph.simulation import _core
+
+    return {"march": march, "lanes": _core().cpu_lane_isa()}

@@ -31,6 +31,7 @@ from vesph import io
 from vesph.checkpoint import BY_ID_FORMAT, CheckpointError, read_checkpoint, write_checkpoint
 from vesph.distributed import DistributedSimulation, SerialRanks
 from vesph.errors import VesphError
+from vesph.provenance import cpu_build
 from vesph.scene import Scene, scene_from_dict
 from vesph.simulation import Simulation
 
@@ -73,6 +74,7 @@ def run_metadata(sim: Simulation | DistributedSimulation) -> dict:
         "scene_file": str(sim.scene.source),
         "backend": sim.backend,
         "device": sim.device,
+        "cpu_build": cpu_build() if sim.backend == "cpu" else None,
         "host": platform.node(),
         "dp": init.dp, "h": init.h, "c0": init.c0, "rho0": init.rho0, "mass": init.mass,
         "dt_fixed": init.dt_fixed, "cfl": init.cfl,
