@@ -66,20 +66,21 @@ def _same_everywhere(exc: VesphError) -> bool:
 def _cmd_info(args: argparse.Namespace) -> int:
     from vesph import __version__
     from vesph.errors import BackendError
+    from vesph.provenance import build_march
     from vesph.simulation import _core as load_core
 
     try:
         _core = load_core()
-    except BackendError as exc:  # e.g. a build for extensions this CPU lacks: say which build
-        print(f"vesph {__version__}; CPU code: {_cpu_build()}")
-        raise exc
+    except BackendError:  # e.g. a build for extensions this CPU lacks: say which build
+        print(f"vesph {__version__}; CPU code: {build_march()}")
+        raise
     gpus = [_core.cuda_device_name(i) for i in range(_core.cuda_device_count())]
     info = {
         "version": __version__,
         "backends_compiled": ["cpu"] + (["cuda"] if _core.cuda_compiled() else []),
         "gpus": gpus,
         "cpu_threads": _core.openmp_threads(),
-        "cpu_build": _cpu_build(),
+        "cpu_build": build_march(),
         "cpu_lanes": _core.cpu_lane_isa(),
         "python": sys.version.split()[0],
         "mpi": _mpi_versions(),
@@ -100,15 +101,6 @@ def _cmd_info(args: argparse.Namespace) -> int:
             ", ".join(f"{k} {v}" for k, v in mpi.items()) + " (mpirun -n K vesph run ...)"
             if "mpi4py" in mpi else "not installed (pip install 'vesph[mpi]')"))
     return 0
-
-
-def _cpu_build() -> str:
-    """The -march the CPU code was built with (vesph/_build.py, written by CMake)."""
-    try:
-        from vesph import _build
-    except ImportError:
-        return "unknown"
-    return _build.MARCH
 
 
 def _mpi_versions() -> dict:

@@ -24,15 +24,19 @@ def git_commit() -> str:
         return "unknown"
 
 
-def cpu_build() -> dict:
-    """What the CPU backend was built as: gcc's -march (vesph/_build.py, written by CMake;
-    "unknown" without it) and the instruction set of its 8-lane loops ("AVX-512VL", "AVX2",
-    or "" for none), so a CPU timing says which code it timed."""
+def build_march() -> str:
+    """The -march the CPU code was built with (vesph/_build.py, written by CMake; "unknown"
+    without it). Read without loading the extension module."""
     try:
         from vesph import _build
-        march = _build.MARCH
     except ImportError:
-        march = "unknown"
+        return "unknown"
+    return _build.MARCH
+
+
+def cpu_build() -> dict:
+    """What the CPU backend was built as: its -march and the instruction set of its 8-lane
+    loops ("AVX-512VL", "AVX2", or "" for none), so a CPU timing says which code it timed."""
     from vesph.simulation import _core
 
-    return {"march": march, "lanes": _core().cpu_lane_isa()}
+    return {"march": build_march(), "lanes": _core().cpu_lane_isa()}

@@ -356,7 +356,7 @@ class CpuBackend final : public Backend {
     st_.dt = next_time_step(init_.params, init_.time_step, min_bound);
   }
 
-  // Stage 2-3 over every particle. With the AVX-512 search, blocks of 8 particles: their
+  // Stage 2-3 over every particle. With the 8-lane search (simd8.h), blocks of 8: their
   // lists collected first (into the index lists, or scratch rows), then their fluid pairs
   // in 8 lanes (fluid_lanes.h), then each particle's boundary pairs and the rest of the
   // stage from those sums.

@@ -83,7 +83,7 @@ struct GridView {
   // instead of assembling them lane by lane from the (x, y, z, w) records.
   const float* soa = nullptr;
   uint32_t soa_n = 0;
-  // With soa, where the build has AVX-512VL: compare in mask registers (soa_hits); false:
+  // With soa, where the build has AVX2 + FMA or AVX-512VL: compare 8 lanes (soa_hits); false:
   // the portable loop (VESPH_CPU_AVX512=0, the A/B; the same neighbours either way).
   bool soa_masks = true;
   // With soa_masks, host: the first sweep writes its index lists with collect() and runs the
