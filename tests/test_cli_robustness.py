@@ -58,10 +58,26 @@ def one_line_error(capsys, code: int) -> str:
 
 
 def argparse_error(capsys, argv: list[str]) -> str:
+    """A bad option: one line (not argparse's usage text first), exit 2."""
     with pytest.raises(SystemExit) as exc:
         main(argv)
     assert exc.value.code == 2
-    return capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--help" in err and not err.startswith("usage"), err
+    return err
+
+
+def test_version(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0
+    assert re.fullmatch(r"vesph \d+\.\d+\.\d+\S*\n", capsys.readouterr().out)
+
+
+@pytest.mark.parametrize("argv", [["run", "--backend", "gpu"], ["render"], ["nope"],
+                                  ["run", "--format", "vtk"]])
+def test_bad_options_are_one_line(capsys, argv):
+    argparse_error(capsys, argv)
 
 
 # ----------------------------------------------------------------------------- render
@@ -90,6 +106,39 @@ def test_render_larger_than_the_gl_limit_is_one_line(gl, base_run, tmp_path, cap
     code = main(["render", str(base_run), "--frame", "0", "--width", "100000", "--height",
                  "100000", "--out", str(tmp_path / "r"), "--no-progress"])
     assert "limit" in one_line_error(capsys, code)
+
+
+@pytest.mark.parametrize("text, words", [
+    ('{"frames": 5}', "frames must be a list"),
+    ('{"frames": "abc"}', "frames must be a list"),
+    ('{"frames": [5]}', "frames[0] has no 'file'"),
+    ('{"frames": [{"file": "frames/fluid_000000.vtp", "index": true}]}',
+     "frames[0].index must be an integer"),
+    ('{"frames": [{"file": "frames/fluid_000000.vtp", "time": "soon"}]}',
+     "frames[0].time must be a number"),
+    ('{"scene": 3}', "scene must be an object"),
+    ('{"domain": 3}', "domain must be an object"),
+    ('{"domain": {"walls": 3}}', "domain.walls must be a list"),
+    ('{"dp": "x"}', "dp must be a number"),
+    ('{"scene": {"simulation": {"dp": [1]}}}', "scene.simulation.dp must be a number"),
+    ('{"boundary_file": 7}', "boundary_file must be a string"),
+])
+def test_render_of_a_damaged_run_json_is_one_line(run_dir, capsys, text, words):
+    (run_dir / "run.json").write_text(text)
+    code = main(["render", str(run_dir), "--frame", "0", "--no-progress"])
+    assert words in one_line_error(capsys, code)
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--fps", "-3"], "fps"), (["--fps", "0"], "fps"), (["--fps", "nan"], "fps"),
+    (["--fluid-color", "2,0,0"], "fluid_color"), (["--absorption=-1,0,0"], "absorption"),
+    (["--radius", "0"], "radius"), (["--supersample", "0"], "supersample must be >= 1, got 0"),
+])
+def test_bad_render_settings_are_refused_before_rendering(run_dir, capsys, argv, words):
+    out = run_dir / "render"
+    code = main(["render", str(run_dir), "--no-progress", *argv])
+    assert words in one_line_error(capsys, code)
+    assert not out.exists() or not any(out.iterdir())  # refused before the first image
 
 
 def test_os_errors_are_one_line(monkeypatch, capsys):
@@ -123,6 +172,12 @@ def test_bench_bad_counts_are_refused(capsys, tmp_path, argv):
     rest = ["--sizes", "2k", "--backends", "cpu", "--steps", "1", "--warmup", "0",
             "--json", str(tmp_path / "b.json")]
     assert argv[0] in argparse_error(capsys, ["bench", *rest, *argv])
+
+
+def test_bench_sizes_of_the_dam_break_are_its_own_option(capsys, tmp_path):
+    code = main(["bench", "--case", "dambreak", "--sizes", "5k", "--backends", "cpu",
+                 "--json", str(tmp_path / "b.json")])
+    assert "--dambreak-particles" in one_line_error(capsys, code)
 
 
 def test_bench_unwritable_json_is_refused_before_the_run(capsys, tmp_path):
@@ -232,6 +287,59 @@ def test_resume_counts_resumes_and_keeps_the_format(run_dir, capsys):
                  "--quiet"])
     assert "--out" in one_line_error(capsys, code)
     assert main(["run", "--resume", str(run_dir), "--format", "ply", "--quiet"]) == 2
+
+
+def test_resume_of_a_damaged_frame_list_uses_the_checkpoints(run_dir):
+    before = json.loads((run_dir / "run.json").read_text())
+    _, header = read_checkpoint(run_dir / "checkpoint.npz")
+    (run_dir / "run.json").write_text('{"frames": [5], "status": "finished"}')
+    meta = run_scene(out_dir=run_dir, backend="cpu", progress=False, resume=True)
+    assert meta["status"] == "finished"
+    assert [f["step"] for f in meta["frames"]] == [f["step"] for f in before["frames"]]
+    assert meta["checkpoint"]["step"] >= header["step"]
+
+
+def test_resume_of_a_finished_run_does_nothing(run_dir, capsys):
+    before, meta0 = digests(run_dir), json.loads((run_dir / "run.json").read_text())
+    assert meta0["status"] == "finished"
+    assert main(["run", "--resume", str(run_dir), "--quiet"]) == 0
+    assert "the run is finished" in capsys.readouterr().out
+    assert digests(run_dir) == before
+    assert json.loads((run_dir / "run.json").read_text()) == meta0
+    # Going on past its end still works, and keeps saying where the checkpoint is.
+    meta = run_scene(out_dir=run_dir, backend="cpu", end_time=0.12, progress=False,
+                     resume=True)
+    assert meta["time"] >= 0.12 and meta["checkpoint"]["file"] == "checkpoint.npz"
+
+
+def test_resume_removes_what_a_kill_left_of_a_write(run_dir):
+    left = [run_dir / "frames/.fluid_000003.vtp.k2j_x9a1.tmp", run_dir / ".run.json.abc.tmp",
+            run_dir / ".checkpoint.npz.q1w2e3r4.tmp"]
+    mine = [run_dir / "frames/.notes.tmp", run_dir / "frames/fluid_000003.vtp.tmp"]
+    for p in left + mine:
+        p.write_text("partial")
+    run_scene(out_dir=run_dir, backend="cpu", end_time=0.12, progress=False, resume=True)
+    assert not any(p.exists() for p in left)
+    assert all(p.exists() for p in mine)  # not vesph's own temporary names: kept
+
+
+def test_resume_refuses_a_checkpoint_with_non_finite_values(run_dir, capsys):
+    state, header = read_checkpoint(run_dir / "checkpoint.npz")
+    pos = np.array(state["pos"], np.float32).reshape(-1, 4)
+    fluid_row = int(np.flatnonzero(np.asarray(state["ids"]) == 3)[0])
+    pos[fluid_row, 1] = np.nan
+    write_checkpoint(run_dir / "checkpoint.npz", {**state, "pos": pos.reshape(state["pos"].shape)},
+                     header)
+    code = main(["run", "--resume", str(run_dir), "--quiet", "--end-time", "0.12"])
+    err = one_line_error(capsys, code)
+    assert "non-finite" in err and "id 3" in err
+
+
+def test_resume_refuses_a_checkpoint_of_another_size(run_dir, capsys):
+    state, header = read_checkpoint(run_dir / "checkpoint.npz")
+    write_checkpoint(run_dir / "checkpoint.npz", {**state, "pos": state["pos"][:10]}, header)
+    code = main(["run", "--resume", str(run_dir), "--quiet", "--end-time", "0.12"])
+    assert "10 positions" in one_line_error(capsys, code)
 
 
 def test_fresh_run_removes_only_stale_frames(run_dir):

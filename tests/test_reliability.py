@@ -119,6 +119,29 @@ def test_signal_saves_and_exits(tmp_path, sig, code):
     assert header["step"] == meta["frames"][-1]["step"]  # frame and checkpoint of that step
 
 
+def test_ctrl_c_then_resume_gives_the_frames_of_a_run_never_stopped(tmp_path, reference):
+    out = tmp_path / "out"
+    proc = subprocess.Popen(vesph_cmd("run", scene_file(tmp_path), "--out", out, "--quiet",
+                                      "--backend", "cpu"),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    wait_for_checkpoint(out, proc, min_step=100)
+    proc.send_signal(signal.SIGINT)
+    proc.communicate(timeout=120)
+    assert proc.returncode == 130
+    stopped = json.loads((out / "run.json").read_text())
+    ref_meta, ref_frame = reference
+    ref_steps = [f["step"] for f in ref_meta["frames"]]
+    last = stopped["frames"][-1]
+    assert last.get("interrupted", False) == (last["step"] not in ref_steps)
+    r = run("run", "--resume", out, "--quiet", "--backend", "cpu")
+    assert r.returncode == 0, r.stderr
+    meta, frame = last_frame(out)
+    assert [f["step"] for f in meta["frames"]] == ref_steps  # the same frames, numbered alike
+    assert [f["index"] for f in meta["frames"]] == list(range(len(ref_steps)))
+    assert not any(f.get("interrupted") for f in meta["frames"])
+    np.testing.assert_array_equal(frame.positions, ref_frame.positions)
+
+
 def test_blow_up_is_caught_and_named(tmp_path):
     # A fixed step 20x over the acoustic limit explodes within a few frames.
     path = scene_file(tmp_path, end=1.0).read_text().replace("output_interval = 0.02",

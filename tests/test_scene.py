@@ -2,6 +2,7 @@
 
 import copy
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -143,7 +144,7 @@ BAD_FILES = [
     ("[simulation]\ndp = 'fine'\n" + MINIMAL, "simulation.dp: expected a number"),
     ("[simulation]\ndp = 0.0\n" + MINIMAL, "simulation.dp: expected a number > 0, got 0"),
     ("[simulation]\ndp = -1\n" + MINIMAL, "simulation.dp: expected a number > 0, got -1"),
-    ("[simulation]\nh_factor = 5\n" + MINIMAL, "simulation.h_factor: expected a number in (0, 4]"),
+    ("[simulation]\nh_factor = 5\n" + MINIMAL, "simulation.h_factor: expected a number in (0.5, 4]"),
     ("[simulation]\ncfl = 0\n" + MINIMAL, "simulation.cfl"),
     ("[simulation]\ngravity = [0, -9.81]\n" + MINIMAL, "simulation.gravity: expected a list of 3"),
     ("[fluid]\ncorrection = -0.5\n" + MINIMAL, "fluid.correction: expected a number in [0, 1]"),
@@ -302,3 +303,29 @@ def test_builtin_scenes():
     assert path.name == "sphere.toml" and path.is_file()
     assert builtin_scene_path("cube.toml").name == "cube.toml"
     assert "unknown built-in scene 'nope'" in scene_error(builtin_scene_path, "nope")
+
+
+def test_scene_keys_doc_is_the_schema():
+    """docs/SCENE_KEYS.md is generated from the validator (scripts/scene_keys.py): a key,
+    default, range or text changed in scene.py without regenerating it fails here."""
+    import importlib.util
+
+    root = SCENES.parent
+    spec = importlib.util.spec_from_file_location("scene_keys", root / "scripts" / "scene_keys.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert (root / "docs" / "SCENE_KEYS.md").read_text() == module.render(), (
+        "docs/SCENE_KEYS.md is stale: run python scripts/scene_keys.py")
+
+
+@pytest.mark.parametrize("key, value, words", [
+    ("simulation.h_factor", 0.5, "in (0.5, 4]"),
+    ("simulation.verlet_steps", 0, "integer >= 1"),
+    ("simulation.verlet_steps", 2.0, "an integer"),
+    ("output.checkpoint_every", -1, "integer >= 0"),
+    ("output.checkpoint_every", True, "an integer"),
+])
+def test_bad_numbers_are_refused_naming_the_range(key, value, words):
+    with pytest.raises(SceneError, match=re.escape(words)) as exc:
+        load_scene(SCENES / "sphere.toml", overrides={key: value})
+    assert key in str(exc.value) and "\n" not in str(exc.value)

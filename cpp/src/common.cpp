@@ -211,8 +211,12 @@ void check_state(const InitialState& init, const BackendState& st) {
   const uint32_t n = init.n_total(), nf = init.params.n_fluid;
   const size_t nb_conn = init.params.stick ? size_t(nf) * kMaxBoundaryConnections : 0;
   if (st.ids.size() != n || st.pos.size() != n || st.velrho.size() != n)
-    throw InputError("checkpoint has " + std::to_string(st.ids.size()) + " particles, the scene " +
-                     std::to_string(n));
+    throw InputError("checkpoint holds " + std::to_string(st.ids.size()) + " ids, " +
+                     std::to_string(st.pos.size()) + " positions and " +
+                     std::to_string(st.velrho.size()) + " velocities; the scene has " +
+                     std::to_string(n) + " particles");
+  if (st.step.n_active > n || st.step.n_active < n - nf)
+    throw InputError("checkpoint's count of particles in the run is not in the scene's range");
   if (st.conn_partner.size() != init.conn_partner.size() ||
       st.conn_rest.size() != init.conn_rest.size() ||
       st.conn_count.size() != init.conn_count.size())
@@ -232,6 +236,16 @@ void check_state(const InitialState& init, const BackendState& st) {
     // Walls never move and keep their index range.
     if ((i < n - nf) != (st.ids[i] >= nf))
       throw InputError("checkpoint layout does not match the scene's boundary");
+    // Particles in the run (walls, then the fluid still in the domain) are finite: a NaN
+    // would only show as a blow-up frames later.
+    if (i < st.step.n_active) {
+      const Vec4 &x = st.pos[i], &v = st.velrho[i];
+      if (!(std::isfinite(x.x) && std::isfinite(x.y) && std::isfinite(x.z) &&
+            std::isfinite(v.x) && std::isfinite(v.y) && std::isfinite(v.z) &&
+            std::isfinite(v.w) && v.w > 0.0f))
+        throw InputError("checkpoint holds a non-finite position, velocity or density (particle id " +
+                         std::to_string(st.ids[i]) + ")");
+    }
   }
 }
 

@@ -24,6 +24,7 @@ from vesph.simulation import Simulation, available_backends
 
 # SPEC §3: dp = 0.2 (4 pi / (3 N))^(1/3) puts N fluid particles in the r = 0.2 sphere.
 TABLE1 = {"100k": 100_000, "300k": 300_000, "500k": 500_000, "750k": 750_000, "1M": 1_000_000}
+TABLE1_SIZES = ",".join(TABLE1)  # the default --sizes
 # The paper's anchors (GTX 960 and i7-4790 OpenMP), ms/step.
 PAPER_GPU = {"100k": 64.0, "1M": 670.0}
 PAPER_CPU = {"100k": 461.0, "1M": 5368.0}
@@ -141,8 +142,9 @@ def measure(scene, backend: str, steps: int, warmup: int, threads: int | None = 
 def add_bench_arguments(p: argparse.ArgumentParser) -> None:
     from vesph.cli import non_negative_int, positive_int
 
-    p.add_argument("--sizes", default="100k,300k,500k,750k,1M",
-                   help="fluid particle counts of the sphere case, e.g. 100k,1M")
+    p.add_argument("--sizes", default=None,
+                   help="fluid particle counts of the sphere and control cases, e.g. 100k,1M "
+                        f"(default {TABLE1_SIZES})")
     p.add_argument("--backends", default=None, help="cpu,cuda (default: all available)")
     p.add_argument("--steps", type=positive_int, default=100, help="timed steps per size")
     p.add_argument("--warmup", type=non_negative_int, default=10)
@@ -153,7 +155,9 @@ def add_bench_arguments(p: argparse.ArgumentParser) -> None:
                    help="sphere: the paper's Table 1; control: the same spheres with connection "
                         "control on (breaking, plasticity, merging); dambreak: the peer case "
                         "(c = 0, h = 2dp)")
-    p.add_argument("--dambreak-particles", default="1.37M")
+    p.add_argument("--dambreak-particles", default="1.37M",
+                   help="particles of the dam break case, fluid and walls together (default "
+                        "1.37M, DualSPHysics' published run)")
     p.add_argument("--density-update", default=None, choices=["seed", "symplectic"],
                    help="the Euler step's density update (implies --integrator euler unless "
                         "given; default: the case's own)")
@@ -183,13 +187,16 @@ def run_bench_cli(args: argparse.Namespace) -> int:
         euler_default = "symplectic" if args.case == "dambreak" else "seed"
         chosen = {"simulation.integrator": integrator, "simulation.density_update":
                   args.density_update or ("seed" if integrator == "verlet" else euler_default)}
+    if args.case == "dambreak" and args.sizes is not None:
+        raise VesphError("--sizes sets the sphere cases' sizes; the dam break's is "
+                         "--dambreak-particles")
     if args.case in ("sphere", "control"):
         base = builtin_scene_path("sphere")
         extra = CONTROL_OVERRIDES if args.case == "control" else {}
         cases = [(label, load_scene(base, overrides={"simulation.dp": sphere_dp(_size(label)),
                                                      "fluid.correction": 0.01, **extra,
                                                      **chosen}))
-                 for label in args.sizes.split(",")]
+                 for label in (args.sizes or TABLE1_SIZES).split(",")]
     else:
         overrides = {**dam_break_overrides(_size(args.dambreak_particles)), **chosen}
         cases = [(args.dambreak_particles,

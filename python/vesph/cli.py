@@ -48,7 +48,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"vesph: error on rank {ranks.rank}: {exc}", file=sys.stderr, flush=True)
         ranks.abort(getattr(exc, "exit_code", 2))
         raise
-    if ranks.rank == 0:
+    if ranks.rank == 0 and meta.get("already_finished"):
+        print(f"{meta['out_dir']}: the run is finished (t={meta['time']:.4f} s, "
+              f"{len(meta['frames'])} frames); nothing to do (--end-time T goes on to T)")
+    elif ranks.rank == 0:
         print(f"{meta['scene']['name']}: {meta['steps']} steps to t={meta['time']:.4f} s on "
               f"{meta['backend']} ({meta['device']}), "
               f"{meta['ms_per_step']:.2f} ms/step, {len(meta['frames'])} frames, "
@@ -171,9 +174,20 @@ positive_int = _int_at_least(1)  # argparse types: steps, threads
 non_negative_int = _int_at_least(0)
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors in one line (argparse prints the usage first): the
+    message, and where the options are listed. Sub-commands' parsers are of this class too."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    from vesph import __version__
+
+    parser = _Parser(
         prog="vesph", description="Viscoelastic SPH fluids on CUDA GPUs and CPU cores.")
+    parser.add_argument("--version", action="version", version=f"vesph {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     run = sub.add_parser("run", help="simulate a scene (default: the built-in sphere drop)")

@@ -409,6 +409,10 @@ class DistributedSimulation:
                   and bool(g["stick"]) == self._stick and ("prev" in g) == self._verlet)
             head = {k: g[k] for k in ("time", "dt", "step", "stride")}
             vr = np.asarray(g["velrho"], np.float64).reshape(-1, 4)
+            # The fluid still in the run (the only rows kept) and the walls' densities.
+            head["finite"] = bool(np.isfinite(np.asarray(g["pos"], np.float64)).all()
+                                  and np.isfinite(vr).all()
+                                  and np.isfinite(np.asarray(g["boundary_rho"], np.float64)).all())
             head.update(ok=ok, removed=np.asarray(g["removed"], bool),
                         longest=self._longest_global(g) if ok else 0.0,
                         vmax=float(np.sqrt((vr[:, :3] ** 2).sum(axis=1).max())) if len(vr) else 0.0)
@@ -416,6 +420,8 @@ class DistributedSimulation:
         if not head["ok"]:
             raise DistributedError("the state does not fit this scene (particle counts, "
                                    "stick setting or integrator differ)")
+        if not head["finite"]:
+            raise DistributedError("the state holds a non-finite position, velocity or density")
         self.time, self.dt, self.step_count = float(head["time"]), float(head["dt"]), int(
             head["step"])
         self._stride = int(head["stride"])

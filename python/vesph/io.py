@@ -508,6 +508,10 @@ def _vec3(value: Any) -> tuple[float, float, float] | None:
     return v if len(v) == 3 else None  # type: ignore[return-value]
 
 
+_KIND_NAMES = {list: "a list", dict: "an object", str: "a string", int: "an integer",
+               float: "a number"}
+
+
 def read_run(run_dir: str | os.PathLike) -> RunInfo:
     """Parse ``RUN_DIR/run.json``; without it (or without frames) glob frames/fluid_*.*."""
     run_dir = Path(run_dir)
@@ -522,48 +526,58 @@ def read_run(run_dir: str | os.PathLike) -> RunInfo:
             raise FrameError(f"{json_path}: cannot parse run.json ({e})") from None
         if not isinstance(meta, dict):
             raise FrameError(f"{json_path}: run.json must hold a JSON object")
+
+    def field(key: str, kinds: tuple, within: dict | None = None, what: str = ""):
+        """meta[key] (or within[key]) if of one of `kinds` (None when absent or null)."""
+        value = (meta if within is None else within).get(key)
+        number = float in kinds and isinstance(value, int) and not isinstance(value, bool)
+        if value is None or number or (isinstance(value, kinds) and not isinstance(value, bool)):
+            return value
+        raise FrameError(f"{json_path}: run.json's {what or key} must be "
+                         f"{' or '.join(_KIND_NAMES[k] for k in kinds)}, got {value!r:.40}")
+
     frames = []
-    for i, item in enumerate(meta.get("frames") or []):
-        if not isinstance(item, dict) or "file" not in item:
+    for i, item in enumerate(field("frames", (list,)) or []):
+        if not isinstance(item, dict) or not isinstance(item.get("file"), str):
             raise FrameError(f"{json_path}: frames[{i}] has no 'file'")
-        try:
-            frames.append(
-                FrameEntry(
-                    int(item.get("index", i)),
-                    run_dir / item["file"],
-                    None if item.get("time") is None else float(item["time"]),
-                    None if item.get("step") is None else int(item["step"]),
-                )
-            )
-        except (TypeError, ValueError):
-            raise FrameError(f"{json_path}: frames[{i}] has a bad index, time or step") from None
+        index = field("index", (int,), item, f"frames[{i}].index")
+        time = field("time", (float,), item, f"frames[{i}].time")
+        step = field("step", (int,), item, f"frames[{i}].step")
+        frames.append(FrameEntry(i if index is None else index, run_dir / item["file"],
+                                 None if time is None else float(time), step))
     if not frames:
         frames = _glob_frames(run_dir)
     if not frames:
         raise FrameError(
             f"{run_dir}: no fluid frames (no run.json frames, no frames/fluid_*.vtp|ply)"
         )
-    boundary = meta.get("boundary_file", "") if meta else ""
-    if boundary == "":  # not recorded: look for the conventional file
+    boundary = field("boundary_file", (str,))  # null: none written
+    if "boundary_file" not in meta or boundary == "":  # not recorded: the conventional file
         found = sorted((run_dir / "frames").glob("boundary.*"))
         boundary_file = found[0] if found else None
     else:
         boundary_file = run_dir / boundary if boundary else None
-    domain = meta.get("domain") or {}
-    scene = meta.get("scene") or {}
-    if not domain and isinstance(scene.get("domain"), dict):
-        domain = scene["domain"]
-    dp = meta.get("dp", (scene.get("simulation") or {}).get("dp"))
+    domain = field("domain", (dict,)) or {}
+    scene = field("scene", (dict,)) or {}
+    if not domain:
+        domain = field("domain", (dict,), scene, "scene.domain") or {}
+    dp = field("dp", (float,))
+    if dp is None:
+        dp = field("dp", (float,), field("simulation", (dict,), scene, "scene.simulation") or {},
+                   "scene.simulation.dp")
+    h = field("h", (float,))
+    fluid_count = field("fluid_count", (int,))
+    walls = field("walls", (list,), domain, "domain.walls") or []
     return RunInfo(
         run_dir=run_dir,
         frames=frames,
         boundary_file=boundary_file,
         domain_min=_vec3(domain.get("min")),
         domain_max=_vec3(domain.get("max")),
-        walls=[str(w) for w in domain.get("walls") or []],
+        walls=[str(w) for w in walls],
         dp=None if dp is None else float(dp),
-        h=None if meta.get("h") is None else float(meta["h"]),
-        fluid_count=None if meta.get("fluid_count") is None else int(meta["fluid_count"]),
+        h=None if h is None else float(h),
+        fluid_count=fluid_count,
         scene=scene,
         meta=meta,
     )

@@ -3,8 +3,11 @@ as it goes.
 
 What survives a kill (kill -9 included): every file is written to a temp name and renamed,
 so frames, run.json and checkpoints are whole or absent; `vesph run --resume DIR` goes on
-from the last checkpoint (on the CPU bitwise as if never stopped). Ctrl-C / SIGTERM finish
-the current step, write the frame and a checkpoint, and exit 130 / 143. A numerical
+from the last checkpoint (on the CPU bitwise as if never stopped), and removes what a kill
+left of a file being written. Ctrl-C / SIGTERM finish the current step, write the frame
+and a checkpoint, and exit 130 / 143; that frame, off the output times, is left out when
+the run is resumed (the next one takes its number), so a resumed run's frames are those
+of a run never stopped. Resuming a finished run does nothing. A numerical
 blow-up (non-finite values, a particle faster than c0, a collapsed time step) stops the
 run at the next frame, keeping the last good frame and checkpoint.
 
@@ -19,6 +22,7 @@ import json
 import math
 import os
 import platform
+import re
 import signal
 import threading
 import time
@@ -170,7 +174,7 @@ def _read_resume(out: Path) -> tuple[dict, dict, dict]:
         meta = json.loads((out / "run.json").read_text())
     except (OSError, ValueError):
         meta = None
-    if not isinstance(meta, dict) or not isinstance(meta.get("frames"), list):
+    if not isinstance(meta, dict) or not _frame_list(meta.get("frames")):
         # run.json lost or damaged: the checkpoint alone is enough to go on, and its list of
         # frames (or, from an older checkpoint, the frame files on disk) keeps the numbering.
         frames = header.get("frames")
@@ -180,6 +184,37 @@ def _read_resume(out: Path) -> tuple[dict, dict, dict]:
                       for e in io._glob_frames(out)]
         meta = {"frames": frames, "resumed": header.get("resumed", 0)}
     return state, header, meta
+
+
+def _reached(time, end_time) -> bool:
+    """Is a run that stopped at `time` at its end time already?"""
+    try:
+        return float(time) >= float(end_time) * (1.0 - 1e-12)
+    except (TypeError, ValueError):
+        return False
+
+
+def _frame_list(frames) -> bool:
+    """Is this run.json's "frames" a list of {index, file, step, ...} records?"""
+    return isinstance(frames, list) and all(
+        isinstance(f, dict) and isinstance(f.get("index"), int)
+        and isinstance(f.get("file"), str) and isinstance(f.get("step"), (int, type(None)))
+        for f in frames)
+
+
+# The temporary files of io.atomic_open (".NAME.XXXXXXXX.tmp") for vesph's own files.
+_TEMP_FILE = re.compile(
+    r"^\.(fluid_\d+\.(vtp|ply)|boundary\.(vtp|ply)|run\.json|checkpoint\.npz)\.\w+\.tmp$")
+
+
+def remove_temp_files(out: Path) -> None:
+    """Deletes what a run killed mid-write (kill -9, power lost) left of a frame, run.json
+    or the checkpoint: their temporary files, never renamed over the real ones."""
+    for folder in (out, out / "frames"):
+        if folder.is_dir():
+            for path in folder.iterdir():
+                if _TEMP_FILE.match(path.name):
+                    path.unlink(missing_ok=True)
 
 
 def remove_stale_frames(out: Path) -> None:
@@ -222,6 +257,9 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
     else:
         out = Path(out_dir) if out_dir is not None else Path("runs") / scene.name
     ranks.root_call(lambda: io.probe_output_dir(out, "frames"))
+    ranks.root_call(lambda: remove_temp_files(out))
+    if resume and meta.get("status") == "finished" and _reached(meta.get("time"), end_time):
+        return {**meta, "out_dir": str(out), "already_finished": True}
     if not resume:
         ranks.root_call(lambda: remove_stale_frames(out))
     ranks.root_call(lambda: check_memory(scene, backend))
@@ -244,13 +282,17 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
             except VesphError as exc:
                 raise CheckpointError(f"{out / CHECKPOINT}: {exc}") from exc
         # Frames past the checkpoint are made again; those of unknown step (found on disk)
-        # are kept, and the numbering goes on after them.
+        # are kept, and the numbering goes on after them. The frame an interruption wrote
+        # off the output times goes: its number is the next frame's, so the frames are those
+        # of a run never stopped.
         frames = [f for f in meta.get("frames", [])
-                  if f.get("step") is None or f["step"] <= sim.step_count]
+                  if (f.get("step") is None or f["step"] <= sim.step_count)
+                  and not f.get("interrupted")]
         resumed = int(meta.get("resumed") or 0) + 1
         meta = {**run_metadata(sim), **{k: v for k, v in meta.items() if k in ("boundary_file",)}}
         meta["frames"] = frames
         meta["resumed"] = resumed
+        meta["checkpoint"] = {"file": CHECKPOINT, "time": sim.time, "step": sim.step_count}
     else:
         meta = run_metadata(sim)
         meta.update({"frames": [], "boundary_file": None})
@@ -289,7 +331,7 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
         meta["checkpoint"] = {"file": CHECKPOINT, "time": sim.time, "step": sim.step_count}
         write_json(meta)
 
-    def emit_frame(force_checkpoint: bool = False) -> None:
+    def emit_frame(force_checkpoint: bool = False, interrupted: bool = False) -> None:
         problem = sim.health()
         if problem:
             good = meta["frames"][-1]["file"] if meta["frames"] else "none"
@@ -305,7 +347,8 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
                   "pressure": sim.pressures(), "id": sim.ids().astype(np.int32)}
         wait_writes()  # one frame in flight at a time
         meta["frames"].append({"index": index, "time": sim.time, "step": sim.step_count,
-                               "file": name, "fluid_count": int(sim.fluid_count)})
+                               "file": name, "fluid_count": int(sim.fluid_count),
+                               **({"interrupted": True} if interrupted else {})})
         record = {**meta, "frames": list(meta["frames"])}
 
         def write() -> None:
@@ -346,7 +389,11 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
                                                f"step {sim.step_count}: {problem}")
                 step_wall += time.perf_counter() - t0
                 if stop is not None:
-                    emit_frame(force_checkpoint=True) if interval > 0 else save_checkpoint()
+                    if interval > 0:  # flagged when off the output times (see resume)
+                        emit_frame(force_checkpoint=True,
+                                   interrupted=sim.time < next_out - 1e-12)
+                    else:
+                        save_checkpoint()
                     sig = stop
                     meta["status"] = "interrupted"
                     wait_writes()

@@ -33,7 +33,6 @@ from pydantic import (
     field_validator,
     model_validator,
 )
-from annotated_types import Ge as FieldGe
 from pydantic_core import PydanticCustomError
 
 from .errors import SceneError, show_value, validation_message
@@ -77,6 +76,21 @@ def number(*, gt: float | None = None, ge: float | None = None, le: float | None
         AfterValidator(check),
         Field(json_schema_extra={"range": text}),
     ]
+
+
+def integer(*, ge: int):
+    """An int type (not a bool, not a float) at least `ge` (the range also goes into the JSON
+    schema)."""
+    text = f">= {ge}"
+
+    def check(v: Any) -> int:
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise PydanticCustomError("vesph_type", "expected an integer")
+        if v < ge:
+            raise PydanticCustomError("vesph_range", f"expected an integer {text}")
+        return v
+
+    return Annotated[int, BeforeValidator(check), Field(json_schema_extra={"range": text})]
 
 
 def _vec3(value: Any) -> tuple[float, float, float]:
@@ -142,7 +156,9 @@ class SimulationConfig(_Model):
     """Resolution, time span and integration settings (``[simulation]``)."""
 
     dp: Positive = _f(0.01, "Particle spacing (m): the lattice step of fluid and walls.")
-    h_factor: number(gt=0, le=4) = _f(1.5, "Smoothing length h = h_factor * dp; support 2h.")
+    h_factor: number(gt=0.5, le=4) = _f(
+        1.5, "Smoothing length h = h_factor * dp; support 2h (above 0.5: at 0.5 or less no "
+        "neighbour at the lattice spacing dp is inside it).")
     end_time: Positive = _f(2.0, "Simulated time at which the run stops (s).")
     output_interval: NonNegative = _f(0.02, "Simulated time between frames (s); 0 = no frames.")
     dt: NonNegative = _f(0.0, "Fixed time step (s); 0 = adaptive step from the CFL condition. "
@@ -165,7 +181,7 @@ class SimulationConfig(_Model):
         "an Euler step every verlet_steps steps; one neighbour sweep per step instead of two. "
         "Needs xsph_eps = 0, correction = 0, merge and stick off, density_update = 'seed'.",
     )
-    verlet_steps: Annotated[int, Strict(), FieldGe(1)] = _f(
+    verlet_steps: integer(ge=1) = _f(
         40, "Verlet: an Euler step every N steps (the first included), which keeps the "
         "leapfrog's two interleaved solutions together (DualSPHysics' VerletSteps).")
     gravity: Vec3 = _f((0.0, 0.0, -9.81), "Gravitational acceleration (m/s^2), z is up.")
@@ -310,7 +326,7 @@ class OutputConfig(_Model):
 
     format: Literal["vtp", "ply"] = _f("vtp", "Frame format: 'vtp' (ParaView) or 'ply'.")
     boundary: StrictBool = _f(True, "Write the boundary particles once, beside the frames.")
-    checkpoint_every: Annotated[int, Strict(), FieldGe(0)] = _f(
+    checkpoint_every: integer(ge=0) = _f(
         10, "Write a checkpoint (for `vesph run --resume`) every N frames; 0 = never.")
 
 

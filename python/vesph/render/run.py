@@ -170,6 +170,8 @@ def render_run(
     """
     from PIL import Image
 
+    if fps is not None and not 0.0 < fps <= 1000.0:  # NaN fails too
+        raise VesphError(f"fps must be a frame rate in (0, 1000], got {fps:g}")
     info = read_run(run_dir)
     s = (settings or RenderSettings()).updated(
         width=width,

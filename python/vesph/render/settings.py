@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
@@ -80,8 +81,20 @@ class RenderSettings:
         if not self.thickness_radius_scale > 0.0:
             raise VesphError(
                 f"thickness_radius_scale must be positive, got {self.thickness_radius_scale}")
-        if self.supersample < 1 or self.thickness_downsample < 1:
-            raise VesphError("supersample and thickness_downsample must be >= 1")
+        if self.supersample < 1:
+            raise VesphError(f"supersample must be >= 1, got {self.supersample}")
+        if self.thickness_downsample < 1:
+            raise VesphError(
+                f"thickness_downsample must be >= 1, got {self.thickness_downsample}")
+        for name in ("fluid_color", "sky_top", "sky_horizon", "ground", "floor_a", "floor_b",
+                     "wall_color"):
+            rgb = getattr(self, name)
+            if not all(0.0 <= c <= 1.0 for c in rgb):  # NaN fails too
+                raise VesphError(f"{name} must be three numbers in 0..1, got {_rgb(rgb)}")
+        if not all(0.0 <= c < math.inf for c in self.absorption):
+            raise VesphError(f"absorption must be >= 0 per metre, got {_rgb(self.absorption)}")
+        if self.particle_radius is not None and not 0.0 < self.particle_radius < math.inf:
+            raise VesphError(f"particle radius must be positive, got {self.particle_radius}")
         if self.smoothing not in SMOOTHING_METHODS:
             raise VesphError(
                 f"smoothing must be one of {SMOOTHING_METHODS}, got {self.smoothing!r}"
@@ -96,3 +109,7 @@ class RenderSettings:
         if unknown:
             raise TypeError(f"unknown render settings: {sorted(unknown)}")
         return replace(self, **{k: v for k, v in changes.items() if v is not None})
+
+
+def _rgb(v) -> str:
+    return ",".join(f"{x:g}" for x in v)
