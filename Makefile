@@ -8,7 +8,7 @@ RUN_DIR ?= runs/sphere
 # The built-in sphere drop at a resolution that finishes in a few minutes on two cores.
 RUN_ARGS ?= --set simulation.dp=0.015 --end-time 1.2
 
-.PHONY: all venv install system-deps run render test test-cpp test-py bench validate format lint clean
+.PHONY: all venv install system-deps run test test-cpp test-py bench validate format clean
 
 all: install
 
