@@ -157,3 +157,22 @@ def test_cpu_check_names_what_this_cpu_lacks(tmp_path, monkeypatch):
     assert cpu_check.cpu_flags(tmp_path / "cpuinfo") is None
     assert cpu_check.cpu_flags(tmp_path / "absent") is None
     cpu_check.check(set(_build.CPU_FEATURES))
+
+
+def test_run_a_built_in_scene_by_name(tmp_path):
+    r = vesph("run", "sphere_c0.001", "--set", "simulation.dp=0.05", "--end-time", "0.005",
+              "--out", tmp_path / "o", "--quiet", "--backend", "cpu")
+    assert r.returncode == 0, r.stderr
+    meta = json.loads((tmp_path / "o" / "run.json").read_text())
+    assert meta["scene"]["name"] == "sphere_c0.001"
+    r = vesph("run", "pyramd", "--quiet")  # neither a file nor a built-in scene
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+    assert "pyramd" in r.stderr and "pyramid" in r.stderr  # the list to choose from
+    # A file of that name in the working folder comes first.
+    own = tmp_path / "sphere"
+    own.write_text("[simulation]\ndp = 0.05\nend_time = 0.005\n\n[[fluid.shapes]]\n"
+                   "type = \"sphere\"\ncenter = [0.5, 0.5, 0.5]\nradius = 0.1\n")
+    r = vesph("run", "sphere", "--out", tmp_path / "own", "--quiet", "--backend", "cpu",
+              cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert json.loads((tmp_path / "own" / "run.json").read_text())["scene_file"] == "sphere"

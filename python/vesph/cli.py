@@ -15,7 +15,7 @@ from vesph.errors import VesphError, VesphWarning
 def _cmd_run(args: argparse.Namespace) -> int:
     from vesph.distributed import make_ranks
     from vesph.run import run_scene
-    from vesph.scene import builtin_scene_path, load_scene, parse_override
+    from vesph.scene import load_scene, parse_override
 
     # Under mpirun -n K (or with --mpi) the run is decomposed over the ranks; mpi4py is
     # imported only then.
@@ -31,7 +31,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                              resume=True, ranks=ranks)
         else:
             overrides = dict(parse_override(s) for s in args.set)
-            path = args.scene if args.scene is not None else builtin_scene_path("sphere")
+            path = scene_argument(args.scene)
             scene = load_scene(path, overrides=overrides)
             meta = run_scene(scene, out_dir=args.out, backend=args.backend,
                              end_time=args.end_time, fmt=args.format, progress=not args.quiet,
@@ -59,6 +59,25 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def scene_argument(scene: str | None) -> Path:
+    """`vesph run`'s SCENE: a file, or (where no such file is) the name of a built-in scene
+    (`vesph run dam_break`); none: the built-in sphere drop."""
+    from vesph.scene import builtin_scene_path, list_builtin_scenes
+
+    if scene is None:
+        return builtin_scene_path("sphere")
+    path = Path(scene)
+    if path.exists() or len(path.parts) != 1:
+        return path
+    name = scene.removesuffix(".toml")
+    if name in list_builtin_scenes():
+        return builtin_scene_path(name)
+    if not scene.endswith(".toml"):  # a name, not a file
+        raise VesphError(f"{scene}: no such scene file or built-in scene (built-in: "
+                         f"{', '.join(list_builtin_scenes())})")
+    return path  # load_scene names the missing file
+
+
 def _same_everywhere(exc: VesphError) -> bool:
     """Errors of bad input, found by every rank before the run starts."""
     from vesph.errors import SceneError
@@ -70,6 +89,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
     from vesph import __version__
     from vesph.errors import BackendError
     from vesph.provenance import build_march
+    from vesph.scene import list_builtin_scenes
     from vesph.simulation import _core as load_core
 
     try:
@@ -87,6 +107,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
         "cpu_lanes": _core.cpu_lane_isa(),
         "python": sys.version.split()[0],
         "mpi": _mpi_versions(),
+        "scenes": list_builtin_scenes(),
     }
     if args.json:
         print(json.dumps(info, indent=2))
@@ -103,6 +124,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
         print("MPI (several ranks): " + (
             ", ".join(f"{k} {v}" for k, v in mpi.items()) + " (mpirun -n K vesph run ...)"
             if "mpi4py" in mpi else "not installed (pip install 'vesph[mpi]')"))
+        print(f"built-in scenes (vesph run NAME): {', '.join(info['scenes'])}")
     return 0
 
 
@@ -191,7 +213,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     run = sub.add_parser("run", help="simulate a scene (default: the built-in sphere drop)")
-    run.add_argument("scene", nargs="?", help="scene TOML file")
+    run.add_argument("scene", nargs="?",
+                     help="scene TOML file, or a built-in scene's name (sphere, cube, pyramid, "
+                          "dam_break, ...: vesph info lists them)")
     run.add_argument("--backend", default="auto", choices=["auto", "cpu", "cuda"])
     run.add_argument("--out", help="output directory (default runs/<scene name>)")
     run.add_argument("--end-time", type=positive_float, help="simulated end time (s)")
