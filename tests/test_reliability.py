@@ -80,12 +80,18 @@ def reference(tmp_path_factory):
     return last_frame(out)
 
 
-def test_kill_9_then_resume_is_bitwise_identical(tmp_path, reference):
-    out = tmp_path / "out"
+def run_to_a_checkpoint(tmp_path: Path, out: Path) -> subprocess.Popen:
+    """The reference run started in a process, once its checkpoint is past step 100."""
     proc = subprocess.Popen(vesph_cmd("run", scene_file(tmp_path), "--out", out, "--quiet",
                                       "--backend", "cpu"),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     wait_for_checkpoint(out, proc, min_step=100)
+    return proc
+
+
+def test_kill_9_then_resume_is_bitwise_identical(tmp_path, reference):
+    out = tmp_path / "out"
+    proc = run_to_a_checkpoint(tmp_path, out)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     # Whatever was on disk at the kill is whole: every listed frame reads back.
@@ -121,10 +127,7 @@ def test_signal_saves_and_exits(tmp_path, sig, code):
 
 def test_ctrl_c_then_resume_gives_the_frames_of_a_run_never_stopped(tmp_path, reference):
     out = tmp_path / "out"
-    proc = subprocess.Popen(vesph_cmd("run", scene_file(tmp_path), "--out", out, "--quiet",
-                                      "--backend", "cpu"),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    wait_for_checkpoint(out, proc, min_step=100)
+    proc = run_to_a_checkpoint(tmp_path, out)
     proc.send_signal(signal.SIGINT)
     proc.communicate(timeout=120)
     assert proc.returncode == 130
