@@ -257,6 +257,21 @@ def test_verlet_by_id_state_resumes_serially():
                               state=state)
 
 
+def test_by_id_state_with_non_finite_values_is_refused():
+    from vesph.distributed import DistributedError, DistributedSimulation, SerialRanks
+
+    spec = {**DAM_VERLET, "steps": 10}
+    d = DistributedSimulation(_scene(spec), backend="cpu", threads=1, ranks=SerialRanks())
+    d.step(2)
+    for key, row in (("pos", 5), ("velrho", 0), ("boundary_rho", 3)):
+        state = {k: np.array(v, copy=True) if isinstance(v, np.ndarray) else v
+                 for k, v in d.save_state().items()}
+        state[key].reshape(len(state[key]), -1)[row, 0] = np.inf if key == "velrho" else np.nan
+        with pytest.raises(DistributedError, match="non-finite"):
+            DistributedSimulation(_scene(spec), backend="cpu", threads=1, ranks=SerialRanks(),
+                                  state=state)
+
+
 @pytest.mark.parametrize("k", [2, 3])
 def test_migrating_particles_match_one_rank(k, tmp_path):
     res = _run_ranks(k, SHEAR, tmp_path, "shear")
