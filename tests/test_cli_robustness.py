@@ -275,6 +275,14 @@ def test_resume_without_run_json_keeps_every_frame(run_dir, damage):
     assert all(f"fluid_{i:06d}.vtp" in after for i in indices)
 
 
+def test_run_json_records_the_end_time_run_to(run_dir):
+    meta = json.loads((run_dir / "run.json").read_text())
+    assert meta["end_time"] == meta["scene"]["simulation"]["end_time"] == 0.1  # --end-time
+    meta = run_scene(out_dir=run_dir, backend="cpu", end_time=0.12, progress=False,
+                     resume=True)
+    assert meta["end_time"] == meta["scene"]["simulation"]["end_time"] == 0.12
+
+
 def test_resume_counts_resumes_and_keeps_the_format(run_dir, capsys):
     run_scene(out_dir=run_dir, backend="cpu", end_time=0.12, progress=False, resume=True)
     meta = run_scene(out_dir=run_dir, backend="cpu", end_time=0.14, progress=False,

@@ -304,6 +304,8 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
                 io.write_frame(out / name, sim.boundary_positions(), {"id": ids}, fmt)
             meta["boundary_file"] = name
     meta.update({"end_time": t_end, "format": fmt, "status": "running"})
+    if isinstance((meta.get("scene") or {}).get("simulation"), dict):
+        meta["scene"]["simulation"]["end_time"] = t_end  # --end-time: the scene as it ran
 
     def write_json(record: dict) -> None:
         if root:  # a decomposed run: rank 0 writes every file
