@@ -240,11 +240,12 @@ void check_state(const InitialState& init, const BackendState& st) {
     // would only show as a blow-up frames later.
     if (i < st.step.n_active) {
       const Vec4 &x = st.pos[i], &v = st.velrho[i];
-      if (!(std::isfinite(x.x) && std::isfinite(x.y) && std::isfinite(x.z) &&
-            std::isfinite(v.x) && std::isfinite(v.y) && std::isfinite(v.z) &&
-            std::isfinite(v.w) && v.w > 0.0f))
-        throw InputError("checkpoint holds a non-finite position, velocity or density (particle id " +
-                         std::to_string(st.ids[i]) + ")");
+      if (!(std::isfinite(x.x) && std::isfinite(x.y) && std::isfinite(x.z) && std::isfinite(v.x) &&
+            std::isfinite(v.y) && std::isfinite(v.z) && std::isfinite(v.w) && v.w > 0.0f))
+        throw InputError(
+            "checkpoint holds a non-finite position or velocity, or a density not > 0 "
+            "(particle id " +
+            std::to_string(st.ids[i]) + ")");
     }
   }
 }

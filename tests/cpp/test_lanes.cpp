@@ -130,10 +130,10 @@ TEST(Lanes, EachLaneWalksItsOwnRow) {
   for (uint32_t c = 0; c < 13; ++c) {
     uint32_t want_live = 0;
     for (uint32_t l = 0; l < 8; ++l) want_live |= uint32_t(((on >> l) & 1u) && c < n[l]) << l;
-    const Mask8 live = lr.live(c);
-    ASSERT_EQ(bits(live), want_live) << "entry " << c;
+    const LaneRows::Entries e = lr.entries(c);
+    ASSERT_EQ(bits(e.live), want_live) << "entry " << c;
     uint32_t got[8];
-    store8(lr.at(c, live), got);
+    store8(e.j, got);
     for (uint32_t l = 0; l < 8; ++l)
       EXPECT_EQ(got[l], (want_live >> l) & 1u ? rows[l * stride + c] : 0u) << l << " " << c;
   }

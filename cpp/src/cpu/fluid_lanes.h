@@ -24,7 +24,8 @@ struct F8 {
   F8() = default;
   // A broadcast, not V8f{} + s: that adds 0 (which turns -0 into +0, so it is not folded
   // away) and kept the kernel's and the parameters' constants out of registers in the loops.
-  F8(float s) : v(V8f{s, s, s, s, s, s, s, s}) {}  // NOLINT: implicit: float constants mix with lanes
+  F8(float s)
+      : v(V8f{s, s, s, s, s, s, s, s}) {}  // NOLINT: implicit: float constants mix with lanes
   explicit F8(V8f x) : v(x) {}
   __m256 m() const { return __m256(v); }
 };
@@ -99,11 +100,15 @@ struct LaneRows {
     self = blend(mask_from_bits(on), _mm256_add_epi32(_mm256_set1_epi32(int(i0)), lane_iota()),
                  _mm256_set1_epi32(int(i0 + first)));
   }
-  // The lanes whose list has an entry c (a lane off counts 0), and those entries (0 in the
-  // other lanes).
-  Mask8 live(uint32_t c) const { return lanes_lt(_mm256_set1_epi32(int(c)), count); }
-  __m256i at(uint32_t c, Mask8 live) const {
-    return gather_live(live, rows, _mm256_add_epi32(row, _mm256_set1_epi32(int(c))));
+  // Entry c of each lane's row: the lanes whose list has one (a lane off counts 0), and
+  // those entries (0 in the other lanes; nothing past a row is read).
+  struct Entries {
+    Mask8 live;
+    __m256i j;
+  };
+  Entries entries(uint32_t c) const {
+    const Mask8 live = lanes_lt(_mm256_set1_epi32(int(c)), count);
+    return {live, gather_live(live, rows, _mm256_add_epi32(row, _mm256_set1_epi32(int(c))))};
   }
 };
 
@@ -158,13 +163,13 @@ void fluid_sums8(uint32_t i0, uint32_t lanes, const uint32_t n[8], BlockRows row
   ForceAccumulatorT<F8> f{0.0f, Vec3T<F8>{0.0f, 0.0f, 0.0f}, MuMaxT<F8>{}};
   __m256i near = _mm256_setzero_si256();
   const F8 conn_r2 = p.connection_radius * p.connection_radius;
-  Mask8 live = lr.live(0);
-  __m256i j = lr.at(0, live);
+  LaneRows::Entries e = lr.entries(0);
   for (uint32_t c = 0; c < lr.longest; ++c) {
     // The next entries' gather issues before this pair's arithmetic, so its latency hides
-    // under it (the loop is longer than the core's window; with none, a lane off is 0).
-    const Mask8 live_next = lr.live(c + 1);
-    const __m256i j_next = lr.at(c + 1, live_next);
+    // under it (the loop is longer than the core's window reaches).
+    const LaneRows::Entries next = lr.entries(c + 1);
+    const Mask8 live = e.live;
+    const __m256i j = e.j;
     const Records8 pos_j = load_records(s.pos, j), vr_j = load_records(s.velrho, j);
     const Vec3T<F8> x_ij = x_i - pos_j.xyz();
     const F8 r2 = pair_r2(x_ij);
@@ -173,8 +178,7 @@ void fluid_sums8(uint32_t i0, uint32_t lanes, const uint32_t n[8], BlockRows row
     add_pair_terms(p, k, x_ij, r2, v_i - vr_j.xyz(), rho_i, vr_j.w, p_over_rho2_i,
                    gather1(s.p_over_rho2, j), true, &g);
     f = select(live, g, f);
-    live = live_next;
-    j = j_next;
+    e = next;
   }
   const Lanes8 drho(f.drho_dt), ax(f.acc.x), ay(f.acc.y), az(f.acc.z), num(f.mu.num), den(f.mu.den);
   alignas(32) int32_t near_l[8];
@@ -202,11 +206,11 @@ inline void xsph_sums8(uint32_t i0, uint32_t lanes, const uint32_t n[8], bool wi
   const Vec3T<F8> vstar_i = gather_xyz(s.vstar, lr.self);
   Vec3T<F8> xsph{0.0f, 0.0f, 0.0f};
   F8 drho_dt = 0.0f;
-  Mask8 live = lr.live(0);
-  __m256i j = lr.at(0, live);
+  LaneRows::Entries e = lr.entries(0);
   for (uint32_t c = 0; c < lr.longest; ++c) {
-    const Mask8 live_next = lr.live(c + 1);  // gathered a pair ahead, as in fluid_sums8
-    const __m256i j_next = lr.at(c + 1, live_next);
+    const LaneRows::Entries next = lr.entries(c + 1);  // a step ahead, as in fluid_sums8
+    const Mask8 live = e.live;
+    const __m256i j = e.j;
     const Vec3T<F8> x_ij = x_i - load_records(s.pos, j).xyz();
     Vec3T<F8> xs = xsph;
     F8 d = drho_dt;
@@ -214,8 +218,7 @@ inline void xsph_sums8(uint32_t i0, uint32_t lanes, const uint32_t n[8], bool wi
                    gather1(s.vstar_volume, j), with_xsph, &xs, &d);
     xsph = select(live, xs, xsph);
     drho_dt = select(live, d, drho_dt);
-    live = live_next;
-    j = j_next;
+    e = next;
   }
   const Lanes8 sx(xsph.x), sy(xsph.y), sz(xsph.z), dr(drho_dt);
   for (int l = 0; l < 8; ++l)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from vesph.render.settings import SMOOTHING_METHODS, RenderSettings
+from vesph.render.settings import SMOOTHING_METHODS, RenderSettings, format_triple
 
 
 def _triple(text: str) -> tuple[float, float, float]:
@@ -50,13 +50,13 @@ def add_render_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPa
         "--fluid-color",
         type=_triple,
         metavar="R,G,B",
-        help=f"colour of thick fluid, 0..1 (default {_fmt(d.fluid_color)})",
+        help=f"colour of thick fluid, 0..1 (default {format_triple(d.fluid_color)})",
     )
     parser.add_argument(
         "--absorption",
         type=_triple,
         metavar="R,G,B",
-        help=f"Beer-Lambert absorption per metre (default {_fmt(d.absorption)})",
+        help=f"Beer-Lambert absorption per metre (default {format_triple(d.absorption)})",
     )
     parser.add_argument(
         "--radius",
@@ -81,10 +81,6 @@ def add_render_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPa
     parser.add_argument("--fps", type=float, help="video frame rate (default: real time)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
-
-
-def _fmt(v) -> str:
-    return ",".join(f"{x:g}" for x in v)
 
 
 def run_render_cli(args: argparse.Namespace) -> int:

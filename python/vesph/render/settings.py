@@ -90,9 +90,11 @@ class RenderSettings:
                      "wall_color"):
             rgb = getattr(self, name)
             if not all(0.0 <= c <= 1.0 for c in rgb):  # NaN fails too
-                raise VesphError(f"{name} must be three numbers in 0..1, got {_rgb(rgb)}")
+                raise VesphError(
+                    f"{name} must be three numbers in 0..1, got {format_triple(rgb)}")
         if not all(0.0 <= c < math.inf for c in self.absorption):
-            raise VesphError(f"absorption must be >= 0 per metre, got {_rgb(self.absorption)}")
+            raise VesphError(
+                f"absorption must be >= 0 per metre, got {format_triple(self.absorption)}")
         if self.particle_radius is not None and not 0.0 < self.particle_radius < math.inf:
             raise VesphError(f"particle radius must be positive, got {self.particle_radius}")
         if self.smoothing not in SMOOTHING_METHODS:
@@ -111,5 +113,6 @@ class RenderSettings:
         return replace(self, **{k: v for k, v in changes.items() if v is not None})
 
 
-def _rgb(v) -> str:
+def format_triple(v) -> str:
+    """(x, y, z) as the command line writes it: "x,y,z"."""
     return ",".join(f"{x:g}" for x in v)
