@@ -133,7 +133,8 @@ void check_against_brute_force(int reach, bool clip, bool outside, bool soa = fa
 #endif
   }
   EXPECT_GT(checked, 5000u);
-  if (soa && n > 4000) {  // rows of more than one 32-chunk, so chunk ends and tails are met
+  if (soa && n > 4000 &&
+      reach <= 2) {  // rows of more than one 32-chunk, so chunk ends and tails are met
     size_t longest_row = 0;
     for (uint32_t c = 0; c + 2 * reach + 1 < start.size(); ++c)
       longest_row = std::max<size_t>(longest_row, start[c + 2 * reach + 1] - start[c]);
@@ -148,12 +149,15 @@ TEST(CellGrid, NeighboursEqualBruteForce) {
 
 // The coordinate arrays' candidate test (AVX-512VL masks where the build has them, the
 // portable loop elsewhere), dense enough that rows span several chunks of 32 candidates
-// and end in partial vectors.
+// and end in partial vectors (reach 1 and 2). With row clipping too (the CPU backend's
+// default, at reach 3): collect() finds its rows apart from for_each_row and must find the
+// same.
 TEST(CellGrid, CoordinateArraysEqualBruteForce) {
-  for (int reach = 1; reach <= 2; ++reach) {
-    check_against_brute_force(reach, false, true, true, 4000);
-    check_against_brute_force(reach, false, false, true, 16000);
-  }
+  for (int reach = 1; reach <= 3; ++reach)
+    for (bool clip : {false, true}) {
+      check_against_brute_force(reach, clip, true, true, 4000);
+      check_against_brute_force(reach, clip, false, true, 16000);
+    }
 }
 
 TEST(CellGrid, ClampedParticlesBeyondTheGrid) {
