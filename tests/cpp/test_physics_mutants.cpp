@@ -1,0 +1,733 @@
+// Tests from mutation testing of the physics headers (cpp/include/vesph/physics/) and the
+// step stages (sim/stages.h): each pins a formula of SPEC §1-2 whose mistake (a sign, a
+// factor, a dropped term, the wrong density) no earlier test caught. The header formulas
+// are checked against their analytic values; the stages against a brute-force reference
+// of the whole step in double precision, written from SPEC §1-2 alone (no vesph header
+// formula is reused), run on the CPU backend with a few dozen particles.
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <cstdlib>
+#include <map>
+#include <memory>
+#include <random>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "vesph/physics/connections_takahashi2016.h"
+#include "vesph/physics/eos_tait.h"
+#include "vesph/physics/kernel_wendland.h"
+#include "vesph/physics/time_step.h"
+#include "vesph/physics/wcsph_pair.h"
+#include "vesph/physics/xsph.h"
+#include "vesph/sim/backend.h"
+#include "vesph/sim/setup.h"
+
+using namespace vesph;
+
+namespace {
+
+SphParams water(float dp = 0.01f) {
+  SphParams p{};
+  p.dp = dp;
+  p.h = 1.5f * dp;
+  p.rho0 = 1000.0f;
+  p.mass = p.rho0 * dp * dp * dp;
+  p.c0 = 20.0f;
+  p.B = p.c0 * p.c0 * p.rho0 / 7.0f;
+  p.gravity = Vec3{0.0f, 0.0f, -9.81f};
+  p.n_materials = 1;
+  p.materials[0] = Material{0.01f, 0.5f, 0.0f, 0.0f, 0.0f, 0};
+  p.connection_radius = p.h;
+  return p;
+}
+
+// The Wendland C2 kernel and its factor F = |grad W| / r of SPEC §1, in double.
+constexpr double kPi = 3.14159265358979323846;
+double w_ref(double h, double r) {
+  const double q = r / h, t = 1.0 - 0.5 * q;
+  return 21.0 / (16.0 * kPi * h * h * h) * t * t * t * t * (2.0 * q + 1.0);
+}
+double f_ref(double h, double r) {
+  const double t = 1.0 - 0.5 * r / h;
+  return -5.0 * 21.0 / (16.0 * kPi * h * h * h) / (h * h) * t * t * t;
+}
+
+}  // namespace
+
+// ---------------------------------------------------------------------------------------
+// Header formulas against their analytic values.
+
+// SPEC §1 time step, force part: sqrt(h / |a - g|) where it is the smaller bound. (The
+// existing CflRule test only reaches the acoustic bound, so a dropped sqrt went unseen.)
+TEST(TimeStepFormulas, ForceBoundIsSqrtOfHOverAcceleration) {
+  const SphParams p = water();
+  // |a| = 5e4 m/s^2: sqrt(h / a) = 5.5e-4 s, under the acoustic h / c0 = 7.5e-4 s.
+  const Vec3 a{3e4f, 0.0f, -4e4f};
+  EXPECT_NEAR(particle_time_step(p, a, 0.0f), std::sqrt(p.h / 5e4), 1e-6 * std::sqrt(p.h / 5e4));
+  // No force: the acoustic bound.
+  EXPECT_FLOAT_EQ(particle_time_step(p, Vec3{0.0f, 0.0f, 0.0f}, 0.0f), p.h / p.c0);
+}
+
+// SPEC §1 time step, viscous part: h / (c0 + max_j |mu_ij|) — mu_max lowers the bound.
+TEST(TimeStepFormulas, ViscousBoundAddsMuMaxToTheSoundSpeed) {
+  const SphParams p = water();
+  EXPECT_FLOAT_EQ(particle_time_step(p, Vec3{0.0f, 0.0f, 0.0f}, 5.0f), p.h / (p.c0 + 5.0f));
+}
+
+// The first step: CFL min(h / c0, sqrt(h / |g|)); with |g| = 1e5 m/s^2 the gravity bound
+// sqrt(0.015 / 1e5) = 3.9e-4 s is under h / c0 = 7.5e-4 s, so it is the one taken.
+TEST(TimeStepFormulas, InitialStepTakesTheGravityBound) {
+  SphParams p = water();
+  p.gravity = Vec3{6e4f, 0.0f, -8e4f};  // |g| = 1e5
+  const TimeStepRule rule{0.0, 0.2};
+  EXPECT_NEAR(initial_time_step(p, rule), 0.2 * std::sqrt(p.h / 1e5), 1e-12);
+}
+
+// XSPH (SPEC §1): v_i = v*_i - eps sum_j (m_j / rho_j) (v*_i - v*_j) W_ij: each factor,
+// with rho_j away from rho0 so that the volume m_j / rho_j is not m / rho0.
+TEST(XsphFormulas, TermIsVolumeTimesKernelTimesVelocityDifference) {
+  const SphParams p = water();
+  const WendlandC2 k = WendlandC2::make(p.h);
+  const float rho_j = 1100.0f;
+  const float vol = xsph_volume(p, rho_j);
+  EXPECT_NEAR(vol, p.mass / 1100.0, 1e-6 * p.mass / 1100.0);
+  const Vec3 v_ij{0.4f, -0.2f, 0.1f};
+  for (float r : {0.2f * p.h, 0.8f * p.h, 1.3f * p.h, 1.9f * p.h}) {
+    const Vec3 t = xsph_term(k, r, v_ij, vol);
+    const double want = p.mass / 1100.0 * w_ref(p.h, r);
+    EXPECT_NEAR(t.x, want * 0.4, 1e-5 * want * 0.4) << r;
+    EXPECT_NEAR(t.y, want * -0.2, 1e-5 * want * 0.2) << r;
+  }
+  // eps applied: v*_i - 0.3 sum.
+  const Vec3 v = xsph_apply(0.3f, Vec3{1.0f, 2.0f, -1.0f}, Vec3{0.5f, -1.0f, 0.2f});
+  EXPECT_FLOAT_EQ(v.x, 1.0f - 0.15f);
+  EXPECT_FLOAT_EQ(v.y, 2.0f + 0.3f);
+  EXPECT_FLOAT_EQ(v.z, -1.0f - 0.06f);
+}
+
+// Molteni-Colagrossi delta-SPH (wcsph_pair.h, PHYSICS.md):
+//   drho_i/dt += 2 delta h c0 (rho_j - rho_i) (x_ji . grad_i W_ij) / (r^2 + 0.01 h^2) m_j / rho_j
+// x_ji . grad_i W_ij = -r^2 F(r) > 0, so density diffuses from the denser particle.
+TEST(DensityDiffusion, AnalyticValueAndDirection) {
+  SphParams p = water();
+  p.delta = 0.1f;
+  const WendlandC2 k = WendlandC2::make(p.h);
+  const Vec3 x_ij{0.006f, -0.004f, 0.009f};
+  const double r2 = 0.006 * 0.006 + 0.004 * 0.004 + 0.009 * 0.009, r = std::sqrt(r2);
+  const PairGeometry g = make_pair(k, x_ij, norm2(x_ij));
+  for (auto [rho_i, rho_j] : {std::pair{1000.0f, 1100.0f}, std::pair{1100.0f, 1000.0f}}) {
+    const double want = 2.0 * 0.1 * p.h * p.c0 * (double(rho_j) - rho_i) * (-r2 * f_ref(p.h, r)) /
+                        (r2 + 0.01 * p.h * p.h) * p.mass / rho_j;
+    const float got = density_diffusion_term(p, g, rho_i, rho_j);
+    EXPECT_NEAR(got, want, 1e-5 * std::fabs(want)) << rho_i << " " << rho_j;
+    EXPECT_EQ(got > 0.0f, rho_j > rho_i);  // toward the neighbour's density
+  }
+}
+
+// SPEC §1 momentum: a_i = -sum_j m (P_i / rho_i^2 + P_j / rho_j^2 + Pi_ij) grad_i W_ij, with
+// Monaghan's Pi_ij = -alpha c0 mu_ij / rho_ij for approaching pairs only,
+// mu_ij = h v_ij . x_ij / (r^2 + 0.01 h^2), rho_ij the mean density; and mu_max records
+// |mu_ij| for the CFL step.
+TEST(MomentumFormulas, PressureAndViscosityAnalytic) {
+  SphParams p = water();
+  p.alpha = 0.5f;
+  const WendlandC2 k = WendlandC2::make(p.h);
+  const Vec3 x_ij{0.008f, 0.003f, -0.005f};
+  const double r2 = 0.008 * 0.008 + 0.003 * 0.003 + 0.005 * 0.005, r = std::sqrt(r2);
+  const PairGeometry g = make_pair(k, x_ij, norm2(x_ij));
+  const float rho_i = 1000.0f, rho_j = 1100.0f;
+  const float qi = 0.004f, qj = 0.009f;  // P / rho^2 of each (any values: linear in them)
+  const double f = f_ref(p.h, r), den = r2 + 0.01 * p.h * p.h;
+  for (const Vec3 v_ij : {Vec3{-0.6f, 0.1f, 0.3f}, Vec3{0.6f, -0.1f, -0.3f}}) {
+    const double vx = 0.008 * v_ij.x + 0.003 * v_ij.y - 0.005 * v_ij.z;
+    double coef = qi + qj;
+    if (vx < 0.0) coef += -0.5 * p.c0 * (p.h * vx / den) / (0.5 * (rho_i + rho_j));
+    MuMax mu;
+    const Vec3 a = momentum_term(p, g, v_ij, rho_i, qi, rho_j, qj, &mu);
+    const double s = -p.mass * coef * f;
+    EXPECT_NEAR(a.x, s * 0.008, 1e-5 * std::fabs(s * 0.008)) << vx;
+    EXPECT_NEAR(a.y, s * 0.003, 1e-5 * std::fabs(s * 0.003)) << vx;
+    EXPECT_NEAR(a.z, s * -0.005, 1e-5 * std::fabs(s * 0.005)) << vx;
+    EXPECT_NEAR(mu.value(p.h), p.h * std::fabs(vx) / den, 1e-5 * p.h * std::fabs(vx) / den);
+  }
+}
+
+// Connection control (connections_takahashi2016.h): a connection between two materials
+// takes the mean of their breaking stretch, yield ratio and creep rate; a breaking stretch
+// set on one side only applies as set.
+TEST(ConnectionControlFormulas, PairControlTakesTheMeans) {
+  const Material a{0.01f, 0.5f, 1.4f, 0.1f, 2.0f, 0}, b{0.01f, 0.5f, 2.0f, 0.3f, 4.0f, 0};
+  const ConnectionControl ab = pair_control(a, b);
+  EXPECT_FLOAT_EQ(ab.break_stretch, 1.7f);
+  EXPECT_FLOAT_EQ(ab.yield_ratio, 0.2f);
+  EXPECT_FLOAT_EQ(ab.plasticity_rate, 3.0f);
+  const Material none{0.01f, 0.5f, 0.0f, 0.0f, 0.0f, 0};
+  EXPECT_FLOAT_EQ(pair_control(a, none).break_stretch, 1.4f);
+  EXPECT_FLOAT_EQ(pair_control(none, b).break_stretch, 2.0f);
+  EXPECT_FLOAT_EQ(pair_control(none, none).break_stretch, 0.0f);
+}
+
+// Breaking: L > break_stretch r0 ends the connection, L below does not; 0 never breaks.
+TEST(ConnectionControlFormulas, BreaksBeyondTheStretchTimesTheRestLength) {
+  const ConnectionControl cc{1.5f, 0.0f, 0.0f};
+  const float r0 = 0.02f;
+  EXPECT_TRUE(connection_breaks(cc, 0.0302f, r0));
+  EXPECT_FALSE(connection_breaks(cc, 0.0298f, r0));
+  EXPECT_FALSE(connection_breaks(ConnectionControl{0.0f, 0.0f, 0.0f}, 1.0f, r0));
+}
+
+// Plasticity (Clavet et al. 2005): beyond the yield strain gamma, r0 creeps toward L at
+// rate alpha: r0 += dt alpha (L - (1 + gamma) r0) stretched, r0 -= dt alpha ((1 - gamma) r0
+// - L) compressed, unchanged in between. gamma = 0.1, alpha = 5 /s, dt = 1e-3 s, r0 = 0.01:
+TEST(ConnectionControlFormulas, PlasticCreepAnalytic) {
+  const ConnectionControl cc{0.0f, 0.1f, 5.0f};
+  const float r0 = 0.01f, dt = 1e-3f;
+  // L = 0.012 > 0.011: r0 + 5e-3 * 0.001 = 0.010005.
+  EXPECT_NEAR(plastic_rest_length(cc, 0.012f, r0, dt), 0.010005f, 2e-9f);
+  // L = 0.0085 < 0.009: r0 - 5e-3 * 0.0005 = 0.0099975 (shorter: toward L).
+  EXPECT_NEAR(plastic_rest_length(cc, 0.0085f, r0, dt), 0.0099975f, 2e-9f);
+  EXPECT_FLOAT_EQ(plastic_rest_length(cc, 0.0105f, r0, dt), r0);
+  EXPECT_FLOAT_EQ(plastic_rest_length(cc, 0.0095f, r0, dt), r0);
+}
+
+// ---------------------------------------------------------------------------------------
+// The step stages against a brute-force reference of SPEC §1-2 (double precision).
+
+namespace {
+
+struct D3 {
+  double x = 0, y = 0, z = 0;
+};
+D3 operator+(D3 a, D3 b) { return {a.x + b.x, a.y + b.y, a.z + b.z}; }
+D3 operator-(D3 a, D3 b) { return {a.x - b.x, a.y - b.y, a.z - b.z}; }
+D3 operator*(double s, D3 a) { return {s * a.x, s * a.y, s * a.z}; }
+double dot3(D3 a, D3 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
+double len(D3 a) { return std::sqrt(dot3(a, a)); }
+D3 d3(const Vec4& v) { return {v.x, v.y, v.z}; }
+D3 d3(const Vec3& v) { return {v.x, v.y, v.z}; }
+
+// A run's state as the reference keeps it: particles by id (fluid first, then walls).
+struct RefState {
+  std::vector<D3> x, v;
+  std::vector<double> rho;
+  std::vector<int> mat;    // fluid: material; wall: -1
+  std::vector<D3> prev_v;  // Verlet: the previous step's v, rho
+  std::vector<double> prev_rho;
+  int64_t step = 0;
+  double dt = 0.0;  // the step the next step takes
+  uint32_t stride = 0;
+  std::vector<uint32_t> partner;
+  std::vector<double> rest;  // < 0: broken
+  std::vector<uint8_t> count;
+  // Stick: each fluid particle's boundary connections (partner id -> rest) and best count.
+  std::vector<std::map<uint32_t, double>> bconn;
+  std::vector<uint32_t> bbest;
+};
+
+class Reference {
+ public:
+  Reference(const InitialState& init) : p_(init.params), rule_(init.time_step) {
+    const size_t n = init.pos.size();
+    nf_ = p_.n_fluid;
+    s_.x.resize(n);
+    s_.v.resize(n);
+    s_.rho.resize(n);
+    s_.mat.resize(n);
+    for (size_t i = 0; i < n; ++i) {
+      s_.x[i] = d3(init.pos[i]);
+      s_.v[i] = d3(xyz(init.velrho[i]));
+      s_.rho[i] = init.velrho[i].w;
+      s_.mat[i] = i < nf_ ? static_cast<int>(init.pos[i].w) : -1;
+    }
+    s_.prev_v = s_.v;
+    s_.prev_rho = s_.rho;
+    s_.stride = init.conn_stride;
+    s_.partner = init.conn_partner;
+    s_.rest.assign(init.conn_rest.begin(), init.conn_rest.end());
+    s_.count = init.conn_count;
+    s_.bconn.resize(nf_);
+    s_.bbest.assign(nf_, 0);
+    h_ = p_.h;
+    c0_ = p_.c0;
+    rho0_ = p_.rho0;
+    m_ = double(p_.rho0) * p_.dp * p_.dp * p_.dp;
+    // The first step: CFL min(h / c0, sqrt(h / |g|)), or the fixed step.
+    const double g = len(d3(p_.gravity));
+    s_.dt = rule_.dt_fixed > 0.0
+                ? rule_.dt_fixed
+                : rule_.cfl * std::min(h_ / c0_, g > 0.0 ? std::sqrt(h_ / g) : 1e300);
+  }
+
+  const RefState& state() const { return s_; }
+
+  void step() {
+    const size_t n = s_.x.size();
+    const double dt = static_cast<float>(s_.dt);  // the backends step in float
+    const bool verlet = p_.verlet != 0;
+    const bool euler = !verlet || s_.step % p_.verlet_steps == 0;
+    const double leap = euler ? dt : 2.0 * dt;
+    const D3 g = d3(p_.gravity);
+    const double support2 = 4.0 * h_ * h_, eta2 = 0.01 * h_ * h_;
+    std::vector<double> q(n);  // P / rho^2, Tait with gamma = 7, B = c0^2 rho0 / 7
+    for (size_t i = 0; i < n; ++i)
+      q[i] = c0_ * c0_ * rho0_ / 7.0 * (std::pow(s_.rho[i] / rho0_, 7.0) - 1.0) /
+             (s_.rho[i] * s_.rho[i]);
+    std::vector<D3> vstar(n), x_new = s_.x, v_new(n);
+    std::vector<double> rho_star(n), rho_new(n);
+    double min_bound = 1e300;
+    // Stage 2-3: continuity, momentum, v*, rho, the CFL bound.
+    for (size_t i = 0; i < n; ++i) {
+      const D3 base_v = euler ? s_.v[i] : s_.prev_v[i];
+      const double base_rho = euler ? s_.rho[i] : s_.prev_rho[i];
+      double drho = 0.0, mu_max = 0.0;
+      D3 a;
+      for (size_t j = 0; j < n; ++j) {
+        const D3 x_ij = s_.x[i] - s_.x[j];
+        const double r2 = dot3(x_ij, x_ij);
+        if (j == i || !(r2 < support2)) continue;
+        const double r = std::sqrt(r2), f = f_ref(h_, r);
+        const bool fluid_j = j < nf_;
+        if (i >= nf_) {  // a wall: continuity from fluid neighbours only, its own v = 0
+          if (fluid_j && !p_.symplectic_density) drho += m_ * dot3(D3{} - s_.v[j], x_ij) * f;
+          continue;
+        }
+        const D3 v_ij = s_.v[i] - (fluid_j ? s_.v[j] : D3{});
+        const double vx = dot3(v_ij, x_ij);
+        if (!p_.symplectic_density) drho += m_ * vx * f;
+        if (fluid_j && p_.delta > 0.0f)
+          drho += 2.0 * p_.delta * h_ * c0_ * (s_.rho[j] - s_.rho[i]) * (-r2 * f) / (r2 + eta2) *
+                  m_ / s_.rho[j];
+        double coef = q[i] + q[j];
+        const double mu = h_ * vx / (r2 + eta2);
+        if (p_.alpha > 0.0f && vx < 0.0)
+          coef += -p_.alpha * c0_ * mu / (0.5 * (s_.rho[i] + s_.rho[j]));
+        a = a + (-m_ * coef * f) * x_ij;
+        mu_max = std::max(mu_max, std::fabs(mu));
+      }
+      if (i >= nf_) {  // walls only push: rho >= rho0
+        rho_star[i] = p_.symplectic_density ? s_.rho[i] : std::max(rho0_, base_rho + drho * leap);
+        vstar[i] = D3{};
+        continue;
+      }
+      const double an = len(a);
+      min_bound = std::min({min_bound, an > 0.0 ? std::sqrt(h_ / an) : 1e300, h_ / (c0_ + mu_max)});
+      if (verlet) {
+        v_new[i] = base_v + leap * (a + g);
+        rho_new[i] = base_rho + drho * leap;
+        x_new[i] = s_.x[i] + dt * s_.v[i] + (0.5 * dt * dt) * (a + g);
+      }
+      vstar[i] = s_.v[i] + dt * (a + g);
+      rho_star[i] = s_.rho[i] + drho * dt;
+    }
+    if (verlet) {
+      for (size_t i = nf_; i < n; ++i) rho_new[i] = rho_star[i], v_new[i] = D3{};
+      s_.prev_v = s_.v;
+      s_.prev_rho = s_.rho;
+      finish(x_new, v_new, rho_new, min_bound);
+      return;
+    }
+    // Stage 3b, stick: rebuild where more walls are within the connection radius than at
+    // the last rebuild, rest length the current distance.
+    const double conn_r2 = double(p_.connection_radius) * p_.connection_radius;
+    if (p_.stick)
+      for (size_t i = 0; i < nf_; ++i) {
+        std::map<uint32_t, double> found;
+        for (size_t k = nf_; k < n; ++k) {
+          const double r2 = dot3(s_.x[i] - s_.x[k], s_.x[i] - s_.x[k]);
+          if (r2 < conn_r2) found[static_cast<uint32_t>(k)] = std::sqrt(r2);
+        }
+        EXPECT_LE(found.size(), size_t(kMaxBoundaryConnections));  // the test's premise
+        if (found.size() > s_.bbest[i]) {
+          s_.bconn[i] = found;
+          s_.bbest[i] = static_cast<uint32_t>(found.size());
+        }
+      }
+    // Stage 4-5: XSPH from v*, (symplectic) continuity from v*, connection correction on
+    // predicted positions p = x + dt v*, then v and x.
+    std::vector<double> rest = s_.rest;
+    for (size_t i = 0; i < n; ++i) {
+      if (i >= nf_) {
+        double drho = 0.0;
+        if (p_.symplectic_density)
+          for (size_t j = 0; j < nf_; ++j) {
+            const D3 x_ij = s_.x[i] - s_.x[j];
+            const double r2 = dot3(x_ij, x_ij);
+            if (r2 < support2) drho += m_ * dot3(D3{} - vstar[j], x_ij) * f_ref(h_, std::sqrt(r2));
+          }
+        rho_new[i] = p_.symplectic_density ? std::max(rho0_, rho_star[i] + drho * dt) : rho_star[i];
+        v_new[i] = D3{};
+        continue;
+      }
+      const Material& mi = p_.materials[s_.mat[i]];
+      D3 xsph;
+      double drho = 0.0;
+      for (size_t j = 0; j < n; ++j) {
+        const D3 x_ij = s_.x[i] - s_.x[j];
+        const double r2 = dot3(x_ij, x_ij);
+        if (j == i || !(r2 < support2)) continue;
+        const double r = std::sqrt(r2);
+        const D3 v_ij = vstar[i] - vstar[j];  // a wall's v* is 0
+        if (j < nf_) xsph = xsph + (m_ / rho_star[j] * w_ref(h_, r)) * v_ij;
+        if (p_.symplectic_density) drho += m_ * dot3(v_ij, x_ij) * f_ref(h_, r);
+      }
+      D3 v = vstar[i] - double(mi.xsph_eps) * xsph;
+      const D3 pred_i = s_.x[i] + dt * vstar[i];
+      const double ci = c_eff(mi.correction, dt);
+      D3 dv;
+      for (uint32_t c = 0; c < (s_.count.empty() ? 0u : s_.count[i]); ++c) {
+        const size_t slot = i * s_.stride + c;
+        double r0 = rest[slot];
+        if (r0 < 0.0) continue;
+        const uint32_t j = s_.partner[slot];
+        const Material& mj = p_.materials[s_.mat[j]];
+        const D3 p_ij = pred_i - (s_.x[j] + dt * vstar[j]);
+        const double L = len(p_ij);
+        if (p_.connection_control) {
+          const double brk = mi.break_stretch > 0.0f && mj.break_stretch > 0.0f
+                                 ? 0.5 * (double(mi.break_stretch) + mj.break_stretch)
+                                 : std::max(mi.break_stretch, mj.break_stretch);
+          if (brk > 0.0 && L > brk * r0) {
+            s_.rest[slot] = -1.0;
+            continue;
+          }
+          const double gam = 0.5 * (double(mi.yield_ratio) + mj.yield_ratio);
+          const double alpha = 0.5 * (double(mi.plasticity_rate) + mj.plasticity_rate);
+          if (gam > 0.0 && alpha > 0.0) {
+            if (L > (1.0 + gam) * r0)
+              r0 += dt * alpha * (L - (1.0 + gam) * r0);
+            else if (L < (1.0 - gam) * r0)
+              r0 -= dt * alpha * ((1.0 - gam) * r0 - L);
+          }
+          s_.rest[slot] = r0;
+        }
+        // (c_i + c_j) / 2 times m_j / (m_i + m_j) = 1/2 (equal masses); connections pull.
+        const double coef = 0.5 * (ci + c_eff(mj.correction, dt)) * 0.5;
+        if (L > r0) dv = dv + (-coef * (L - r0) / (dt * L)) * p_ij;
+      }
+      if (p_.stick)
+        for (const auto& [k, r0] : s_.bconn[i]) {  // a wall: factor 1, c_k = c_i
+          const D3 p_ik = pred_i - s_.x[k];
+          const double L = len(p_ik);
+          if (L > r0) dv = dv + (-ci * (L - r0) / (dt * L)) * p_ik;
+        }
+      v_new[i] = v + dv;
+      rho_new[i] = rho_star[i] + drho * dt;
+      x_new[i] = s_.x[i] + dt * v_new[i];
+    }
+    finish(x_new, v_new, rho_new, min_bound);
+  }
+
+ private:
+  double c_eff(float c, double dt) const {
+    if (p_.dt_ref <= 0.0f || c <= 0.0f) return c;
+    if (c >= 1.0f) return 1.0;
+    return 1.0 - std::pow(1.0 - c, dt / p_.dt_ref);
+  }
+
+  void finish(const std::vector<D3>& x, const std::vector<D3>& v, const std::vector<double>& rho,
+              double min_bound) {
+    s_.x = x;
+    s_.v = v;
+    s_.rho = rho;
+    s_.step += 1;
+    s_.dt = rule_.dt_fixed > 0.0 ? rule_.dt_fixed : rule_.cfl * std::min(min_bound, h_ / c0_);
+  }
+
+  SphParams p_;
+  TimeStepRule rule_;
+  size_t nf_ = 0;
+  double h_, c0_, rho0_, m_;
+  RefState s_;
+};
+
+// A scene: fluid particles (jittered lattice, random v and rho, materials alternating)
+// over a patch of wall particles two layers thick.
+struct Scene {
+  SphParams p;
+  TimeStepRule rule{0.0, 0.2};
+  std::vector<Vec4> fluid_pos, fluid_velrho, wall_pos, wall_velrho;
+};
+
+Scene cluster_scene(uint32_t seed, int nx, int ny, int nz, bool walls) {
+  Scene sc;
+  sc.p = water();
+  SphParams& p = sc.p;
+  p.n_materials = 2;
+  p.box_min = Vec3{-0.1f, -0.1f, -0.1f};
+  p.box_max = Vec3{0.2f, 0.2f, 0.2f};
+  std::mt19937 rng(seed);
+  std::uniform_real_distribution<float> jitter(-0.15f, 0.15f), vel(-0.3f, 0.3f),
+      rho(990.0f, 1020.0f), wall_rho(1000.0f, 1015.0f);
+  const float dp = p.dp;
+  for (int i = 0; i < nx; ++i)
+    for (int j = 0; j < ny; ++j)
+      for (int l = 0; l < nz; ++l) {
+        const float m = float(sc.fluid_pos.size() % 2);
+        sc.fluid_pos.push_back(Vec4{(2.0f + i + jitter(rng)) * dp, (2.0f + j + jitter(rng)) * dp,
+                                    (1.0f + l + jitter(rng)) * dp, m});
+        sc.fluid_velrho.push_back(Vec4{vel(rng), vel(rng), vel(rng), rho(rng)});
+      }
+  if (walls)
+    for (int i = 0; i < nx + 4; ++i)
+      for (int j = 0; j < ny + 4; ++j)
+        for (int l = 0; l < 2; ++l) {
+          sc.wall_pos.push_back(Vec4{i * dp, j * dp, -l * dp, -1.0f});
+          sc.wall_velrho.push_back(Vec4{0.0f, 0.0f, 0.0f, wall_rho(rng)});
+        }
+  return sc;
+}
+
+// The InitialState of a scene: connections within the connection radius (setup.h), their
+// rest lengths then scaled by a factor in [0.94, 1.04] per pair (both copies alike), so
+// that most start stretched and some compressed.
+InitialState initial_state(const Scene& sc) {
+  InitialState s;
+  s.params = sc.p;
+  SphParams& p = s.params;
+  p.n_fluid = static_cast<uint32_t>(sc.fluid_pos.size());
+  p.connection_control = 0;
+  p.merging = 0;
+  for (int m = 0; m < p.n_materials; ++m) {
+    p.connection_control |=
+        p.materials[m].break_stretch > 0.0f || p.materials[m].yield_ratio > 0.0f;
+    p.merging |= p.materials[m].merge;
+  }
+  s.time_step = sc.rule;
+  s.pos = sc.fluid_pos;
+  s.pos.insert(s.pos.end(), sc.wall_pos.begin(), sc.wall_pos.end());
+  s.velrho = sc.fluid_velrho;
+  s.velrho.insert(s.velrho.end(), sc.wall_velrho.begin(), sc.wall_velrho.end());
+  build_connections(s, p.connection_radius);
+  for (uint32_t i = 0; i < p.n_fluid && !s.conn_count.empty(); ++i)
+    for (uint32_t c = 0; c < s.conn_count[i]; ++c) {
+      const uint32_t j = s.conn_partner[size_t(i) * s.conn_stride + c];
+      const uint32_t a = std::min(i, j), b = std::max(i, j);
+      const float u = float((a * 7919u + b * 104729u) % 1000u) / 1000.0f;
+      s.conn_rest[size_t(i) * s.conn_stride + c] *= 0.94f + 0.1f * u;
+    }
+  Vec3 lo = p.box_min, hi = p.box_max;
+  for (const Vec4& w : sc.wall_pos) {
+    lo = Vec3{std::min(lo.x, w.x), std::min(lo.y, w.y), std::min(lo.z, w.z)};
+    hi = Vec3{std::max(hi.x, w.x), std::max(hi.y, w.y), std::max(hi.z, w.z)};
+  }
+  s.grid = make_grid(lo, hi, 2.0f * p.h, 2);
+  return s;
+}
+
+double max_abs(const std::vector<double>& v) {
+  double m = 0.0;
+  for (double x : v) m = std::max(m, std::fabs(x));
+  return m;
+}
+
+// Runs `steps` steps on the CPU backend and on the reference and compares after each:
+// the change of every particle's x, v and rho over the step (fluid and walls), the next
+// time step, and the connection tables (rest lengths with breaking and plasticity; stick's
+// boundary connections). Tolerance: 3e-4 of the largest change of each quantity over all
+// particles (float against double: measured agreement ~1e-5 of it) plus float's
+// resolution of the values themselves.
+void compare_run(const InitialState& init, int steps) {
+  std::unique_ptr<Backend> backend = make_cpu_backend(init, 1);
+  Reference ref(init);
+  const size_t n = init.pos.size(), nf = init.params.n_fluid;
+  Snapshot prev = backend->snapshot();
+  for (int s = 0; s < steps; ++s) {
+    const RefState before = ref.state();
+    ASSERT_NEAR(backend->state().dt, before.dt, 1e-6 * before.dt) << "step " << s;
+    backend->advance(1e30, 1);
+    ref.step();
+    const RefState& r = ref.state();
+    const Snapshot now = backend->snapshot();
+    std::vector<double> dx, dv, drho;
+    for (size_t i = 0; i < n; ++i) {
+      const D3 ddx = r.x[i] - before.x[i], ddv = r.v[i] - before.v[i];
+      dx.insert(dx.end(), {ddx.x, ddx.y, ddx.z});
+      dv.insert(dv.end(), {ddv.x, ddv.y, ddv.z});
+      drho.push_back(r.rho[i] - before.rho[i]);
+    }
+    const double tol_x = 3e-4 * max_abs(dx) + 1e-8, tol_v = 3e-4 * max_abs(dv) + 1e-6,
+                 tol_rho = 3e-4 * max_abs(drho) + 2e-4;
+    ASSERT_GT(max_abs(dv), 1e-3);  // something happened
+    int bad = 0;
+    for (size_t i = 0; i < n && bad < 5; ++i) {
+      const D3 gx = d3(now.pos[i]) - d3(prev.pos[i]),
+               gv = d3(xyz(now.velrho[i])) - d3(xyz(prev.velrho[i]));
+      const double gr = double(now.velrho[i].w) - prev.velrho[i].w;
+      const double e[7] = {gx.x - dx[3 * i], gx.y - dx[3 * i + 1], gx.z - dx[3 * i + 2],
+                           gv.x - dv[3 * i], gv.y - dv[3 * i + 1], gv.z - dv[3 * i + 2],
+                           gr - drho[i]};
+      const bool ok = std::fabs(e[0]) < tol_x && std::fabs(e[1]) < tol_x &&
+                      std::fabs(e[2]) < tol_x && std::fabs(e[3]) < tol_v &&
+                      std::fabs(e[4]) < tol_v && std::fabs(e[5]) < tol_v &&
+                      std::fabs(e[6]) < tol_rho;
+      if (!ok) {
+        ++bad;
+        ADD_FAILURE() << "step " << s << (i < nf ? " fluid " : " wall ") << i << ": dx err ("
+                      << e[0] << ", " << e[1] << ", " << e[2] << ") tol " << tol_x << "; dv err ("
+                      << e[3] << ", " << e[4] << ", " << e[5] << ") tol " << tol_v << "; drho err "
+                      << e[6] << " tol " << tol_rho;
+      }
+    }
+    EXPECT_NEAR(backend->state().dt, r.dt, 1e-5 * r.dt) << "next step, after step " << s;
+    const BackendState st = backend->save_state();
+    ASSERT_EQ(st.conn_rest.size(), r.rest.size());
+    for (size_t k = 0; k < r.rest.size(); ++k)
+      EXPECT_NEAR(st.conn_rest[k], r.rest[k], 1e-8 + 1e-5 * std::fabs(r.rest[k]))
+          << "rest length slot " << k << " after step " << s;
+    if (init.params.stick)
+      for (size_t i = 0; i < nf; ++i) {
+        std::map<uint32_t, double> got;
+        for (uint32_t c = 0; c < st.bcount[i]; ++c)
+          got[st.bpartner[i * kMaxBoundaryConnections + c]] =
+              st.brest[i * kMaxBoundaryConnections + c];
+        ASSERT_EQ(got.size(), r.bconn[i].size()) << "fluid " << i << " after step " << s;
+        for (const auto& [k, r0] : r.bconn[i]) {
+          ASSERT_TRUE(got.count(k)) << "fluid " << i << " wall " << k;
+          EXPECT_NEAR(got[k], r0, 1e-8) << "fluid " << i << " wall " << k << " after step " << s;
+        }
+      }
+    prev = now;
+  }
+}
+
+// An environment variable set for one scope (restored after; nullptr: left as it is).
+class ScopedEnv {
+ public:
+  ScopedEnv(const char* name, const char* value) : name_(name) {
+    const char* old = std::getenv(name);
+    had_ = old != nullptr;
+    if (had_) old_ = old;
+    if (value) setenv(name, value, 1);
+  }
+  ~ScopedEnv() {
+    if (had_)
+      setenv(name_, old_.c_str(), 1);
+    else
+      unsetenv(name_);
+  }
+
+ private:
+  const char* name_;
+  bool had_ = false;
+  std::string old_;
+};
+
+// compare_run with the CPU's 8-lane pair loops (cpu/fluid_lanes.h, the default) and with
+// the one-particle loops of stages.h (VESPH_CPU_LANES=0: what the CUDA backend runs, and
+// the CPU's fallback for overflowing neighbour rows): the pair terms of each are checked.
+void compare_with_reference(const InitialState& init, int steps) {
+  for (const char* lanes : {static_cast<const char*>(nullptr), "0"}) {
+    ScopedEnv env("VESPH_CPU_LANES", lanes);
+    SCOPED_TRACE(lanes ? "VESPH_CPU_LANES=0" : "default loops");
+    compare_run(init, steps);
+  }
+}
+
+// Two materials with different c, eps and connection control; alpha, delta-SPH, c's
+// reference step and stick on: every term of SPEC §1 in one scene.
+Scene full_scene(uint32_t seed) {
+  Scene sc = cluster_scene(seed, 4, 4, 3, true);
+  SphParams& p = sc.p;
+  p.alpha = 0.05f;
+  p.delta = 0.1f;
+  p.dt_ref = 2e-4f;
+  p.stick = 1;
+  // Material 1 breaks at 1.05 r0 (material 0 never: the pair's breaking stretch is 1.05);
+  // both yield beyond 2% (mean of 1% and 3%) at a creep rate fast enough to show in one step.
+  p.materials[0] = Material{0.05f, 0.5f, 0.0f, 0.01f, 800.0f, 0};
+  p.materials[1] = Material{0.02f, 0.2f, 1.05f, 0.03f, 1200.0f, 0};
+  return sc;
+}
+
+}  // namespace
+
+// The seed's step (SPEC §2: continuity with the force, XSPH and connections in the second
+// sweep), every term on, two steps (the second sees stick's rebuild rule at an unchanged
+// count and the rest lengths plasticity changed in the first).
+TEST(StepReference, SeedStepMatchesTheReference) {
+  const InitialState init = initial_state(full_scene(11));
+  ASSERT_GT(init.conn_stride, 0u);
+  compare_with_reference(init, 2);
+}
+
+// The same with drho/dt from v* in the second sweep (simulation.density_update =
+// "symplectic"): fluid and wall continuity move to stage 4-5; delta-SPH stays in sweep 1.
+TEST(StepReference, SymplecticDensityStepMatchesTheReference) {
+  Scene sc = full_scene(12);
+  sc.p.symplectic_density = 1;
+  compare_with_reference(initial_state(sc), 2);
+}
+
+// DualSPHysics' Verlet scheme (Newtonian fluid: no XSPH, no connections): an Euler step,
+// then leaps over 2 dt from the previous step's v, rho; x^{n+1} = x^n + dt v^n + dt^2/2 a^n.
+TEST(StepReference, VerletStepsMatchTheReference) {
+  Scene sc = cluster_scene(13, 4, 4, 3, true);
+  sc.p.alpha = 0.05f;
+  sc.p.delta = 0.1f;
+  sc.p.verlet = 1;
+  sc.p.verlet_steps = 40;
+  sc.p.materials[0] = sc.p.materials[1] = Material{0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0};
+  compare_with_reference(initial_state(sc), 3);
+}
+
+// The CFL force bound is sqrt(h / |a_i - g|) (SPEC §1): gravity does not bound the step
+// once the run is going. A lattice at rho0 in uniform motion feels no pair force (v_ij = 0,
+// P = 0), so under |g| = 1e5 m/s^2 the first step takes the gravity bound of
+// initial_time_step, CFL sqrt(h / |g|) = 7.7e-5 s, and the next the acoustic CFL h / c0 =
+// 1.5e-4 s (a bound from a rather than a - g would give 7.7e-5 s again).
+TEST(StepReference, GravityDoesNotBoundTheStepAfterTheFirst) {
+  Scene sc = cluster_scene(14, 3, 3, 3, false);
+  sc.p.gravity = Vec3{0.0f, 0.0f, -1e5f};
+  sc.p.materials[0] = sc.p.materials[1] = Material{0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0};
+  for (size_t i = 0; i < sc.fluid_pos.size(); ++i) {
+    Vec4& x = sc.fluid_pos[i];
+    x = Vec4{std::round(x.x / sc.p.dp) * sc.p.dp, std::round(x.y / sc.p.dp) * sc.p.dp,
+             std::round(x.z / sc.p.dp) * sc.p.dp + 0.1f, x.w};
+    sc.fluid_velrho[i] = Vec4{0.2f, -0.1f, 0.0f, 1000.0f};
+  }
+  const InitialState init = initial_state(sc);
+  std::unique_ptr<Backend> b = make_cpu_backend(init, 1);
+  const double dt_g = 0.2 * std::sqrt(sc.p.h / 1e5), dt_c = 0.2 * sc.p.h / sc.p.c0;
+  EXPECT_NEAR(b->state().dt, dt_g, 1e-6 * dt_g);
+  b->advance(1e30, 1);
+  EXPECT_NEAR(b->state().time, dt_g, 1e-6 * dt_g);
+  EXPECT_NEAR(b->state().dt, dt_c, 1e-6 * dt_c);
+  // Free fall: v_z = g dt, the same for every particle.
+  const Snapshot snap = b->snapshot();
+  for (size_t i = 0; i < sc.fluid_pos.size(); ++i)
+    EXPECT_NEAR(snap.velrho[i].z, -1e5 * dt_g, 1e-5 * 1e5 * dt_g);
+}
+
+// Merging: two particles of a merging material within the connection radius and not yet
+// connected connect, both ends, at their distance at the start of the step.
+TEST(StepReference, MergedConnectionRestsAtTheCurrentDistance) {
+  SphParams p = water();
+  p.gravity = Vec3{0.0f, 0.0f, 0.0f};
+  p.materials[0] = Material{0.05f, 0.0f, 0.0f, 0.0f, 0.0f, 1};
+  p.merging = 1;
+  p.n_fluid = 2;
+  p.box_min = Vec3{-0.1f, -0.1f, -0.1f};
+  p.box_max = Vec3{0.1f, 0.1f, 0.1f};
+  InitialState s;
+  s.params = p;
+  s.pos = {Vec4{0.0f, 0.0f, 0.0f, 0.0f}, Vec4{0.006f, 0.008f, 0.0f, 0.0f}};  // 0.01 < h
+  s.velrho = {Vec4{0.1f, 0.0f, 0.0f, 1000.0f}, Vec4{-0.1f, 0.0f, 0.0f, 1000.0f}};
+  s.conn_stride = kMergeSpareSlots;  // no connection yet, only the spare slots
+  s.conn_partner.assign(2 * s.conn_stride, 0u);
+  s.conn_rest.assign(2 * s.conn_stride, 0.0f);
+  s.conn_count.assign(2, 0);
+  s.grid = make_grid(p.box_min, p.box_max, 2.0f * p.h, 2);
+  std::unique_ptr<Backend> b = make_cpu_backend(s, 1);
+  b->advance(1e30, 1);
+  const BackendState st = b->save_state();
+  ASSERT_EQ(st.conn_count[0], 1);
+  ASSERT_EQ(st.conn_count[1], 1);
+  EXPECT_EQ(st.conn_partner[0], 1u);
+  EXPECT_EQ(st.conn_partner[s.conn_stride], 0u);
+  EXPECT_NEAR(st.conn_rest[0], 0.01f, 1e-8f);
+  EXPECT_NEAR(st.conn_rest[s.conn_stride], 0.01f, 1e-8f);
+}
