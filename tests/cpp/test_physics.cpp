@@ -11,26 +11,9 @@
 #include "vesph/physics/time_step.h"
 #include "vesph/physics/wcsph_pair.h"
 #include "vesph/physics/xsph.h"
+#include "water_params.h"
 
 using namespace vesph;
-
-namespace {
-
-SphParams water(float dp = 0.01f) {
-  SphParams p{};
-  p.dp = dp;
-  p.h = 1.5f * dp;
-  p.rho0 = 1000.0f;
-  p.mass = p.rho0 * dp * dp * dp;
-  p.c0 = 20.0f;
-  p.B = p.c0 * p.c0 * p.rho0 / 7.0f;
-  p.gravity = Vec3{0.0f, 0.0f, -9.81f};
-  p.n_materials = 1;
-  p.materials[0] = Material{0.01f, 0.5f};
-  return p;
-}
-
-}  // namespace
 
 // The integral of W over space is 1: a fine lattice sum times the cell volume.
 TEST(Wendland, NormalisedOnFineLattice) {

@@ -25,25 +25,11 @@
 #include "vesph/physics/xsph.h"
 #include "vesph/sim/backend.h"
 #include "vesph/sim/setup.h"
+#include "water_params.h"
 
 using namespace vesph;
 
 namespace {
-
-SphParams water(float dp = 0.01f) {
-  SphParams p{};
-  p.dp = dp;
-  p.h = 1.5f * dp;
-  p.rho0 = 1000.0f;
-  p.mass = p.rho0 * dp * dp * dp;
-  p.c0 = 20.0f;
-  p.B = p.c0 * p.c0 * p.rho0 / 7.0f;
-  p.gravity = Vec3{0.0f, 0.0f, -9.81f};
-  p.n_materials = 1;
-  p.materials[0] = Material{0.01f, 0.5f, 0.0f, 0.0f, 0.0f, 0};
-  p.connection_radius = p.h;
-  return p;
-}
 
 // The Wendland C2 kernel and its factor F = |grad W| / r of SPEC §1, in double.
 constexpr double kPi = 3.14159265358979323846;
