@@ -133,8 +133,9 @@ void check_against_brute_force(int reach, bool clip, bool outside, bool soa = fa
 #endif
   }
   EXPECT_GT(checked, 5000u);
-  if (soa && n > 4000 &&
-      reach <= 2) {  // rows of more than one 32-chunk, so chunk ends and tails are met
+  // Rows of more than one 32-chunk, so chunk ends and tails are met (at reach 3 the cells
+  // hold about one point each: rows stay short).
+  if (soa && n > 4000 && reach <= 2) {
     size_t longest_row = 0;
     for (uint32_t c = 0; c + 2 * reach + 1 < start.size(); ++c)
       longest_row = std::max<size_t>(longest_row, start[c + 2 * reach + 1] - start[c]);

@@ -475,13 +475,7 @@ InitialState initial_state(const Scene& sc) {
   s.params = sc.p;
   SphParams& p = s.params;
   p.n_fluid = static_cast<uint32_t>(sc.fluid_pos.size());
-  p.connection_control = 0;
-  p.merging = 0;
-  for (int m = 0; m < p.n_materials; ++m) {
-    p.connection_control |=
-        p.materials[m].break_stretch > 0.0f || p.materials[m].yield_ratio > 0.0f;
-    p.merging |= p.materials[m].merge;
-  }
+  set_material_flags(p);
   s.time_step = sc.rule;
   s.pos = sc.fluid_pos;
   s.pos.insert(s.pos.end(), sc.wall_pos.begin(), sc.wall_pos.end());
@@ -694,7 +688,7 @@ TEST(StepReference, MergedConnectionRestsAtTheCurrentDistance) {
   SphParams p = water();
   p.gravity = Vec3{0.0f, 0.0f, 0.0f};
   p.materials[0] = Material{0.05f, 0.0f, 0.0f, 0.0f, 0.0f, 1};
-  p.merging = 1;
+  set_material_flags(p);  // merging on
   p.n_fluid = 2;
   p.box_min = Vec3{-0.1f, -0.1f, -0.1f};
   p.box_max = Vec3{0.1f, 0.1f, 0.1f};

@@ -114,9 +114,8 @@ class Solver {
       const auto& t = materials[m];
       p.materials[m] = Material{std::get<0>(t), std::get<1>(t), std::get<2>(t),
                                 std::get<3>(t), std::get<4>(t), std::get<5>(t) ? 1 : 0};
-      p.connection_control |= (std::get<2>(t) > 0.0f || std::get<3>(t) > 0.0f) ? 1 : 0;
-      p.merging |= std::get<5>(t) ? 1 : 0;
     }
+    set_material_flags(p);
     if (p.verlet) {  // a one-sweep step: nothing may need the second sweep
       bool second_sweep = p.symplectic_density || p.stick || p.merging;
       for (int m = 0; m < p.n_materials; ++m)

@@ -66,4 +66,16 @@ struct SphParams {
   Vec3 box_min, box_max;
 };
 
+// connection_control and merging from p.materials[0, n_materials): whether any material
+// breaks or yields connections, whether any forms new ones.
+inline void set_material_flags(SphParams& p) {
+  p.connection_control = 0;
+  p.merging = 0;
+  for (int m = 0; m < p.n_materials; ++m) {
+    const Material& mat = p.materials[m];
+    p.connection_control |= (mat.break_stretch > 0.0f || mat.yield_ratio > 0.0f) ? 1 : 0;
+    p.merging |= mat.merge ? 1 : 0;
+  }
+}
+
 }  // namespace vesph
