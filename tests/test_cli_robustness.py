@@ -21,7 +21,7 @@ from vesph.cli import main
 from vesph.errors import SceneError, VesphError
 from vesph.run import run_scene
 from vesph.scene import builtin_scene_path, load_scene, scene_from_dict
-from vesph.simulation import Simulation
+from vesph.simulation import Simulation, available_backends
 
 TINY = {"simulation.dp": 0.04, "output.checkpoint_every": 2}
 
@@ -360,6 +360,24 @@ def test_fresh_run_removes_only_stale_frames(run_dir):
     names = sorted(p.name for p in (run_dir / "frames").iterdir())
     assert names == ["boundary.ply", "fluid_000000.ply", "fluid_000001.ply", "fluid_000002.ply",
                      "fluid_notes.vtp", "notes.txt"]
+
+
+@pytest.mark.parametrize("refusal", ["no lattice point", "connection radius", "cuda"])
+def test_refused_run_leaves_the_earlier_run_in_its_folder(run_dir, capsys, refusal):
+    """A run refused once the scene is loaded (its shapes, the backend, the solver's checks)
+    must not first delete the frames and checkpoint of the run already in --out."""
+    if refusal == "cuda" and "cuda" in available_backends():
+        pytest.skip("a GPU is here: --backend cuda is not refused")
+    extra = {"no lattice point": ["--set", "simulation.dp=1"],
+             "connection radius": ["--set", "fluid.connection_radius=1"],
+             "cuda": ["--backend", "cuda"]}[refusal]
+    before = digests(run_dir)
+    code = main(["run", "--set", "simulation.dp=0.04", "--quiet", "--out", str(run_dir),
+                 "--end-time", "0.04", *extra] + ([] if refusal == "cuda" else
+                                                  ["--backend", "cpu"]))
+    one_line_error(capsys, code)
+    assert digests(run_dir) == before
+    assert (run_dir / "checkpoint.npz").exists()
 
 
 def test_failed_write_marks_the_run_failed(tmp_path, monkeypatch):

@@ -260,8 +260,6 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
     ranks.root_call(lambda: remove_temp_files(out))
     if resume and meta.get("status") == "finished" and _reached(meta.get("time"), end_time):
         return {**meta, "out_dir": str(out), "already_finished": True}
-    if not resume:
-        ranks.root_call(lambda: remove_stale_frames(out))
     ranks.root_call(lambda: check_memory(scene, backend))
     by_id = ranks.size > 1 or (resume and header.get("checkpoint_format") == BY_ID_FORMAT)
     if by_id:
@@ -269,6 +267,8 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
                                     state=state if resume else None)
     else:
         sim = Simulation(scene, backend=backend, threads=threads)
+    if not resume:  # only now: a run refused above (backend, memory) leaves the old one whole
+        ranks.root_call(lambda: remove_stale_frames(out))
     init = sim.initial
     t_end = float(end_time if end_time is not None else init.end_time)
     fmt = fmt or scene.output.format
