@@ -188,6 +188,33 @@ def test_bench_unwritable_json_is_refused_before_the_run(capsys, tmp_path):
     assert "ms/step" not in capsys.readouterr().out  # nothing was measured
 
 
+def test_bench_sizes_that_do_not_fit_in_ram_are_refused_before_timing(capsys, tmp_path,
+                                                                      monkeypatch):
+    import vesph.run
+
+    monkeypatch.setattr(vesph.run, "_available_ram", lambda: 2**20)  # 1 MiB free
+    code = main(["bench", "--sizes", "2k", "--backends", "cpu", "--steps", "1", "--warmup",
+                 "0", "--json", str(tmp_path / "b.json")])
+    assert "GiB available" in one_line_error(capsys, code)
+    assert "ms/step" not in capsys.readouterr().out  # nothing was measured
+
+
+@pytest.mark.parametrize("argv", [["run", "--set", "simulation.dp=0.05", "--quiet",
+                                   "--backend", "cpu", "--end-time", "0.001"],
+                                  ["bench", "--sizes", "2k", "--backends", "cpu", "--steps",
+                                   "1", "--warmup", "0"]])
+def test_out_of_memory_is_one_line(capsys, tmp_path, monkeypatch, argv):
+    import vesph.simulation
+
+    def build(scene):
+        raise MemoryError("Unable to allocate 2.24 GiB for an array with shape (100000115, 3)")
+
+    monkeypatch.setattr(vesph.simulation, "build_initial_state", build)
+    monkeypatch.chdir(tmp_path)
+    code = main(argv)
+    assert "out of memory (Unable to allocate 2.24 GiB" in one_line_error(capsys, code)
+
+
 def test_bench_table_and_json_when_piped(tmp_path):
     out = tmp_path / "b.json"
     r = subprocess.run([sys.executable, "-m", "vesph.cli", "bench", "--sizes", "2k",

@@ -19,6 +19,7 @@ import numpy as np
 
 from vesph.errors import VesphError
 from vesph.provenance import cpu_build, git_commit
+from vesph.run import check_memory
 from vesph.scene import builtin_scene_path, load_scene
 from vesph.simulation import Simulation, available_backends
 
@@ -201,6 +202,9 @@ def run_bench_cli(args: argparse.Namespace) -> int:
         overrides = {**dam_break_overrides(_size(args.dambreak_particles)), **chosen}
         cases = [(args.dambreak_particles,
                   load_scene(builtin_scene_path("dam_break"), overrides=overrides))]
+    for _, scene in cases:  # refused before any timing: a size that cannot fit in RAM
+        for b in backends:
+            check_memory(scene, b)
     # Wide enough that the table's headers are never cut ("ms/st..."), piped or not.
     console = Console(width=max(120, Console().width))
     for label, scene in cases:

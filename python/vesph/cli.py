@@ -301,6 +301,11 @@ def main(argv: list[str] | None = None) -> int:
     except ImportError as exc:
         print(f"vesph: error: a required package is missing: {exc}", file=sys.stderr)
         return 2
+    except MemoryError as exc:  # numpy's or the solver's (std::bad_alloc) allocation
+        why = " ".join(str(exc).split()) or "an allocation failed"
+        print(f"vesph: error: out of memory ({why}): a coarser simulation.dp or fewer "
+              f"particles would fit", file=sys.stderr)
+        return 2
     except OSError as exc:  # a file the command could not write or read, the disk full
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"vesph: error: {where}{exc.strerror or ' '.join(str(exc).split())}",
