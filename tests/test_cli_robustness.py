@@ -167,7 +167,8 @@ def test_bench_bad_sizes_are_one_line(capsys, tmp_path, argv, text):
 
 
 @pytest.mark.parametrize("argv", [["--steps", "0"], ["--warmup", "-1"], ["--cpu-steps", "0"],
-                                  ["--threads", "0"]])
+                                  ["--threads", "0"], ["--settle", "-1"], ["--settle", "nan"],
+                                  ["--settle", "inf"]])
 def test_bench_bad_counts_are_refused(capsys, tmp_path, argv):
     rest = ["--sizes", "2k", "--backends", "cpu", "--steps", "1", "--warmup", "0",
             "--json", str(tmp_path / "b.json")]

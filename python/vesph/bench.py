@@ -141,7 +141,7 @@ def measure(scene, backend: str, steps: int, warmup: int, threads: int | None = 
 
 
 def add_bench_arguments(p: argparse.ArgumentParser) -> None:
-    from vesph.cli import non_negative_int, positive_int
+    from vesph.cli import non_negative_float, non_negative_int, positive_int
 
     p.add_argument("--sizes", default=None,
                    help="fluid particle counts of the sphere and control cases, e.g. 100k,1M "
@@ -166,7 +166,7 @@ def add_bench_arguments(p: argparse.ArgumentParser) -> None:
                    help="the time integration (default: the case's own: euler for the spheres, "
                         "verlet, DualSPHysics' scheme with one neighbour sweep per step, for "
                         "the dam break, whose euler rows use the symplectic density update)")
-    p.add_argument("--settle", type=float, default=0.0,
+    p.add_argument("--settle", type=non_negative_float, default=0.0,
                    help="simulated seconds to run before timing (default 0: from the start, "
                         "as the paper's Table 1)")
     p.add_argument("--json", default=None, help="write results here (default bench.json)")
