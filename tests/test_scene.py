@@ -329,3 +329,16 @@ def test_bad_numbers_are_refused_naming_the_range(key, value, words):
     with pytest.raises(SceneError, match=re.escape(words)) as exc:
         load_scene(SCENES / "sphere.toml", overrides={key: value})
     assert key in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_connection_radius_beyond_the_kernel_support_is_refused_on_loading():
+    # sphere.toml: dp = 0.01, h_factor = 1.5: 2h = 0.03 m
+    message = scene_error(load_scene, SCENES / "sphere.toml",
+                          overrides={"fluid.connection_radius": 0.05})
+    assert message.endswith("sphere.toml: fluid.connection_radius: expected a number <= 2h = "
+                            "0.03 m (the kernel support, h = simulation.h_factor * "
+                            "simulation.dp), got 0.05"), message
+    for radius in (0.03, 0.02, 0.0):
+        load_scene(SCENES / "sphere.toml", overrides={"fluid.connection_radius": radius})
+    load_scene(SCENES / "sphere.toml", overrides={"fluid.connection_radius": 0.05,
+                                                  "simulation.dp": 0.02})

@@ -360,6 +360,18 @@ class Scene(_Model):
         return self
 
     @model_validator(mode="after")
+    def _connection_radius_in_support(self):
+        """Connections are found by the neighbour search, so they reach at most 2h."""
+        radius, support = self.fluid.connection_radius, 2.0 * self.simulation.h_factor * (
+            self.simulation.dp)
+        if radius > support * (1.0 + 1e-6):
+            detail = (f"expected a number <= 2h = {support:g} m (the kernel support, h = "
+                      f"simulation.h_factor * simulation.dp), got {radius:g}")
+            raise PydanticCustomError("vesph_at", "{detail}",
+                                      {"key": "fluid.connection_radius", "detail": detail})
+        return self
+
+    @model_validator(mode="after")
     def _integrator_fits(self):
         """The Verlet step is one neighbour sweep: nothing may need the second (XSPH, the
         connection correction, merging, stick) or integrate rho in it (symplectic)."""
