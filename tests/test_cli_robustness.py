@@ -325,6 +325,16 @@ def test_resume_counts_resumes_and_keeps_the_format(run_dir, capsys):
     assert main(["run", "--resume", str(run_dir), "--format", "ply", "--quiet"]) == 2
 
 
+def test_resume_to_an_end_time_before_the_checkpoint_is_refused(run_dir, capsys):
+    meta = json.loads((run_dir / "run.json").read_text())
+    meta["status"] = "interrupted"  # as a Ctrl-C leaves it; its checkpoint is at t = 0.08
+    (run_dir / "run.json").write_text(json.dumps(meta))
+    before = (run_dir / "run.json").read_text(), digests(run_dir)
+    code = main(["run", "--resume", str(run_dir), "--end-time", "0.02", "--quiet"])
+    assert "--end-time 0.02 s is before the checkpoint at t=0.08" in one_line_error(capsys, code)
+    assert ((run_dir / "run.json").read_text(), digests(run_dir)) == before
+
+
 def test_resume_of_a_damaged_frame_list_uses_the_checkpoints(run_dir):
     before = json.loads((run_dir / "run.json").read_text())
     _, header = read_checkpoint(run_dir / "checkpoint.npz")

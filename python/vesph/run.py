@@ -260,6 +260,12 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
     ranks.root_call(lambda: remove_temp_files(out))
     if resume and meta.get("status") == "finished" and _reached(meta.get("time"), end_time):
         return {**meta, "out_dir": str(out), "already_finished": True}
+    t_checkpoint = header.get("time") if resume else None
+    if isinstance(t_checkpoint, (int, float)) and end_time is not None and not _reached(
+            end_time, t_checkpoint):
+        raise ResumeError(f"{out}: --end-time {end_time:g} s is before the checkpoint at "
+                          f"t={t_checkpoint:.6g} s, where the resume would start (give a "
+                          f"later --end-time)")
     ranks.root_call(lambda: check_memory(scene, backend))
     by_id = ranks.size > 1 or (resume and header.get("checkpoint_format") == BY_ID_FORMAT)
     if by_id:
