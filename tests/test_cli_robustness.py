@@ -477,6 +477,12 @@ def test_api_edge_cases():
             sim.advance_to(bad)
     sim.step(np.int64(2))
     assert sim.step_count == 2
+    for bad in (-3, 1.5, "2", True):
+        with pytest.raises(VesphError, match="threads must be an integer"):
+            Simulation(tiny_scene(**{"simulation.dp": 0.05}), backend="cpu", threads=bad)
+    for bad in (3, None, {"fluid": {}}):
+        with pytest.raises(VesphError, match="expected a Scene"):
+            Simulation(bad, backend="cpu")
     state = sim.save_state()
     del state["pos"]
     with pytest.raises(VesphError, match="'pos'"):

@@ -133,6 +133,13 @@ class Simulation:
     ):
         if isinstance(scene, (str, os.PathLike)):
             scene = load_scene(Path(scene))
+        if not isinstance(scene, Scene):
+            raise VesphError(f"Simulation: expected a Scene (vesph.load_scene) or the path of a "
+                             f"scene file, got {type(scene).__name__}")
+        if threads is not None and (isinstance(threads, bool) or not isinstance(
+                threads, numbers.Integral) or threads < 0):
+            raise VesphError(f"Simulation: threads must be an integer >= 1 (or None: all "
+                             f"cores), got {threads!r}")
         self.scene: Scene = scene
         self.initial: InitialState = build_initial_state(scene)
         warn_fixed_step(self.initial)
