@@ -494,3 +494,12 @@ def test_validate_help_names_the_vesph_command(capsys):
         main(["validate", "--help"])
     assert exc.value.code == 0
     assert capsys.readouterr().out.startswith("usage: vesph validate")
+
+
+def test_a_domain_too_large_for_the_grid_is_one_line_with_whole_numbers(capsys, tmp_path):
+    code = main(["run", "--set", "simulation.dp=0.01", "--set", "domain.max=[30,30,30]",
+                 "--set", "domain.walls=[]", "--set", "fluid.shapes.0.radius=0.05",
+                 "--quiet", "--backend", "cpu", "--out", str(tmp_path / "o")])
+    err = one_line_error(capsys, code)
+    assert re.search(r"the neighbour grid would have \d+ cells \(at most 2000000000\)", err), err
+    assert "simulation.dp" in err

@@ -76,8 +76,9 @@ GridGeometry make_grid(const Vec3& box_min, const Vec3& box_max, float radius, i
   g.nz = cells(box_min.z, box_max.z);
   const double n = double(g.nx) * g.ny * g.nz;
   if (n > 2.0e9)
-    throw InputError("the neighbour grid would have " + std::to_string(n) +
-                     " cells: the domain is too large for this particle spacing");
+    throw InputError("the neighbour grid would have " + std::to_string(int64_t(n)) +
+                     " cells (at most 2000000000): the domain is too large for this particle "
+                     "spacing (domain.min, domain.max, simulation.dp)");
   return g;
 }
 
