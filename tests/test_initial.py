@@ -298,3 +298,18 @@ def test_million_particles_fast():
     elapsed = time.perf_counter() - start
     assert abs(state.fluid_count / 1_000_000 - 1) < 0.01
     assert elapsed < 5.0, f"building 1M particles took {elapsed:.1f} s"
+
+
+def test_a_wide_domain_without_walls_allocates_no_lattice_of_its_floor():
+    import tracemalloc
+
+    # 4000 x 4000 lattice points in x, y: the floor's index grid alone would be 256 MB.
+    scene = make([sphere((0.3, 0.3, 0.3), 0.05)], lo=(0, 0, 0), hi=(40, 40, 0.6), walls=[])
+    tracemalloc.start()
+    try:
+        state = build_initial_state(scene)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert state.boundary_count == 0 and state.fluid_count > 0
+    assert peak < 32 * 2**20, f"{peak / 2**20:.0f} MiB"

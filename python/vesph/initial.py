@@ -178,6 +178,8 @@ def _fill_shape(shape, lattice: _Lattice) -> np.ndarray:
 def _boundary_points(lattice: _Lattice) -> np.ndarray:
     """Integer lattice points (M, 3) of the walls: expanded box minus the domain box."""
     (i0, j0, k0), (i1, j1, k1), n = lattice.ext_lo, lattice.ext_hi, lattice.n
+    if (lattice.ext_lo == 0).all() and (lattice.ext_hi == n - 1).all():
+        return np.zeros((0, 3), dtype=np.int64)  # no walls: not a lattice of the whole floor
     jj, ii = np.mgrid[j0 : j1 + 1, i0 : i1 + 1]
     jj, ii = jj.ravel(), ii.ravel()
     hole = (ii >= 0) & (ii < n[0]) & (jj >= 0) & (jj < n[1])
