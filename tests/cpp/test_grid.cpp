@@ -150,9 +150,9 @@ TEST(CellGrid, NeighboursEqualBruteForce) {
 
 // The coordinate arrays' candidate test (AVX-512VL masks where the build has them, the
 // portable loop elsewhere), dense enough that rows span several chunks of 32 candidates
-// and end in partial vectors (reach 1 and 2). With row clipping too (the CPU backend's
-// default, at reach 3): collect() finds its rows apart from for_each_row and must find the
-// same.
+// and end in partial vectors (reach 1 and 2). With row clipping too (VESPH_GRID_CLIP=1; off
+// by default, the CPU searching at reach 2): collect() finds its rows apart from
+// for_each_row and must find the same.
 TEST(CellGrid, CoordinateArraysEqualBruteForce) {
   for (int reach = 1; reach <= 3; ++reach)
     for (bool clip : {false, true}) {

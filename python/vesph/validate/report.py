@@ -493,7 +493,10 @@ def _conservation(r: dict, rel: str) -> str:
                 "Euler, in the second sweep: `simulation.density_update = \"symplectic\"`) "
                 + (f"removes the growth: the same eps = 0.1 drop never gains energy (max "
                    f"total/E0 - 1 = {symp['max_total_minus_E0']:+.1e}) and ends at "
-                   f"{symp['total_end']:.2f} E0." if symp else "should remove the growth."),
+                   f"{symp['total_end']:.2f} E0." if symp else "removes the growth at the quick "
+                   "resolution (`tests/test_validation.py::test_weakly_damped_drop_with_"
+                   "symplectic_density_never_gains_energy`; this run is from before the "
+                   "update existed and has no such variant)."),
             ]
     return "\n".join(line for line in lines if line is not None)
 
@@ -514,7 +517,7 @@ def _tests_section() -> str:
         "`tests/test_validation.py` runs the quick versions of the checks above in `make "
         "test` (CPU, 2 threads, under 25 s each) with tolerances set from the measured "
         "numbers: the dam-break front at a/dp = 10 (`core`) within 20% of Martin & Moyce for "
-        "T in [1, 2.5] (measured about 15%: a coarse front runs ahead of the data, and the "
+        "T in [1, 2.5] (measured about 16%: a coarse front runs ahead of the data, and the "
         "XSPH-on `scene` configuration, 35% behind, fails it); the still-water gauge "
         "profile within 4% of hydrostatic at dp = 0.01 (measured about 2%); kinetic + "
         "potential energy of the paper's drop never above E0 by more than float32 "

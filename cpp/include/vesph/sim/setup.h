@@ -12,9 +12,9 @@
 namespace vesph {
 
 // Row clipping of the neighbour query (GridGeometry::clip): VESPH_GRID_CLIP=0/1 if set, else
-// the backend's default (measured: a gain on the GPU, whose candidate test is scalar per
-// thread; a loss on the CPU, whose candidate test is a vector loop over whole rows). The
-// neighbours and results are the same either way.
+// the backend's default, off on both (measured: a loss on the CPU, whose candidate test is a
+// vector loop over whole rows, and on the H100 too, whose gap arrays are local memory:
+// cuda_backend.cu). The neighbours and results are the same either way.
 int grid_clip_setting(int backend_default);
 
 // An executor switch that is on unless the environment variable `name` starts with '0'
