@@ -120,7 +120,7 @@ class Simulation:
     ----------
     scene: a `Scene` (from `load_scene`) or a path to a scene file.
     backend: "auto" (CUDA when a GPU is found, else CPU), "cpu" or "cuda".
-    threads: CPU threads (default: OMP_NUM_THREADS or all cores).
+    threads: CPU threads (None or 0, the default: OMP_NUM_THREADS or all cores).
     device: CUDA device index.
     """
 
@@ -138,7 +138,7 @@ class Simulation:
                              f"scene file, got {type(scene).__name__}")
         if threads is not None and (isinstance(threads, bool) or not isinstance(
                 threads, numbers.Integral) or threads < 0):
-            raise VesphError(f"Simulation: threads must be an integer >= 1 (or None: all "
+            raise VesphError(f"Simulation: threads must be an integer >= 0 (0 or None: all "
                              f"cores), got {threads!r}")
         self.scene: Scene = scene
         self.initial: InitialState = build_initial_state(scene)
