@@ -503,3 +503,9 @@ def test_a_domain_too_large_for_the_grid_is_one_line_with_whole_numbers(capsys, 
     err = one_line_error(capsys, code)
     assert re.search(r"the neighbour grid would have \d+ cells \(at most 2000000000\)", err), err
     assert "simulation.dp" in err
+
+
+@pytest.mark.parametrize("scene", ["", "  "])
+def test_an_empty_scene_argument_is_named(capsys, scene):
+    err = one_line_error(capsys, main(["run", scene, "--quiet"]))
+    assert "scene argument is empty" in err, err

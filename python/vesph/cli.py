@@ -66,6 +66,9 @@ def scene_argument(scene: str | None) -> Path:
 
     if scene is None:
         return builtin_scene_path("sphere")
+    if not scene.strip():
+        raise VesphError(f"the scene argument is empty ({scene!r}): give a .toml file or a "
+                         f"built-in scene's name (vesph info lists them)")
     path = Path(scene)
     if path.exists() or len(path.parts) != 1:
         return path
