@@ -191,9 +191,9 @@ def test_bench_unwritable_json_is_refused_before_the_run(capsys, tmp_path):
 
 def test_bench_sizes_that_do_not_fit_in_ram_are_refused_before_timing(capsys, tmp_path,
                                                                       monkeypatch):
-    import vesph.run
+    import vesph.simulation
 
-    monkeypatch.setattr(vesph.run, "_available_ram", lambda: 2**20)  # 1 MiB free
+    monkeypatch.setattr(vesph.simulation, "_available_ram", lambda: 2**20)  # 1 MiB free
     code = main(["bench", "--sizes", "2k", "--backends", "cpu", "--steps", "1", "--warmup",
                  "0", "--json", str(tmp_path / "b.json")])
     assert "GiB available" in one_line_error(capsys, code)
@@ -509,3 +509,16 @@ def test_a_domain_too_large_for_the_grid_is_one_line_with_whole_numbers(capsys, 
 def test_an_empty_scene_argument_is_named(capsys, scene):
     err = one_line_error(capsys, main(["run", scene, "--quiet"]))
     assert "scene argument is empty" in err, err
+
+
+def test_simulation_refuses_a_scene_that_does_not_fit_in_ram(monkeypatch):
+    """The Python API checks what vesph run checks, before allocating any particle."""
+    import vesph.simulation
+
+    def build(scene):
+        raise AssertionError("the initial state was built before the memory check")
+
+    monkeypatch.setattr(vesph.simulation, "_available_ram", lambda: 2**10)  # 1 KiB free
+    monkeypatch.setattr(vesph.simulation, "build_initial_state", build)
+    with pytest.raises(VesphError, match="GiB available"):
+        Simulation(tiny_scene(**{"simulation.dp": 0.05}), backend="cpu")

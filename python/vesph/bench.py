@@ -19,9 +19,8 @@ import numpy as np
 
 from vesph.errors import VesphError
 from vesph.provenance import cpu_build, git_commit
-from vesph.run import check_memory
 from vesph.scene import builtin_scene_path, load_scene
-from vesph.simulation import Simulation, available_backends
+from vesph.simulation import Simulation, available_backends, check_memory
 
 # SPEC §3: dp = 0.2 (4 pi / (3 N))^(1/3) puts N fluid particles in the r = 0.2 sphere.
 TABLE1 = {"100k": 100_000, "300k": 300_000, "500k": 500_000, "750k": 750_000, "1M": 1_000_000}

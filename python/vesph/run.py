@@ -37,7 +37,7 @@ from vesph.distributed import DistributedSimulation, SerialRanks
 from vesph.errors import VesphError
 from vesph.provenance import cpu_build
 from vesph.scene import Scene, scene_from_dict
-from vesph.simulation import Simulation
+from vesph.simulation import Simulation, check_memory
 
 CHECKPOINT = "checkpoint.npz"
 
@@ -90,32 +90,6 @@ def run_metadata(sim: Simulation | DistributedSimulation) -> dict:
         "bytes_allocated": sim.bytes_allocated,
         "ranks": getattr(getattr(sim, "ranks", None), "size", 1),
     }
-
-
-def check_memory(scene: Scene, backend: str) -> None:
-    """Refuses, before allocating, a CPU run that would not fit in the available RAM."""
-    if backend == "cuda":
-        return  # the CUDA backend checks the GPU's free memory itself before allocating
-    from vesph.initial import estimate_counts
-
-    n_fluid, n_boundary = estimate_counts(scene)
-    # Solver arrays (~330 B per particle with connections, measured) + the initial state.
-    need = 330 * n_fluid + 120 * n_boundary + 100 * (n_fluid + n_boundary)
-    avail = _available_ram()
-    if avail is not None and need > avail:
-        raise VesphError(
-            f"{scene.source}: about {n_fluid + n_boundary:,} particles need "
-            f"{need / 2**30:.1f} GiB of memory; {avail / 2**30:.1f} GiB available")
-
-
-def _available_ram() -> int | None:
-    try:
-        for line in Path("/proc/meminfo").read_text().splitlines():
-            if line.startswith("MemAvailable:"):
-                return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return None
 
 
 class _Progress:

@@ -113,6 +113,33 @@ def warn_fixed_step(initial) -> None:
         warnings.warn(msg, VesphWarning, stacklevel=3)
 
 
+def check_memory(scene: Scene, backend: str) -> None:
+    """Refuses, before allocating, a CPU run that would not fit in the available RAM
+    (`Simulation()`, `vesph run` and `vesph bench` call it)."""
+    if backend == "cuda":
+        return  # the CUDA backend checks the GPU's free memory itself before allocating
+    from vesph.initial import estimate_counts
+
+    n_fluid, n_boundary = estimate_counts(scene)
+    # Solver arrays (~330 B per particle with connections, measured) + the initial state.
+    need = 330 * n_fluid + 120 * n_boundary + 100 * (n_fluid + n_boundary)
+    avail = _available_ram()
+    if avail is not None and need > avail:
+        raise VesphError(
+            f"{scene.source}: about {n_fluid + n_boundary:,} particles need "
+            f"{need / 2**30:.1f} GiB of memory; {avail / 2**30:.1f} GiB available")
+
+
+def _available_ram() -> int | None:
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
+
+
 class Simulation:
     """A running simulation of one scene.
 
@@ -141,9 +168,10 @@ class Simulation:
             raise VesphError(f"Simulation: threads must be an integer >= 0 (0 or None: all "
                              f"cores), got {threads!r}")
         self.scene: Scene = scene
+        name = resolve_backend(backend)
+        check_memory(scene, name)
         self.initial: InitialState = build_initial_state(scene)
         warn_fixed_step(self.initial)
-        name = resolve_backend(backend)
         init = self.initial
         try:
             self._solver = _core().Solver(
