@@ -378,5 +378,18 @@ def test_cli_checkpoint_resumes_on_other_rank_counts(tmp_path):
         assert a.boundary_file is not None and io.read_frame(a.boundary_file).count > 0
 
 
+def test_a_backend_no_rank_has_is_one_line(tmp_path):
+    """--backend cuda where no rank has a GPU: every rank stops alike, rank 0 says why in
+    one line (not a rank aborting the others, which adds MPI's own abort line)."""
+    from vesph.simulation import available_backends
+
+    if "cuda" in available_backends():
+        pytest.skip("a CUDA GPU is present: the backend is available")
+    cmd = [MPIEXEC, "-n", "2", sys.executable, "-m", "vesph.cli", "run", "--backend", "cuda",
+           "--set", "simulation.dp=0.04", "--quiet", "--out", str(tmp_path / "run")]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=_env())
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert r.stderr.count("\n") == 1 and "backend 'cuda' is not available" in r.stderr, r.stderr
+
 if __name__ == "__main__":
     _worker(json.loads(sys.argv[1]))

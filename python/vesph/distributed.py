@@ -95,6 +95,11 @@ class SerialRanks:
         """fn() on rank 0; an error it raises is raised on every rank."""
         return fn()
 
+    def all_call(self, fn: Callable[[], Any]) -> Any:
+        """fn() on every rank; an error any rank raises (the lowest such rank's) is raised
+        on every rank, so they all stop alike instead of one aborting the others."""
+        return fn()
+
     def abort(self, code: int) -> None:
         raise SystemExit(code)
 
@@ -178,6 +183,25 @@ class MpiRanks(SerialRanks):
             except TypeError:
                 exc = VesphError(message)
             exc.all_ranks = True  # raised everywhere: no rank needs to abort the others
+            raise exc
+        return result
+
+    def all_call(self, fn: Callable[[], Any]) -> Any:
+        result, error = None, None
+        try:
+            result = fn()
+        except VesphError as exc:
+            error = (type(exc), str(exc))
+        failed = [(r, e) for r, e in enumerate(self.allgather(error)) if e is not None]
+        if failed:
+            rank, (cls, message) = failed[0]
+            if rank != 0:
+                message = f"on rank {rank}: {message}"
+            try:
+                exc = cls(message)
+            except TypeError:
+                exc = VesphError(message)
+            exc.all_ranks = True
             raise exc
         return result
 
@@ -357,7 +381,7 @@ class DistributedSimulation:
         if self.ranks.rank == 0:
             warn_fixed_step(self.initial)
         init = self.initial
-        name = resolve_backend(backend)
+        name = self.ranks.all_call(lambda: resolve_backend(backend))  # a rank without a GPU
         core = _core()
         self._device_index = (self.ranks.local_rank % core.cuda_device_count()
                               if name == "cuda" else 0)
