@@ -11,6 +11,7 @@ import re
 import shutil
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -522,3 +523,13 @@ def test_simulation_refuses_a_scene_that_does_not_fit_in_ram(monkeypatch):
     monkeypatch.setattr(vesph.simulation, "build_initial_state", build)
     with pytest.raises(VesphError, match="GiB available"):
         Simulation(tiny_scene(**{"simulation.dp": 0.05}), backend="cpu")
+
+
+def test_health_of_a_huge_finite_speed_is_one_message_without_numpy_warnings():
+    """|v|^2 of a float32 speed of 1e20 m/s overflows float32: health() measures in float64."""
+    sim = Simulation(tiny_scene(**{"simulation.dp": 0.05,
+                                   "fluid.shapes.0.velocity": [1e20, 0.0, 0.0]}), backend="cpu")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        problem = sim.health(speed_limit=1.0)
+    assert problem is not None and "moves at 1e+20 m/s" in problem, problem

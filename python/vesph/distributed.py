@@ -902,7 +902,7 @@ class DistributedSimulation:
         gid = self._gid[:self._n_own]
         x, v = s["position"], s["velocity"]
         bad = ~(np.isfinite(x).all(axis=1) & np.isfinite(v).all(axis=1))
-        speed = np.where(bad, 0.0, np.linalg.norm(v, axis=1))
+        speed = np.where(bad, 0.0, np.linalg.norm(v.astype(np.float64), axis=1))  # no overflow
         fastest = int(np.argmax(speed)) if len(speed) else -1
         mine = (int(gid[bad].min()) if bad.any() else None,
                 float(speed[fastest]) if fastest >= 0 else 0.0,

@@ -286,7 +286,7 @@ class Simulation:
             pid = int(np.argmax(bad))
             return f"particle {pid} has a non-finite position or velocity"
         limit = float(speed_limit if speed_limit is not None else self.initial.c0)
-        speed = np.linalg.norm(v, axis=1)
+        speed = np.linalg.norm(v.astype(np.float64), axis=1)  # |v|^2 of a float32 may overflow
         speed[~snap["fluid_active"]] = 0.0
         pid = int(np.argmax(speed))
         if speed[pid] > limit:
