@@ -300,16 +300,20 @@ def test_million_particles_fast():
     assert elapsed < 5.0, f"building 1M particles took {elapsed:.1f} s"
 
 
-def test_a_wide_domain_without_walls_allocates_no_lattice_of_its_floor():
+@pytest.mark.parametrize("walls", [[], ["x-"], ["x-", "y+"]])
+def test_a_wide_domain_without_a_floor_allocates_no_lattice_of_it(walls):
     import tracemalloc
 
     # 4000 x 4000 lattice points in x, y: the floor's index grid alone would be 256 MB.
-    scene = make([sphere((0.3, 0.3, 0.3), 0.05)], lo=(0, 0, 0), hi=(40, 40, 0.6), walls=[])
+    scene = make([sphere((0.3, 0.3, 0.3), 0.05)], lo=(0, 0, 0), hi=(40, 40, 0.6), walls=walls)
     tracemalloc.start()
     try:
         state = build_initial_state(scene)
         peak = tracemalloc.get_traced_memory()[1]
     finally:
         tracemalloc.stop()
-    assert state.boundary_count == 0 and state.fluid_count > 0
-    assert peak < 32 * 2**20, f"{peak / 2**20:.0f} MiB"
+    assert state.fluid_count > 0 and (state.boundary_count > 0) == bool(walls)
+    # What the walls' own particles need (~70 B each at the peak, measured), not the floor's
+    # grid (the old code: ~790 B per wall particle with side walls, 256 MB with none).
+    limit = 16 * 2**20 + 200 * state.boundary_count
+    assert peak < limit, f"{peak / 2**20:.0f} MiB for {state.boundary_count} wall particles"

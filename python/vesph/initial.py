@@ -175,16 +175,25 @@ def _fill_shape(shape, lattice: _Lattice) -> np.ndarray:
     return np.concatenate(parts).astype(np.int64)
 
 
+def _xy_points(js: np.ndarray, is_: np.ndarray) -> np.ndarray:
+    """(i, j) pairs (len(js) * len(is_), 2), j-major: the rows js, each over the columns is_."""
+    return np.stack([np.tile(is_, len(js)), np.repeat(js, len(is_))], axis=1).astype(np.int64)
+
+
 def _boundary_points(lattice: _Lattice) -> np.ndarray:
-    """Integer lattice points (M, 3) of the walls: expanded box minus the domain box."""
+    """Integer lattice points (M, 3) of the walls: expanded box minus the domain box, in
+    z-major, then j, then i order. Built from the walls' own rows and strips, never a lattice
+    of the whole floor where no wall spans it (a wide domain with side walls only)."""
     (i0, j0, k0), (i1, j1, k1), n = lattice.ext_lo, lattice.ext_hi, lattice.n
-    if (lattice.ext_lo == 0).all() and (lattice.ext_hi == n - 1).all():
-        return np.zeros((0, 3), dtype=np.int64)  # no walls: not a lattice of the whole floor
-    jj, ii = np.mgrid[j0 : j1 + 1, i0 : i1 + 1]
-    jj, ii = jj.ravel(), ii.ravel()
-    hole = (ii >= 0) & (ii < n[0]) & (jj >= 0) & (jj < n[1])
-    full = np.stack([ii, jj], axis=1)  # a z layer below or above the domain
-    frame = full[~hole]  # a z layer beside the domain: only its walls
+    every_i = np.arange(i0, i1 + 1)
+    beside_i = np.concatenate([np.arange(i0, 0), np.arange(n[0], i1 + 1)])
+    # A z layer beside the domain: only its walls (rows outside the domain in j, and the
+    # columns outside it in i of the rows within).
+    frame = np.concatenate([_xy_points(np.arange(j0, 0), every_i),
+                            _xy_points(np.arange(0, n[1]), beside_i),
+                            _xy_points(np.arange(n[1], j1 + 1), every_i)])
+    # A z layer below or above the domain: the whole expanded rectangle.
+    full = _xy_points(np.arange(j0, j1 + 1), every_i) if k0 < 0 or k1 >= n[2] else frame[:0]
     layers = []
     for ks, xy in ((range(k0, 0), full), (range(n[2]), frame), (range(n[2], k1 + 1), full)):
         if len(ks) and len(xy):
