@@ -5,6 +5,7 @@ import json
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from vesph.errors import SceneError, VesphError
@@ -342,3 +343,13 @@ def test_connection_radius_beyond_the_kernel_support_is_refused_on_loading():
         load_scene(SCENES / "sphere.toml", overrides={"fluid.connection_radius": radius})
     load_scene(SCENES / "sphere.toml", overrides={"fluid.connection_radius": 0.05,
                                                   "simulation.dp": 0.02})
+    # The loader and the solver agree at the limit (the solver compares float32 values).
+    from vesph.simulation import Simulation
+
+    support = 2 * 1.5 * 0.04
+    for radius in (support, support * (1 + 1e-9), support * (1 + 3e-7), support * (1 + 9e-7)):
+        overrides = {"simulation.dp": 0.04, "fluid.connection_radius": radius}
+        if np.float32(radius) > np.float32(support):
+            scene_error(load_scene, SCENES / "sphere.toml", overrides=overrides)
+        else:
+            Simulation(load_scene(SCENES / "sphere.toml", overrides=overrides), backend="cpu")
