@@ -194,11 +194,13 @@ def test_bench_sizes_that_do_not_fit_in_ram_are_refused_before_timing(capsys, tm
                                                                       monkeypatch):
     import vesph.simulation
 
-    monkeypatch.setattr(vesph.simulation, "_available_ram", lambda: 2**20)  # 1 MiB free
-    code = main(["bench", "--sizes", "2k", "--backends", "cpu", "--steps", "1", "--warmup",
+    # 50 MiB free: the 2k sphere fits, the 1M one does not; neither may be timed.
+    monkeypatch.setattr(vesph.simulation, "_available_ram", lambda: 50 * 2**20)
+    code = main(["bench", "--sizes", "2k,1M", "--backends", "cpu", "--steps", "1", "--warmup",
                  "0", "--json", str(tmp_path / "b.json")])
     assert "GiB available" in one_line_error(capsys, code)
     assert "ms/step" not in capsys.readouterr().out  # nothing was measured
+    assert not (tmp_path / "b.json").exists()
 
 
 @pytest.mark.parametrize("argv", [["run", "--set", "simulation.dp=0.05", "--quiet",
@@ -401,15 +403,21 @@ def test_fresh_run_removes_only_stale_frames(run_dir):
                      "fluid_notes.vtp", "notes.txt"]
 
 
-@pytest.mark.parametrize("refusal", ["no lattice point", "connection radius", "cuda"])
-def test_refused_run_leaves_the_earlier_run_in_its_folder(run_dir, capsys, refusal):
+@pytest.mark.parametrize("refusal", ["no lattice point", "grid size", "memory", "cuda"])
+def test_refused_run_leaves_the_earlier_run_in_its_folder(run_dir, capsys, monkeypatch,
+                                                          refusal):
     """A run refused once the scene is loaded (its shapes, the backend, the solver's checks)
     must not first delete the frames and checkpoint of the run already in --out."""
+    import vesph.simulation
+
     if refusal == "cuda" and "cuda" in available_backends():
         pytest.skip("a GPU is here: --backend cuda is not refused")
+    if refusal == "memory":
+        monkeypatch.setattr(vesph.simulation, "_available_ram", lambda: 2**10)
     extra = {"no lattice point": ["--set", "simulation.dp=1"],
-             "connection radius": ["--set", "fluid.connection_radius=1"],
-             "cuda": ["--backend", "cuda"]}[refusal]
+             "grid size": ["--set", "simulation.dp=0.01", "--set", "domain.max=[30,30,30]",
+                           "--set", "domain.walls=[]", "--set", "fluid.shapes.0.radius=0.05"],
+             "memory": [], "cuda": ["--backend", "cuda"]}[refusal]
     before = digests(run_dir)
     code = main(["run", "--set", "simulation.dp=0.04", "--quiet", "--out", str(run_dir),
                  "--end-time", "0.04", *extra] + ([] if refusal == "cuda" else
@@ -497,12 +505,18 @@ def test_validate_help_names_the_vesph_command(capsys):
     assert capsys.readouterr().out.startswith("usage: vesph validate")
 
 
-def test_a_domain_too_large_for_the_grid_is_one_line_with_whole_numbers(capsys, tmp_path):
-    code = main(["run", "--set", "simulation.dp=0.01", "--set", "domain.max=[30,30,30]",
-                 "--set", "domain.walls=[]", "--set", "fluid.shapes.0.radius=0.05",
-                 "--quiet", "--backend", "cpu", "--out", str(tmp_path / "o")])
+@pytest.mark.parametrize("dp, size, radius, count", [
+    (0.01, 30, 0.05, r"\d+"),  # 8e9 cells: a whole number
+    (1e-4, 3000, 0.0005, r"\d(\.\d+)?e\+\d+"),  # 8e21 cells: beyond int and int64 before
+])
+def test_a_domain_too_large_for_the_grid_is_one_line(capsys, tmp_path, dp, size, radius, count):
+    code = main(["run", "--set", f"simulation.dp={dp}", "--set",
+                 f"domain.max=[{size},{size},{size}]", "--set", "domain.walls=[]", "--set",
+                 f"fluid.shapes.0.radius={radius}", "--quiet", "--backend", "cpu", "--out",
+                 str(tmp_path / "o")])
     err = one_line_error(capsys, code)
-    assert re.search(r"the neighbour grid would have \d+ cells \(at most 2000000000\)", err), err
+    assert re.search(rf"the neighbour grid would have {count} cells \(at most 2000000000\)",
+                     err), err
     assert "simulation.dp" in err
 
 
@@ -533,3 +547,13 @@ def test_health_of_a_huge_finite_speed_is_one_message_without_numpy_warnings():
         warnings.simplefilter("error")
         problem = sim.health(speed_limit=1.0)
     assert problem is not None and "moves at 1e+20 m/s" in problem, problem
+
+
+@pytest.mark.parametrize("option", ["--resume", "--out"])
+def test_an_empty_run_folder_is_refused(capsys, tmp_path, monkeypatch, option):
+    """`--resume "$DIR"` with DIR unset must not start a fresh run (and clear runs/sphere)."""
+    monkeypatch.chdir(tmp_path)
+    rest = ["--backend", "cpu", "--set", "simulation.dp=0.05"] if option == "--out" else []
+    err = one_line_error(capsys, main(["run", option, "", "--quiet", *rest]))
+    assert f"{option} is empty" in err, err
+    assert not (tmp_path / "runs").exists()

@@ -378,18 +378,53 @@ def test_cli_checkpoint_resumes_on_other_rank_counts(tmp_path):
         assert a.boundary_file is not None and io.read_frame(a.boundary_file).count > 0
 
 
-def test_a_backend_no_rank_has_is_one_line(tmp_path):
-    """--backend cuda where no rank has a GPU: every rank stops alike, rank 0 says why in
-    one line (not a rank aborting the others, which adds MPI's own abort line)."""
+@pytest.mark.parametrize("argv, why", [
+    (["--backend", "cuda", "--set", "simulation.dp=0.04"], "backend 'cuda' is not available"),
+    (["no_such_scene"], "no such scene file or built-in scene"),
+    (["--resume", ""], "--resume is empty"),
+])
+def test_an_error_every_rank_finds_is_one_line(tmp_path, argv, why):
+    """Bad input every rank finds alike (a backend no rank has, a bad command line): every
+    rank stops, rank 0 says why in one line (not a rank aborting the others, which adds
+    MPI's own abort lines)."""
     from vesph.simulation import available_backends
 
-    if "cuda" in available_backends():
+    if "cuda" in argv and "cuda" in available_backends():
         pytest.skip("a CUDA GPU is present: the backend is available")
-    cmd = [MPIEXEC, "-n", "2", sys.executable, "-m", "vesph.cli", "run", "--backend", "cuda",
-           "--set", "simulation.dp=0.04", "--quiet", "--out", str(tmp_path / "run")]
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=_env())
+    cmd = [MPIEXEC, "-n", "2", sys.executable, "-m", "vesph.cli", "run", *argv, "--quiet"]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=_env(),
+                       cwd=tmp_path)
     assert r.returncode == 2, r.stdout + r.stderr
-    assert r.stderr.count("\n") == 1 and "backend 'cuda' is not available" in r.stderr, r.stderr
+    assert r.stderr.count("\n") == 1 and why in r.stderr, r.stderr
+
+
+def test_a_bug_on_one_rank_stops_every_rank_without_a_hang():
+    """all_call / root_call: a rank whose fn raises something other than a VesphError (a bug)
+    still takes part in the collective, so no rank waits forever; the others raise a
+    VesphError naming it."""
+    script = """if True:
+        from vesph.distributed import make_ranks
+        from vesph.errors import VesphError
+        ranks = make_ranks(force_mpi=True)
+        def bug():
+            if ranks.rank == 1:
+                raise ValueError("a bug")
+            return 1
+        for call in (ranks.all_call, ranks.root_call):
+            f = bug if call == ranks.all_call else (lambda: 1 / 0)
+            try:
+                call(f)
+            except VesphError as exc:
+                print(ranks.rank, "VesphError", exc, flush=True)
+            except (ValueError, ZeroDivisionError) as exc:
+                print(ranks.rank, type(exc).__name__, flush=True)
+    """
+    r = subprocess.run([MPIEXEC, "-n", "2", sys.executable, "-c", script], capture_output=True,
+                       text=True, timeout=120, env=_env())
+    assert r.returncode == 0, r.stdout + r.stderr
+    lines = sorted(r.stdout.splitlines())
+    assert lines == ["0 VesphError on rank 1: ValueError: a bug", "0 ZeroDivisionError",
+                     "1 ValueError", "1 VesphError ZeroDivisionError: division by zero"], lines
 
 if __name__ == "__main__":
     _worker(json.loads(sys.argv[1]))

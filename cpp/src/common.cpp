@@ -1,6 +1,7 @@
 // Parts of a run shared by every backend: grid geometry, initial connections, time step.
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <cstdlib>
 #include <string>
 
@@ -68,17 +69,21 @@ GridGeometry make_grid(const Vec3& box_min, const Vec3& box_max, float radius, i
   g.inv_cell = 1.0f / cell;
   // One cell of margin on every side keeps clamped particles in real cells.
   g.origin = Vec3{box_min.x - cell, box_min.y - cell, box_min.z - cell};
-  auto cells = [&](float lo, float hi) {
-    return static_cast<int>(std::ceil((hi - lo) / cell)) + 2;
-  };
-  g.nx = cells(box_min.x, box_max.x);
-  g.ny = cells(box_min.y, box_max.y);
-  g.nz = cells(box_min.z, box_max.z);
-  const double n = double(g.nx) * g.ny * g.nz;
-  if (n > 2.0e9)
-    throw InputError("the neighbour grid would have " + std::to_string(int64_t(n)) +
+  // Counted in double first: a huge domain's cell counts do not fit an int.
+  auto cells = [&](float lo, float hi) { return std::ceil(double(hi - lo) / cell) + 2.0; };
+  const double cx = cells(box_min.x, box_max.x), cy = cells(box_min.y, box_max.y),
+               cz = cells(box_min.z, box_max.z);
+  const double n = cx * cy * cz;
+  if (!(n <= 2.0e9)) {
+    char count[32];
+    std::snprintf(count, sizeof count, n < 1e15 ? "%.0f" : "%.3g", n);
+    throw InputError(std::string("the neighbour grid would have ") + count +
                      " cells (at most 2000000000): the domain is too large for this particle "
                      "spacing (domain.min, domain.max, simulation.dp)");
+  }
+  g.nx = static_cast<int>(cx);
+  g.ny = static_cast<int>(cy);
+  g.nz = static_cast<int>(cz);
   return g;
 }
 

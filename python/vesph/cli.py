@@ -21,11 +21,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
     # imported only then.
     ranks = make_ranks(force_mpi=args.mpi)
     try:
-        if args.resume:
+        for option, value in (("--resume", args.resume), ("--out", args.out)):
+            if value is not None and not value.strip():
+                raise _bad_argument(f"{option} is empty ({value!r}): give a folder")
+        if args.resume is not None:
             if args.scene or args.set:
-                raise VesphError("--resume continues a run as it was: give no SCENE or --set")
+                raise _bad_argument("--resume continues a run as it was: give no SCENE or --set")
             if args.out and Path(args.out).resolve() != Path(args.resume).resolve():
-                raise VesphError("--resume continues the run in RUN_DIR: give no --out")
+                raise _bad_argument("--resume continues the run in RUN_DIR: give no --out")
             meta = run_scene(out_dir=args.resume, backend=args.backend, end_time=args.end_time,
                              fmt=args.format, progress=not args.quiet, threads=args.threads,
                              resume=True, ranks=ranks)
@@ -67,8 +70,8 @@ def scene_argument(scene: str | None) -> Path:
     if scene is None:
         return builtin_scene_path("sphere")
     if not scene.strip():
-        raise VesphError(f"the scene argument is empty ({scene!r}): give a .toml file or a "
-                         f"built-in scene's name (vesph info lists them)")
+        raise _bad_argument(f"the scene argument is empty ({scene!r}): give a .toml file or a "
+                            f"built-in scene's name (vesph info lists them)")
     path = Path(scene)
     if path.exists() or len(path.parts) != 1:
         return path
@@ -76,9 +79,17 @@ def scene_argument(scene: str | None) -> Path:
     if name in list_builtin_scenes():
         return builtin_scene_path(name)
     if not scene.endswith(".toml"):  # a name, not a file
-        raise VesphError(f"{scene}: no such scene file or built-in scene (built-in: "
-                         f"{', '.join(list_builtin_scenes())})")
+        raise _bad_argument(f"{scene}: no such scene file or built-in scene (built-in: "
+                            f"{', '.join(list_builtin_scenes())})")
     return path  # load_scene names the missing file
+
+
+def _bad_argument(message: str) -> VesphError:
+    """An error in the command line itself: every rank of a decomposed run finds it alike,
+    so they all stop and rank 0 alone says why (no rank aborts the others)."""
+    exc = VesphError(message)
+    exc.all_ranks = True
+    return exc
 
 
 def _same_everywhere(exc: VesphError) -> bool:

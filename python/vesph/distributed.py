@@ -169,44 +169,54 @@ class MpiRanks(SerialRanks):
         return (int(v[0]) or None), int(v[1])
 
     def root_call(self, fn: Callable[[], Any]) -> Any:
-        result, error = None, None
+        result, error, own = None, None, None
         if self.rank == 0:
             try:
                 result = fn()
-            except VesphError as exc:
-                error = (type(exc), str(exc))
-        error = self.bcast(error)
+            except Exception as exc:  # noqa: BLE001 (told to every rank, then raised)
+                own, error = exc, _portable_error(exc)
+        error = self.bcast(error)  # every rank gets here, whatever fn did: no hang
         if error is not None:
-            cls, message = error
-            try:
-                exc = cls(message)
-            except TypeError:
-                exc = VesphError(message)
-            exc.all_ranks = True  # raised everywhere: no rank needs to abort the others
-            raise exc
+            _raise_everywhere(own, error)
         return result
 
     def all_call(self, fn: Callable[[], Any]) -> Any:
-        result, error = None, None
+        result, error, own = None, None, None
         try:
             result = fn()
-        except VesphError as exc:
-            error = (type(exc), str(exc))
+        except Exception as exc:  # noqa: BLE001 (told to every rank, then raised)
+            own, error = exc, _portable_error(exc)
         failed = [(r, e) for r, e in enumerate(self.allgather(error)) if e is not None]
         if failed:
             rank, (cls, message) = failed[0]
-            if rank != 0:
-                message = f"on rank {rank}: {message}"
-            try:
-                exc = cls(message)
-            except TypeError:
-                exc = VesphError(message)
-            exc.all_ranks = True
-            raise exc
+            _raise_everywhere(own, (cls, message if rank == 0 else f"on rank {rank}: {message}"))
         return result
 
     def abort(self, code: int) -> None:
         self.comm.Abort(code)
+
+
+def _portable_error(exc: Exception) -> tuple[type, str]:
+    """What one rank tells the others of its error: a VesphError as itself, anything else
+    (a bug) as a VesphError naming it."""
+    if isinstance(exc, VesphError):
+        return type(exc), str(exc)
+    return VesphError, f"{type(exc).__name__}: {exc}"
+
+
+def _raise_everywhere(own: Exception | None, error: tuple[type, str]) -> None:
+    """Raise the error every rank now knows of: a rank whose own error is not a VesphError
+    raises that (the CLI reports it and aborts); the others a VesphError marked all_ranks,
+    so they stop alike without aborting one another."""
+    if own is not None and not isinstance(own, VesphError):
+        raise own
+    cls, message = error
+    try:
+        exc = cls(message)
+    except TypeError:
+        exc = VesphError(message)
+    exc.all_ranks = True
+    raise exc
 
 
 def make_ranks(force_mpi: bool = False) -> SerialRanks:

@@ -240,9 +240,9 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
         raise ResumeError(f"{out}: --end-time {end_time:g} s is before the checkpoint at "
                           f"t={t_checkpoint:.6g} s, where the resume would start (give a "
                           f"later --end-time)")
-    ranks.root_call(lambda: check_memory(scene, backend))
     by_id = ranks.size > 1 or (resume and header.get("checkpoint_format") == BY_ID_FORMAT)
-    if by_id:
+    if by_id:  # (a Simulation checks the memory itself)
+        ranks.root_call(lambda: check_memory(scene, backend))
         sim = DistributedSimulation(scene, backend=backend, threads=threads, ranks=ranks,
                                     state=state if resume else None)
     else:

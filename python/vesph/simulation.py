@@ -115,8 +115,8 @@ def warn_fixed_step(initial) -> None:
 
 def check_memory(scene: Scene, backend: str) -> None:
     """Refuses, before allocating, a CPU run that would not fit in the available RAM
-    (`Simulation()`, `vesph run` and `vesph bench` call it)."""
-    if backend == "cuda":
+    (`Simulation()`, `vesph run` and `vesph bench` call it). `backend` may be "auto"."""
+    if resolve_backend(backend) == "cuda":
         return  # the CUDA backend checks the GPU's free memory itself before allocating
     from vesph.initial import estimate_counts
 
