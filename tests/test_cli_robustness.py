@@ -492,6 +492,13 @@ def test_api_edge_cases():
     for bad in (3, None, {"fluid": {}}):
         with pytest.raises(VesphError, match="expected a Scene"):
             Simulation(bad, backend="cpu")
+    from vesph.distributed import DistributedSimulation, SerialRanks
+
+    for bad in (3, None):  # the decomposed run's facade checks the same
+        with pytest.raises(VesphError, match="DistributedSimulation: expected a Scene"):
+            DistributedSimulation(bad, backend="cpu", ranks=SerialRanks())
+    with pytest.raises(VesphError, match="threads must be an integer"):
+        DistributedSimulation(tiny_scene(), backend="cpu", threads=-2, ranks=SerialRanks())
     state = sim.save_state()
     del state["pos"]
     with pytest.raises(VesphError, match="'pos'"):

@@ -398,11 +398,12 @@ def test_an_error_every_rank_finds_is_one_line(tmp_path, argv, why):
     assert r.stderr.count("\n") == 1 and why in r.stderr, r.stderr
 
 
-def test_a_bug_on_one_rank_stops_every_rank_without_a_hang():
+def test_a_bug_on_one_rank_stops_every_rank_without_a_hang(tmp_path):
     """all_call / root_call: a rank whose fn raises something other than a VesphError (a bug)
     still takes part in the collective, so no rank waits forever; the others raise a
     VesphError naming it."""
     script = """if True:
+        import sys
         from vesph.distributed import make_ranks
         from vesph.errors import VesphError
         ranks = make_ranks(force_mpi=True)
@@ -410,21 +411,24 @@ def test_a_bug_on_one_rank_stops_every_rank_without_a_hang():
             if ranks.rank == 1:
                 raise ValueError("a bug")
             return 1
-        for call in (ranks.all_call, ranks.root_call):
-            f = bug if call == ranks.all_call else (lambda: 1 / 0)
+        seen = []
+        for call, fn in ((ranks.all_call, bug), (ranks.root_call, lambda: 1 / 0)):
             try:
-                call(f)
+                call(fn)
             except VesphError as exc:
-                print(ranks.rank, "VesphError", exc, flush=True)
+                seen.append(f"VesphError {exc}")
             except (ValueError, ZeroDivisionError) as exc:
-                print(ranks.rank, type(exc).__name__, flush=True)
+                seen.append(type(exc).__name__)
+        with open(f"{sys.argv[1]}/{ranks.rank}.txt", "w") as f:
+            f.write(chr(10).join(seen))
     """
-    r = subprocess.run([MPIEXEC, "-n", "2", sys.executable, "-c", script], capture_output=True,
-                       text=True, timeout=120, env=_env())
+    r = subprocess.run([MPIEXEC, "-n", "2", sys.executable, "-c", script, str(tmp_path)],
+                       capture_output=True, text=True, timeout=120, env=_env())
     assert r.returncode == 0, r.stdout + r.stderr
-    lines = sorted(r.stdout.splitlines())
-    assert lines == ["0 VesphError on rank 1: ValueError: a bug", "0 ZeroDivisionError",
-                     "1 ValueError", "1 VesphError ZeroDivisionError: division by zero"], lines
+    seen = [(tmp_path / f"{rank}.txt").read_text().splitlines() for rank in (0, 1)]
+    assert seen == [["VesphError on rank 1: ValueError: a bug", "ZeroDivisionError"],
+                    ["ValueError", "VesphError ZeroDivisionError: division by zero"]], seen
+
 
 if __name__ == "__main__":
     _worker(json.loads(sys.argv[1]))

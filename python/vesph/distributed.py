@@ -21,16 +21,15 @@ from __future__ import annotations
 import math
 import os
 import time
-from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 
 from vesph.errors import BackendError, VesphError
 from vesph.initial import InitialState, build_initial_state
-from vesph.scene import Scene, load_scene
-from vesph.simulation import (Simulation, _core, resolve_backend, solver_parameters,
-                              time_step_collapse, warn_fixed_step)
+from vesph.scene import Scene
+from vesph.simulation import (Simulation, _core, resolve_backend, scene_and_threads,
+                              solver_parameters, time_step_collapse, warn_fixed_step)
 
 # Boundary connection slots per fluid particle (the core's kMaxBoundaryConnections).
 MAX_BOUNDARY_CONNECTIONS = int(_core().max_boundary_connections)
@@ -382,8 +381,7 @@ class DistributedSimulation:
                  threads: int | None = None, ranks: SerialRanks | None = None,
                  state: dict | None = None):
         self.ranks = ranks if ranks is not None else make_ranks()
-        if isinstance(scene, (str, os.PathLike)):
-            scene = load_scene(Path(scene))
+        scene = scene_and_threads(scene, threads, "DistributedSimulation")
         self.scene: Scene = scene
         # The Verlet integrator's previous-step state travels with the particles.
         self._verlet = scene.simulation.integrator == "verlet"

@@ -113,6 +113,21 @@ def warn_fixed_step(initial) -> None:
         warnings.warn(msg, VesphWarning, stacklevel=3)
 
 
+def scene_and_threads(scene, threads, who: str) -> Scene:
+    """The scene argument of `Simulation` / `DistributedSimulation` (a Scene, or a path to
+    load) after checking it and the thread count, which must be None or an integer >= 0."""
+    if isinstance(scene, (str, os.PathLike)):
+        scene = load_scene(Path(scene))
+    if not isinstance(scene, Scene):
+        raise VesphError(f"{who}: expected a Scene (vesph.load_scene) or the path of a scene "
+                         f"file, got {type(scene).__name__}")
+    if threads is not None and (isinstance(threads, bool) or not isinstance(
+            threads, numbers.Integral) or threads < 0):
+        raise VesphError(f"{who}: threads must be an integer >= 0 (0 or None: all cores), got "
+                         f"{threads!r}")
+    return scene
+
+
 def check_memory(scene: Scene, backend: str) -> None:
     """Refuses, before allocating, a CPU run that would not fit in the available RAM
     (`Simulation()`, `vesph run` and `vesph bench` call it). `backend` may be "auto"."""
@@ -158,15 +173,7 @@ class Simulation:
         threads: int | None = None,
         device: int = 0,
     ):
-        if isinstance(scene, (str, os.PathLike)):
-            scene = load_scene(Path(scene))
-        if not isinstance(scene, Scene):
-            raise VesphError(f"Simulation: expected a Scene (vesph.load_scene) or the path of a "
-                             f"scene file, got {type(scene).__name__}")
-        if threads is not None and (isinstance(threads, bool) or not isinstance(
-                threads, numbers.Integral) or threads < 0):
-            raise VesphError(f"Simulation: threads must be an integer >= 0 (0 or None: all "
-                             f"cores), got {threads!r}")
+        scene = scene_and_threads(scene, threads, "Simulation")
         self.scene: Scene = scene
         name = resolve_backend(backend)
         check_memory(scene, name)
