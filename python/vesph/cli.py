@@ -23,12 +23,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
     try:
         for option, value in (("--resume", args.resume), ("--out", args.out)):
             if value is not None and not value.strip():
-                raise _bad_argument(f"{option} is empty ({value!r}): give a folder")
+                raise ArgumentError(f"{option} is empty ({value!r}): give a folder")
         if args.resume is not None:
             if args.scene or args.set:
-                raise _bad_argument("--resume continues a run as it was: give no SCENE or --set")
+                raise ArgumentError("--resume continues a run as it was: give no SCENE or --set")
             if args.out and Path(args.out).resolve() != Path(args.resume).resolve():
-                raise _bad_argument("--resume continues the run in RUN_DIR: give no --out")
+                raise ArgumentError("--resume continues the run in RUN_DIR: give no --out")
             meta = run_scene(out_dir=args.resume, backend=args.backend, end_time=args.end_time,
                              fmt=args.format, progress=not args.quiet, threads=args.threads,
                              resume=True, ranks=ranks)
@@ -42,8 +42,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     except Exception as exc:
         if ranks.size == 1:
             raise
-        if getattr(exc, "all_ranks", False) or isinstance(exc, VesphError) and _same_everywhere(
-                exc):
+        if getattr(exc, "all_ranks", False):
             if ranks.rank == 0:
                 raise  # every rank stops alike; rank 0 says why
             return getattr(exc, "exit_code", 2)
@@ -70,7 +69,7 @@ def scene_argument(scene: str | None) -> Path:
     if scene is None:
         return builtin_scene_path("sphere")
     if not scene.strip():
-        raise _bad_argument(f"the scene argument is empty ({scene!r}): give a .toml file or a "
+        raise ArgumentError(f"the scene argument is empty ({scene!r}): give a .toml file or a "
                             f"built-in scene's name (vesph info lists them)")
     path = Path(scene)
     if path.exists() or len(path.parts) != 1:
@@ -79,24 +78,15 @@ def scene_argument(scene: str | None) -> Path:
     if name in list_builtin_scenes():
         return builtin_scene_path(name)
     if not scene.endswith(".toml"):  # a name, not a file
-        raise _bad_argument(f"{scene}: no such scene file or built-in scene (built-in: "
+        raise ArgumentError(f"{scene}: no such scene file or built-in scene (built-in: "
                             f"{', '.join(list_builtin_scenes())})")
     return path  # load_scene names the missing file
 
 
-def _bad_argument(message: str) -> VesphError:
-    """An error in the command line itself: every rank of a decomposed run finds it alike,
-    so they all stop and rank 0 alone says why (no rank aborts the others)."""
-    exc = VesphError(message)
-    exc.all_ranks = True
-    return exc
+class ArgumentError(VesphError):
+    """An error in the command line itself."""
 
-
-def _same_everywhere(exc: VesphError) -> bool:
-    """Errors of bad input, found by every rank before the run starts."""
-    from vesph.errors import SceneError
-
-    return isinstance(exc, SceneError)
+    all_ranks = True  # every rank of a decomposed run finds it alike: rank 0 alone says why
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
@@ -182,26 +172,24 @@ def _cmd_mesh(args: argparse.Namespace) -> int:
     return run_mesh_cli(args)
 
 
-def positive_float(text: str) -> float:
-    """An argparse type: a finite number > 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
-    return value
+def _finite_float(zero_allowed: bool):
+    """An argparse type: a finite number > 0 (or >= 0)."""
+    bound = ">= 0" if zero_allowed else "> 0"
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if not (math.isfinite(value) and (value > 0 or zero_allowed and value == 0)):
+            raise argparse.ArgumentTypeError(f"expected a finite number {bound}, got {text!r}")
+        return value
+
+    return parse
 
 
-def non_negative_float(text: str) -> float:
-    """An argparse type: a finite number >= 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and value >= 0):
-        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
-    return value
+positive_float = _finite_float(False)  # argparse types: --end-time
+non_negative_float = _finite_float(True)  # --settle
 
 
 def _int_at_least(low: int):

@@ -22,6 +22,8 @@ class VesphError(Exception):
 class SceneError(VesphError):
     """A scene file or override is invalid (names the file, the key and the value)."""
 
+    all_ranks = True  # bad input: every rank of a decomposed run finds it alike
+
 
 class FrameError(VesphError):
     """A frame file cannot be written or read."""

@@ -363,10 +363,9 @@ class Scene(_Model):
     def _connection_radius_in_support(self):
         """Connections are found by the neighbour search, so they reach at most 2h (compared
         in float32, as the solver compares them)."""
-        radius, support = self.fluid.connection_radius, 2.0 * self.simulation.h_factor * (
-            self.simulation.dp)
-        if np.float32(radius) > np.float32(2.0) * np.float32(support / 2.0):
-            detail = (f"expected a number <= 2h = {support:g} m (the kernel support, h = "
+        radius, h = self.fluid.connection_radius, self.simulation.h_factor * self.simulation.dp
+        if np.float32(radius) > 2.0 * np.float32(h):
+            detail = (f"expected a number <= 2h = {2.0 * h:g} m (the kernel support, h = "
                       f"simulation.h_factor * simulation.dp), got {radius:g}")
             raise PydanticCustomError("vesph_at", "{detail}",
                                       {"key": "fluid.connection_radius", "detail": detail})
