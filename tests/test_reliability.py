@@ -192,3 +192,55 @@ def test_scene_too_big_for_memory_is_refused(tmp_path):
             "--backend", "cpu")
     assert r.returncode == 2
     assert "GiB" in r.stderr and "available" in r.stderr
+
+
+THROWN = """
+name = "thrown"
+[simulation]
+dp = 0.01
+end_time = {end}
+output_interval = {interval}
+gravity = [0.0, 0.0, 0.0]
+[fluid]
+c0 = 10.0
+correction = 0.01
+[[fluid.shapes]]
+type = "box"
+min = [0.1, 0.1, 0.1]
+max = [0.16, 0.16, 0.16]
+velocity = [3.0, 0.0, 0.0]
+[domain]
+min = [0.0, 0.0, 0.0]
+max = [0.3, 0.3, 0.3]
+walls = []
+"""
+
+
+def test_run_stops_when_every_particle_has_left(tmp_path):
+    """A gel cube thrown out of a box without walls: gone by t ~ 0.06 s. The run stops
+    there (not at its end time, 5 s), says so, and a resume has nothing to do."""
+    p = tmp_path / "thrown.toml"
+    p.write_text(THROWN.format(end=5.0, interval=0.01))
+    out = tmp_path / "out"
+    r = run("run", p, "--out", out, "--backend", "cpu", "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert "every fluid particle left the domain" in r.stderr
+    meta = json.loads((out / "run.json").read_text())
+    assert meta["status"] == "finished" and meta["fluid_count"] == 0
+    assert meta["removed_count"] == 216 and 0.03 < meta["time"] < 0.2
+    assert meta["stopped_early"].startswith("every fluid particle left the domain")
+    assert meta["frames"][-1]["fluid_count"] == 0 and meta["frames"][0]["fluid_count"] == 216
+    assert io.read_frame(out / meta["frames"][-1]["file"]).count == 0
+    r = run("run", "--resume", out, "--end-time", 10, "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert "the run is finished" in r.stdout and "left the domain" in r.stdout
+
+
+def test_run_without_frames_stops_when_every_particle_has_left(tmp_path):
+    from vesph.run import run_scene
+    from vesph.scene import load_scene
+
+    p = tmp_path / "thrown.toml"
+    p.write_text(THROWN.format(end=5.0, interval=0.0))
+    meta = run_scene(load_scene(p), tmp_path / "out", backend="cpu", progress=False, threads=1)
+    assert meta["fluid_count"] == 0 and meta["time"] < 1.0 and "stopped_early" in meta  # per slice

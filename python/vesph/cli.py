@@ -51,13 +51,18 @@ def _cmd_run(args: argparse.Namespace) -> int:
         ranks.abort(getattr(exc, "exit_code", 2))
         raise
     if ranks.rank == 0 and meta.get("already_finished"):
+        why = (f"{meta['stopped_early']}; nothing to do" if meta.get("stopped_early") else
+               "nothing to do (--end-time T goes on to T)")
         print(f"{meta['out_dir']}: the run is finished (t={meta['time']:.4f} s, "
-              f"{len(meta['frames'])} frames); nothing to do (--end-time T goes on to T)")
+              f"{len(meta['frames'])} frames); {why}")
     elif ranks.rank == 0:
         print(f"{meta['scene']['name']}: {meta['steps']} steps to t={meta['time']:.4f} s on "
               f"{meta['backend']} ({meta['device']}), "
               f"{meta['ms_per_step']:.2f} ms/step, {len(meta['frames'])} frames, "
               f"{meta['removed_count']} particles removed -> {meta['out_dir']}")
+        if meta.get("stopped_early"):
+            print(f"vesph: warning: {meta['stopped_early']}; the run stopped there",
+                  file=sys.stderr)
     return 0
 
 

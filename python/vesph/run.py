@@ -231,7 +231,8 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
         out = Path(out_dir) if out_dir is not None else Path("runs") / scene.name
     ranks.root_call(lambda: io.probe_output_dir(out, "frames"))
     ranks.root_call(lambda: remove_temp_files(out))
-    if resume and meta.get("status") == "finished" and _reached(meta.get("time"), end_time):
+    if resume and meta.get("status") == "finished" and (
+            _reached(meta.get("time"), end_time) or meta.get("stopped_early")):
         return {**meta, "out_dir": str(out), "already_finished": True}
     t_checkpoint = header.get("time") if resume else None
     if isinstance(t_checkpoint, (int, float)) and end_time is not None and not _reached(
@@ -351,12 +352,15 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
                         if interval > 0 else math.inf)
             slice_steps = 4
             stop: int | None = None  # the signal, once every rank knows of it
+            # Nothing left to simulate: the run stops (checked where a frame or the health
+            # check has just read the state, so it costs no copy).
+            emptied = False
             while sim.time < t_end:
                 target = min(next_out, t_end)
                 t0 = time.perf_counter()
                 s0 = sim.step_count
                 # Slices of about 0.3 s of wall time: the bar moves and signals are seen.
-                while sim.time < target and stop is None:
+                while sim.time < target and stop is None and not emptied:
                     ts = time.perf_counter()
                     sim.advance_to(target, max_steps=slice_steps)
                     took = time.perf_counter() - ts
@@ -368,6 +372,7 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
                     if interval <= 0 and (problem := sim.health()):
                         raise InstabilityError(f"numerical blow-up at t={sim.time:.6g} s, "
                                                f"step {sim.step_count}: {problem}")
+                    emptied = interval <= 0 and sim.fluid_count == 0
                 step_wall += time.perf_counter() - t0
                 if stop is not None:
                     if interval > 0:  # flagged when off the output times (see resume)
@@ -386,6 +391,9 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
                 if interval > 0 and sim.time >= next_out - 1e-12:
                     emit_frame()
                     next_out = interval * (math.floor(sim.time / interval + 1e-9) + 1)
+                    emptied = sim.fluid_count == 0
+                if emptied:
+                    break
             if interval > 0 and meta["frames"][-1]["step"] != sim.step_count:
                 emit_frame()
             wait_writes()
@@ -412,6 +420,9 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
         writer.shutdown(wait=True)
 
     steps = sim.step_count - steps_at_start
+    if sim.fluid_count == 0 and sim.time < t_end:
+        meta["stopped_early"] = (f"every fluid particle left the domain by t={sim.time:.6g} s "
+                                 f"(end time {t_end:g} s)")
     connections = sim.connection_stats()  # collective: brings a decomposed run's counts up to date
     meta.update({
         "status": "finished", "time": sim.time, "steps": sim.step_count,
