@@ -12,6 +12,7 @@
 #   mb10cases  8 against 10 blocks/SM on the peer dam break, control 1M, the landed 1M
 #   reach      2h cells (reach 1), h cells (reach 2), 2h/3 cells clipped, at 100k and 1M
 #   tests      the GPU tests (CPU/CUDA parity on the paper's and issue 7's scenes)
+#   tests_mb10 the parity tests with the sweeps for 10 blocks/SM (Table 1's default from 300k)
 #   tests_verlet  only the Verlet integrator's GPU tests
 #   control    issue 7's cost: the spheres with breaking, plasticity and merging on
 #   cpu16      Table 1's 100k and 1M on the machine's CPU cores
@@ -144,6 +145,13 @@ stage_reach() {
 stage_tests() {
   VESPH_PARITY_OUT=$R/parity.json python3 -m pytest -q -m gpu tests/ > "$R/tests.log" 2>&1
   tail -3 "$R/tests.log"
+}
+# tests_mb10: the parity tests with the sweeps for 10 blocks/SM (the default from 300k fluid,
+# which the tests' small scenes never reach).
+stage_tests_mb10() {
+  VESPH_CUDA_MIN_BLOCKS=10 VESPH_PARITY_OUT=$R/parity_mb10.json python3 -m pytest -q -m gpu \
+    tests/test_parity.py > "$R/tests_mb10.log" 2>&1
+  tail -1 "$R/tests_mb10.log" | sed "s/^/parity mb10: /"
 }
 # tests_verlet: only the Verlet integrator's GPU tests (parity on the dam break, resume).
 stage_tests_verlet() {

@@ -1,8 +1,9 @@
 """CUDA against CPU on the paper's scenes (SPEC §2: the CPU is the reference).
 
-The two backends sort identically (stable counting sort vs CUB's stable radix sort) and
-sum in the same neighbour order, so they differ only by float rounding (the GPU contracts
-multiply-adds into FMAs). The divergence is measured over N steps and, when
+The two backends sort identically (stable counting sort vs CUB's stable radix sort); they
+differ by float rounding only: the GPU contracts multiply-adds into FMAs, and where h <= 1.6 dp
+the GPU searches cells of 2h/3 (reach 3), the CPU cells of h (reach 2; simulation.grid_reach),
+so the neighbour sums run in another order. The divergence is measured over N steps and, when
 VESPH_PARITY_OUT is set, written there as JSON for docs/PERFORMANCE.md.
 """
 
