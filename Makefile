@@ -12,11 +12,12 @@ RUN_ARGS ?= --set simulation.dp=0.015 --end-time 1.2
 
 all: install
 
-$(VENV)/.deps: pyproject.toml
+$(VENV)/.deps: pyproject.toml Makefile
 	$(PY) -m venv $(VENV)
 	$(PIP) install -q --upgrade pip
 	$(PIP) install -q "scikit-build-core>=0.10" "nanobind>=2.0" numpy pydantic rich \
-	    pytest hypothesis moderngl pillow imageio imageio-ffmpeg matplotlib mpi4py mpich
+	    pytest hypothesis moderngl pillow imageio imageio-ffmpeg matplotlib mpi4py mpich \
+	    vtk pysplashsurf
 	touch $@
 
 venv: $(VENV)/.deps

@@ -149,6 +149,22 @@ def test_vtp_opens_in_vtk(tmp_path):
         np.testing.assert_array_equal(vtk_to_numpy(poly.GetPointData().GetArray(name)), values)
 
 
+def test_ply_opens_in_vtk(tmp_path):
+    # VTK's own PLY reader (an implementation independent of ours) finds every vertex; it
+    # keeps positions only (the per-particle properties are ours, not PLY's standard ones).
+    vtk = pytest.importorskip("vtk")
+    from vtk.util.numpy_support import vtk_to_numpy
+
+    positions, point_data = sample(64)
+    path = write_frame(tmp_path / "f.ply", positions, point_data)
+    reader = vtk.vtkPLYReader()
+    reader.SetFileName(str(path))
+    reader.Update()
+    poly = reader.GetOutput()
+    assert poly.GetNumberOfPoints() == 64
+    np.testing.assert_array_equal(vtk_to_numpy(poly.GetPoints().GetData()), positions)
+
+
 @pytest.mark.parametrize("fmt", ["vtp", "ply"])
 def test_atomic_write_leaves_no_temp_file(tmp_path, fmt):
     positions, point_data = sample(10)
