@@ -192,6 +192,13 @@ def test_settings_are_validated():
         RenderSettings(fov=0)
     with pytest.raises(TypeError, match="colour"):
         RenderSettings().updated(colour=(1, 0, 0))
+    # A camera at NaN or infinity drew the sky alone, silently.
+    with pytest.raises(VesphError, match="camera_pos must be three finite numbers"):
+        RenderSettings(camera_pos=(math.nan, 0.0, 0.0))
+    with pytest.raises(VesphError, match="camera_target must be three finite numbers"):
+        RenderSettings(camera_target=(0.0, math.inf, 0.0))
+    with pytest.raises(VesphError, match="must be finite"):
+        Camera((math.nan, 0.0, 0.0), (0.0, 0.0, 0.0))
 
 
 def make_run(tmp_path, n_frames=3, fmt="vtp"):

@@ -24,6 +24,9 @@ class Camera:
     def __post_init__(self) -> None:
         self.position = np.asarray(self.position, dtype=np.float64).reshape(3)
         self.target = np.asarray(self.target, dtype=np.float64).reshape(3)
+        if not (np.isfinite(self.position).all() and np.isfinite(self.target).all()):
+            raise VesphError(f"camera position and target must be finite, got "
+                             f"{self.position.tolist()} and {self.target.tolist()}")
         if np.linalg.norm(self.target - self.position) == 0.0:
             raise VesphError("camera position and target coincide")
 

@@ -86,6 +86,10 @@ class RenderSettings:
         if self.thickness_downsample < 1:
             raise VesphError(
                 f"thickness_downsample must be >= 1, got {self.thickness_downsample}")
+        for name in ("camera_pos", "camera_target"):
+            v = getattr(self, name)
+            if v is not None and not (len(v) == 3 and all(math.isfinite(c) for c in v)):
+                raise VesphError(f"{name} must be three finite numbers, got {format_triple(v)}")
         for name in ("fluid_color", "sky_top", "sky_horizon", "ground", "floor_a", "floor_b",
                      "wall_color"):
             rgb = getattr(self, name)
