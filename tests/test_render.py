@@ -285,6 +285,12 @@ def test_still_frame_and_cli(tmp_path, capsys):
     assert "no frame 5" in err and err.count("\n") == 1
     with pytest.raises(SystemExit):
         parser.parse_args([str(run), "--camera-pos", "1,2"])
+    # Negative coordinates are values, as --frame -1 is (argparse took "-1,-2,1" for an
+    # option: "expected one argument").
+    args = parser.parse_args([str(run), "--camera-pos", "-1,-2.5,1", "--camera-target",
+                              "-.1,0,-1e-2", "--frame", "-1"])
+    assert args.camera_pos == (-1.0, -2.5, 1.0) and args.camera_target == (-0.1, 0.0, -0.01)
+    assert args.frame == -1
 
 
 def test_missing_or_corrupt_frame_names_the_file(tmp_path):

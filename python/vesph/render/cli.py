@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import re
 
 from vesph.render.settings import SMOOTHING_METHODS, RenderSettings, format_triple
 
@@ -21,6 +22,9 @@ def _triple(text: str) -> tuple[float, float, float]:
 def add_render_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Add RUN_DIR and the render options to ``parser`` (the ``vesph render`` sub-command)."""
     d = RenderSettings()
+    # "-1,0.5,2" is a value, not an option (argparse takes only "-1" and "-0.5" for numbers),
+    # so --camera-pos -1,-2,1 works as --frame -1 does.
+    parser._negative_number_matcher = re.compile(r"^-\.?\d[\d.eE+-]*(,[-+]?[\d.eE+-]+)*$")
     parser.add_argument("run_dir", metavar="RUN_DIR", help="run directory written by vesph run")
     parser.add_argument("--out", metavar="DIR", help="output folder (default RUN_DIR/render)")
     parser.add_argument(
