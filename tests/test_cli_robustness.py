@@ -135,6 +135,7 @@ def test_render_of_a_damaged_run_json_is_one_line(run_dir, capsys, text, words):
     (["--fluid-color", "2,0,0"], "fluid_color"), (["--absorption=-1,0,0"], "absorption"),
     (["--radius", "0"], "radius"), (["--supersample", "0"], "supersample must be >= 1, got 0"),
     (["--camera-pos", "nan,0,0"], "camera_pos"), (["--camera-target", "0,inf,0"], "camera_target"),
+    (["--width", "1"], "a video needs images of at least 2x2 pixels, got 1x720"),
 ])
 def test_bad_render_settings_are_refused_before_rendering(run_dir, capsys, argv, words):
     out = run_dir / "render"

@@ -183,6 +183,9 @@ def render_run(
         absorption=_vec(absorption),
         particle_radius=particle_radius,
     )
+    if video and frame is None and min(s.width, s.height) < 2:  # yuv420p: even sizes >= 2
+        raise VesphError(f"a video needs images of at least 2x2 pixels, got {s.width}x"
+                         f"{s.height}; pass --no-video for PNG frames alone")
     entries = info.select(frame)
     out = Path(out_dir) if out_dir is not None else info.run_dir / "render"
     probe_output_dir(out)
