@@ -309,6 +309,28 @@ def test_missing_or_corrupt_frame_names_the_file(tmp_path):
         render_run(run, frame=2, width=64, height=48, progress=False)
 
 
+def test_interrupted_render_leaves_whole_images(tmp_path, monkeypatch):
+    # Ctrl-C while a PNG is written: the image of the earlier render stays as it was (PIL
+    # truncated it in place), and no temporary file is left.
+    from PIL import Image
+    from vesph.render import render_run
+
+    run = make_run(tmp_path, n_frames=2)
+    render_run(run, width=48, height=32, progress=False, video=False)
+    before = {p.name: p.read_bytes() for p in (run / "render").iterdir()}
+    save_png = Image.SAVE["PNG"]
+
+    def interrupted(im, fp, filename, *rest):
+        fp.write(b"\x89PNG half")
+        raise KeyboardInterrupt
+
+    monkeypatch.setitem(Image.SAVE, "PNG", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        render_run(run, width=64, height=48, progress=False, video=False)
+    monkeypatch.setitem(Image.SAVE, "PNG", save_png)
+    assert {p.name: p.read_bytes() for p in (run / "render").iterdir()} == before
+
+
 def test_surface_mesh_of_a_ball(tmp_path):
     pytest.importorskip("pysplashsurf", reason="pysplashsurf not installed (optional)")
     from vesph.mesh import mesh_run, reconstruct_surface

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from vesph.errors import VesphError
-from vesph.io import Frame, RunInfo, probe_output_dir, read_frame, read_run
+from vesph.io import Frame, RunInfo, atomic_open, probe_output_dir, read_frame, read_run
 from vesph.render.camera import Camera, auto_camera, box_corners
 from vesph.render.context import create_context, import_moderngl
 from vesph.render.renderer import Renderer
@@ -217,7 +217,8 @@ def render_run(
                         data = read_frame(entry.file)
                     image = renderer.render(data.positions, camera, radius, dp).image
                     png = out / f"frame_{entry.index:06d}.png"
-                    Image.fromarray(image).save(png, compress_level=3)
+                    with atomic_open(png) as f:  # a killed render leaves no half image
+                        Image.fromarray(image).save(f, format="PNG", compress_level=3)
                     written.append(png)
                     if writer is not None:  # yuv420p needs even sizes
                         writer.append_data(
