@@ -248,6 +248,25 @@ def test_render_run_writes_pngs_and_an_mp4(tmp_path):
     assert sorted(p.name for p in (run / "render").iterdir()) == sorted(names)
 
 
+def test_render_of_a_shorter_run_removes_the_earlier_frames(tmp_path):
+    # The run re-made with fewer frames: frame_000002.png of the first render must not stay
+    # among the new images; a still, and files not named as vesph names them, are kept.
+    from vesph.io import read_run
+    from vesph.render import render_run
+
+    run = make_run(tmp_path, n_frames=3)
+    render_run(run, width=48, height=32, progress=False, video=False)
+    (run / "render/notes.txt").write_text("mine")
+    (run / "render/frame_1.png").write_bytes(b"mine")
+    meta = read_run(run).meta
+    write_json_atomic(run / "run.json", {**meta, "frames": meta["frames"][:2]})
+    render_run(run, frame=0, width=48, height=32, progress=False)
+    assert (run / "render/frame_000002.png").exists()
+    render_run(run, width=48, height=32, progress=False, video=False)
+    assert sorted(p.name for p in (run / "render").iterdir()) == [
+        "frame_000000.png", "frame_000001.png", "frame_1.png", "notes.txt"]
+
+
 def test_still_frame_and_cli(tmp_path, capsys):
     from vesph.render import add_render_arguments, run_render_cli
 

@@ -231,12 +231,19 @@ def render_run(
                 writer = None
                 os.replace(video_tmp, video_path)
                 written.append(video_path)
+            if frame is None:  # a whole run: no frames of an earlier, longer one stay mixed in
+                for stale in set(out.glob("frame_*.png")) - set(written):
+                    if _FRAME_PNG.match(stale.name):
+                        stale.unlink(missing_ok=True)
         finally:
             if writer is not None:
                 writer.close()
             if video_tmp is not None and video_tmp.exists():
                 video_tmp.unlink()
     return written
+
+
+_FRAME_PNG = re.compile(r"^frame_\d{6,}\.png$")  # render_run's own images
 
 
 @contextmanager
