@@ -144,6 +144,19 @@ def test_bad_render_settings_are_refused_before_rendering(run_dir, capsys, argv,
     assert not out.exists() or not any(out.iterdir())  # refused before the first image
 
 
+@pytest.mark.parametrize("command", ["render", "mesh"])
+@pytest.mark.parametrize("option", ["RUN_DIR", "--out"])
+def test_render_and_mesh_refuse_an_empty_folder(base_run, capsys, tmp_path, monkeypatch,
+                                                command, option):
+    """`--out "$OUT"` with OUT unset wrote the images into the current folder."""
+    monkeypatch.chdir(tmp_path)
+    argv = ["", "--out", str(tmp_path / "o")] if option == "RUN_DIR" else [str(base_run),
+                                                                           "--out", " "]
+    err = one_line_error(capsys, main([command, *argv, "--frame", "0", "--no-progress"]))
+    assert f"{option} is empty" in err, err
+    assert not any(tmp_path.iterdir())
+
+
 def test_os_errors_are_one_line(monkeypatch, capsys):
     import vesph.cli
 

@@ -157,9 +157,18 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return run_bench_cli(args)
 
 
+def _no_empty_folders(args: argparse.Namespace) -> None:
+    """`vesph render "$DIR" --out "$OUT"` with a variable unset must not use the current
+    folder (and write its images there)."""
+    for option, value in (("RUN_DIR", args.run_dir), ("--out", getattr(args, "out", None))):
+        if value is not None and not value.strip():
+            raise ArgumentError(f"{option} is empty ({value!r}): give a folder")
+
+
 def _cmd_render(args: argparse.Namespace) -> int:
     from vesph.render import run_render_cli
 
+    _no_empty_folders(args)
     return run_render_cli(args)
 
 
@@ -174,6 +183,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 def _cmd_mesh(args: argparse.Namespace) -> int:
     from vesph.mesh import run_mesh_cli
 
+    _no_empty_folders(args)
     return run_mesh_cli(args)
 
 
