@@ -157,6 +157,18 @@ def test_render_and_mesh_refuse_an_empty_folder(base_run, capsys, tmp_path, monk
     assert not any(tmp_path.iterdir())
 
 
+@pytest.mark.parametrize("argv, words", [
+    (["--cube-size", "0"], "cube size"), (["--cube-size", "nan"], "cube size"),
+    (["--smoothing-length", "0"], "smoothing length"), (["--iso", "nan"], "iso threshold"),
+    (["--iso", "0"], "iso threshold"), (["--smoothing-iterations=-1"], "smoothing iterations"),
+])
+def test_bad_mesh_settings_are_one_line(base_run, capsys, argv, words):
+    """splashsurf panicked (PanicException: cube size must be positive), overflowed on -1
+    smoothing steps, or wrote empty meshes for a NaN iso value."""
+    code = main(["mesh", str(base_run), "--frame", "0", "--no-progress", *argv])
+    assert words in one_line_error(capsys, code)
+
+
 def test_os_errors_are_one_line(monkeypatch, capsys):
     import vesph.cli
 

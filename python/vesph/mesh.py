@@ -33,6 +33,15 @@ class MeshSettings:
     iso_threshold: float = 0.6  # iso value of the normalised colour field
     smoothing_iterations: int = 25  # weighted Laplacian mesh smoothing steps (0 = off)
 
+    def __post_init__(self) -> None:
+        for name, value in (("smoothing length", self.smoothing_length),
+                            ("cube size", self.cube_size), ("iso threshold", self.iso_threshold)):
+            if not 0.0 < value < math.inf:  # NaN fails too
+                raise VesphError(f"mesh {name} must be a finite number > 0, got {value}")
+        if self.smoothing_iterations < 0:
+            raise VesphError(
+                f"mesh smoothing iterations must be >= 0, got {self.smoothing_iterations}")
+
 
 def _splashsurf():
     try:
