@@ -293,6 +293,10 @@ def test_read_run_globs_frames_without_run_json(tmp_path):
 def test_read_run_errors(tmp_path):
     with pytest.raises(FrameError, match="run directory not found"):
         read_run(tmp_path / "nope")
+    (tmp_path / "run.json").write_text("{}")  # given the file, not its folder: not "not found"
+    with pytest.raises(FrameError, match=r"run\.json: is a file, not a run directory"):
+        read_run(tmp_path / "run.json")
+    (tmp_path / "run.json").unlink()
     with pytest.raises(FrameError, match="no fluid frames"):
         read_run(tmp_path)
     (tmp_path / "run.json").write_text("{not json")

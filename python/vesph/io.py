@@ -516,7 +516,8 @@ def read_run(run_dir: str | os.PathLike) -> RunInfo:
     """Parse ``RUN_DIR/run.json``; without it (or without frames) glob frames/fluid_*.*."""
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
-        raise FrameError(f"{run_dir}: run directory not found")
+        what = "is a file, not a run directory" if run_dir.exists() else "run directory not found"
+        raise FrameError(f"{run_dir}: {what}")
     meta: dict[str, Any] = {}
     json_path = run_dir / "run.json"
     if json_path.exists():
