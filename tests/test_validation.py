@@ -154,6 +154,30 @@ def test_results_file_and_report(tmp_path):
     assert "Not run yet." in text  # the other cases
 
 
+@pytest.mark.parametrize("argv, words", [
+    (["--out", "{file}"], "output directory is not writable"),
+    (["--doc", "{file}/V.md"], "output directory is not writable"),
+    (["--cases", ","], "no case given"),
+])
+def test_bad_output_or_no_cases_are_refused_before_running(tmp_path, monkeypatch, capsys,
+                                                            argv, words):
+    # An --out that is a file failed only after the cases had run (minutes); an empty
+    # --cases ran nothing and rewrote the report as if it had.
+    from vesph.validate import __main__ as validate_main
+
+    def never(*args):
+        raise AssertionError("a case ran")
+
+    monkeypatch.setattr(validate_main, "run_case", never)
+    (tmp_path / "afile").write_text("")
+    argv = [a.format(file=tmp_path / "afile") for a in argv]
+    extra = [] if "--out" in argv else ["--out", str(tmp_path / "v")]
+    assert validate_main.main(["--cases", "conservation", *extra, *argv]) == 2
+    err = capsys.readouterr().err
+    assert words in err and err.count("\n") == 1, err
+    assert not (tmp_path / "VALIDATION.md").exists()
+
+
 def test_replot_redraws_from_the_json(tmp_path):
     # Results made with --no-plots (a GPU machine without matplotlib) get their plots and
     # the report here, from the JSON alone.

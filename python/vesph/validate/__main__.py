@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 from vesph.errors import VesphError
+from vesph.io import probe_output_dir
 from vesph.simulation import available_backends, resolve_backend
 
 from . import CASES, common, report, run_case
@@ -44,11 +45,18 @@ def main(argv: list[str] | None = None, prog: str = "python -m vesph.validate") 
     args = build_parser(prog).parse_args(argv)
     names = [n.strip() for n in args.cases.split(",") if n.strip()]
     unknown = [n for n in names if n not in CASES]
-    if unknown:
-        print(f"vesph validate: unknown case(s) {', '.join(unknown)} "
-              f"(expected some of {', '.join(CASES)})", file=sys.stderr)
+    if unknown or not names:
+        what = f"unknown case(s) {', '.join(unknown)}" if unknown else "no case given"
+        print(f"vesph validate: {what} (expected some of {', '.join(CASES)})",
+              file=sys.stderr)
         return 2
     doc = args.doc or args.out.parent / "VALIDATION.md"
+    try:  # before minutes of cases, not after them
+        probe_output_dir(args.out)
+        probe_output_dir(doc.parent)
+    except VesphError as exc:
+        print(f"vesph validate: {exc}", file=sys.stderr)
+        return 2
     if args.replot:
         try:
             import matplotlib  # noqa: F401
