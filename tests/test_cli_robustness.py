@@ -76,7 +76,8 @@ def test_version(capsys):
 
 
 @pytest.mark.parametrize("argv", [["run", "--backend", "gpu"], ["render"], ["nope"],
-                                  ["run", "--format", "vtk"]])
+                                  ["run", "--format", "vtk"], ["validate", "--bogus"],
+                                  ["validate", "--quick", "--full"]])
 def test_bad_options_are_one_line(capsys, argv):
     argparse_error(capsys, argv)
 

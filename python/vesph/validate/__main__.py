@@ -16,7 +16,9 @@ from . import CASES, common, report, run_case
 
 
 def build_parser(prog: str = "python -m vesph.validate") -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=prog, description=__doc__)
+    from vesph.cli import _Parser  # errors in one line, as vesph's other commands
+
+    p = _Parser(prog=prog, description=__doc__)
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--quick", dest="mode", action="store_const", const="quick",
                       help="coarse resolutions, minutes on two CPU cores")
