@@ -171,6 +171,11 @@ def test_no_nan_and_no_empty_frames(ctx):
     assert np.count_nonzero(res.depth) > 500
     empty = render(ctx, np.zeros((0, 3), np.float32), cam)
     assert np.count_nonzero(empty.depth) == 0 and empty.image.std() > 1  # sky gradient
+    from vesph.render.renderer import Renderer
+
+    with Renderer(RenderSettings(width=32, height=24), ctx=ctx) as r:  # not a silent image
+        with pytest.raises(VesphError, match="spacing must be positive"):
+            r.render(pos, cam, 0.75 * dp, -dp)
 
 
 def test_auto_camera_keeps_the_box_in_view():
@@ -199,6 +204,11 @@ def test_settings_are_validated():
         RenderSettings(camera_target=(0.0, math.inf, 0.0))
     with pytest.raises(VesphError, match="must be finite"):
         Camera((math.nan, 0.0, 0.0), (0.0, 0.0, 0.0))
+    # Two numbers for a colour failed deep in moderngl ("pack expected 3 items").
+    with pytest.raises(VesphError, match="fluid_color must be three numbers"):
+        RenderSettings(fluid_color=(1.0, 0.0))
+    with pytest.raises(VesphError, match="absorption"):
+        RenderSettings(absorption=(1.0, 2.0))
 
 
 def make_run(tmp_path, n_frames=3, fmt="vtp"):

@@ -188,6 +188,8 @@ class Renderer:
         if not radius > 0.0:
             raise VesphError(f"particle radius must be positive, got {radius}")
         spacing = spacing or radius / s.radius_factor
+        if not 0.0 < spacing < math.inf:  # a negative one drew negative thickness
+            raise VesphError(f"particle spacing must be positive, got {spacing}")
         w, h = self.size
         view, proj = camera.view(), camera.projection(w / h)
         view_to_world = camera.view_to_world()

@@ -93,12 +93,12 @@ class RenderSettings:
         for name in ("fluid_color", "sky_top", "sky_horizon", "ground", "floor_a", "floor_b",
                      "wall_color"):
             rgb = getattr(self, name)
-            if not all(0.0 <= c <= 1.0 for c in rgb):  # NaN fails too
+            if not (len(rgb) == 3 and all(0.0 <= c <= 1.0 for c in rgb)):  # NaN fails too
                 raise VesphError(
                     f"{name} must be three numbers in 0..1, got {format_triple(rgb)}")
-        if not all(0.0 <= c < math.inf for c in self.absorption):
-            raise VesphError(
-                f"absorption must be >= 0 per metre, got {format_triple(self.absorption)}")
+        if not (len(self.absorption) == 3 and all(0.0 <= c < math.inf for c in self.absorption)):
+            raise VesphError(f"absorption must be three numbers >= 0 per metre, got "
+                             f"{format_triple(self.absorption)}")
         if self.particle_radius is not None and not 0.0 < self.particle_radius < math.inf:
             raise VesphError(f"particle radius must be positive, got {self.particle_radius}")
         if self.smoothing not in SMOOTHING_METHODS:
