@@ -258,6 +258,20 @@ def test_render_run_writes_pngs_and_an_mp4(tmp_path):
     assert sorted(p.name for p in (run / "render").iterdir()) == sorted(names)
 
 
+def test_render_removes_what_a_killed_render_left(tmp_path):
+    # kill -9 in the middle of a PNG write leaves atomic_open's temporary file; the next
+    # render of the folder deletes it (and only vesph's own temporaries).
+    from vesph.render import render_run
+
+    run = make_run(tmp_path, n_frames=1)
+    (run / "render").mkdir()
+    (run / "render/.frame_000003.png.k2j4h8_a.tmp").write_bytes(b"half")
+    (run / "render/.notes.txt.abc.tmp").write_bytes(b"mine")
+    render_run(run, width=48, height=32, progress=False, video=False)
+    assert sorted(p.name for p in (run / "render").iterdir()) == [
+        ".notes.txt.abc.tmp", "frame_000000.png"]
+
+
 def test_render_of_a_shorter_run_removes_the_earlier_frames(tmp_path):
     # The run re-made with fewer frames: frame_000002.png of the first render must not stay
     # among the new images; a still, and files not named as vesph names them, are kept.
@@ -375,6 +389,26 @@ def test_surface_mesh_of_a_ball(tmp_path):
     assert [p.name for p in written] == ["surface_000001.ply"]
     header = written[0].read_bytes().split(b"end_header")[0]
     assert b"element face" in header and b"property float nx" in header
+
+
+def test_mesh_of_a_shorter_run_removes_the_earlier_meshes(tmp_path):
+    pytest.importorskip("pysplashsurf", reason="pysplashsurf not installed (optional)")
+    from vesph.errors import VesphError
+    from vesph.io import read_run
+    from vesph.mesh import mesh_run
+
+    run = make_run(tmp_path, n_frames=3)
+    mesh_run(run, progress=False)
+    (run / "mesh/surface_1.ply").write_bytes(b"mine")
+    meta = read_run(run).meta
+    write_json_atomic(run / "run.json", {**meta, "frames": meta["frames"][:2]})
+    mesh_run(run, frame=0, progress=False)  # a single frame keeps the others
+    assert (run / "mesh/surface_000002.ply").exists()
+    mesh_run(run, progress=False)
+    assert sorted(p.name for p in (run / "mesh").iterdir()) == [
+        "surface_000000.ply", "surface_000001.ply", "surface_1.ply"]
+    with pytest.raises(VesphError, match="not writable"):  # --out a file
+        mesh_run(run, out_dir=run / "run.json", progress=False)
 
 
 def test_spread_lattice_renders_without_stripes(ctx):

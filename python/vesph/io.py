@@ -132,6 +132,17 @@ def atomic_open(path: Path) -> Iterator[Any]:
         raise
 
 
+def remove_temp_files(folder: Path, names: str) -> None:
+    """Deletes what a writer killed mid-write (kill -9, power lost) left in `folder` of the
+    files whose names match the regex `names`: atomic_open's temporary files, which are
+    never renamed over the real ones."""
+    pattern = re.compile(rf"^\.({names})\.\w+\.tmp$")
+    if folder.is_dir():
+        for path in folder.iterdir():
+            if pattern.match(path.name):
+                path.unlink(missing_ok=True)
+
+
 def probe_output_dir(out: Path, subdir: str | None = None) -> None:
     """Fails early, in one line, when folder `out` (and `out/subdir`, made if missing) cannot
     take files: a run's frames, a render's images."""

@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from vesph.errors import VesphError
-from vesph.io import atomic_open, read_frame, read_run
+from vesph.io import atomic_open, probe_output_dir, read_frame, read_run, remove_temp_files
 
 MESH_FORMATS = ("ply", "obj")
 
@@ -128,7 +129,8 @@ def mesh_run(
     info = read_run(run_dir)
     entries = info.select(frame)
     out = Path(out_dir) if out_dir is not None else info.run_dir / "mesh"
-    out.mkdir(parents=True, exist_ok=True)
+    probe_output_dir(out)
+    remove_temp_files(out, r"surface_\d+\.(ply|obj)")  # what a killed mesh run left
     written = []
     dp = info.dp
     iterator = entries
@@ -144,6 +146,10 @@ def mesh_run(
             dp = estimate_spacing(data.positions)
         v, n, t = reconstruct_surface(data.positions, dp, settings)
         written.append(write_mesh(out / f"surface_{entry.index:06d}.{fmt}", v, n, t))
+    if frame is None:  # a whole run: no meshes of an earlier, longer one stay mixed in
+        for stale in set(out.glob(f"surface_*.{fmt}")) - set(written):
+            if re.match(rf"^surface_\d{{6,}}\.{fmt}$", stale.name):
+                stale.unlink(missing_ok=True)
     return written
 
 

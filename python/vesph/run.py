@@ -21,7 +21,6 @@ from __future__ import annotations
 import json
 import math
 import platform
-import re
 import signal
 import threading
 import time
@@ -176,18 +175,14 @@ def _frame_list(frames) -> bool:
 
 
 # The temporary files of io.atomic_open (".NAME.XXXXXXXX.tmp") for vesph's own files.
-_TEMP_FILE = re.compile(
-    r"^\.(fluid_\d+\.(vtp|ply)|boundary\.(vtp|ply)|run\.json|checkpoint\.npz)\.\w+\.tmp$")
+_RUN_FILES = r"fluid_\d+\.(vtp|ply)|boundary\.(vtp|ply)|run\.json|checkpoint\.npz"
 
 
 def remove_temp_files(out: Path) -> None:
     """Deletes what a run killed mid-write (kill -9, power lost) left of a frame, run.json
     or the checkpoint: their temporary files, never renamed over the real ones."""
     for folder in (out, out / "frames"):
-        if folder.is_dir():
-            for path in folder.iterdir():
-                if _TEMP_FILE.match(path.name):
-                    path.unlink(missing_ok=True)
+        io.remove_temp_files(folder, _RUN_FILES)
 
 
 def remove_stale_frames(out: Path) -> None:

@@ -11,7 +11,8 @@ from pathlib import Path
 import numpy as np
 
 from vesph.errors import VesphError
-from vesph.io import Frame, RunInfo, atomic_open, probe_output_dir, read_frame, read_run
+from vesph.io import (Frame, RunInfo, atomic_open, probe_output_dir, read_frame, read_run,
+                      remove_temp_files)
 from vesph.render.camera import Camera, auto_camera, box_corners
 from vesph.render.context import create_context, import_moderngl
 from vesph.render.renderer import Renderer
@@ -189,6 +190,7 @@ def render_run(
     entries = info.select(frame)
     out = Path(out_dir) if out_dir is not None else info.run_dir / "render"
     probe_output_dir(out)
+    remove_temp_files(out, r"frame_\d+\.png")  # what a killed render left
 
     first = read_frame(entries[0].file)
     last = read_frame(entries[-1].file) if len(entries) > 1 else first
