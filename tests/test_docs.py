@@ -1,0 +1,111 @@
+"""The docs' examples work as written: every `vesph` command line in a code block of
+README.md and docs/*.md parses, names a scene that exists and only scene keys that exist;
+the Python examples run."""
+
+from __future__ import annotations
+
+import re
+import shlex
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+
+
+def code_blocks(path: Path, languages: tuple[str, ...]) -> list[tuple[int, str]]:
+    """(first line number, text) of each fenced block in one of `languages` ("" = none)."""
+    blocks, lang, start, lines = [], None, 0, []
+    for number, line in enumerate(path.read_text().splitlines(), 1):
+        fence = re.match(r"^```(\w*)\s*$", line)
+        if fence and lang is None:
+            lang, start, lines = fence.group(1), number + 1, []
+        elif fence:
+            if lang in languages:
+                blocks.append((start, "\n".join(lines)))
+            lang = None
+        elif lang is not None:
+            lines.append(line)
+    return blocks
+
+
+def command_lines() -> list[tuple[str, list[str]]]:
+    """Each `vesph ...` command of the docs' shell blocks (continuation lines joined; a
+    leading .venv/bin/ or `mpirun -n K` taken off), with where it stands."""
+    out = []
+    for path in DOCS:
+        for start, text in code_blocks(path, ("", "bash", "sh", "console", "shell")):
+            for offset, line in enumerate(text.replace("\\\n", " ").splitlines()):
+                if not re.match(r"\s*(\.venv/bin/vesph|vesph|mpirun|mpiexec)\s", line):
+                    continue  # the blocks also hold trees, formulas, other commands
+                words = shlex.split(line, comments=True)
+                if words[:1] in (["mpirun"], ["mpiexec"]) and words[1:2] == ["-n"]:
+                    words = words[3:]
+                if words and words[0] in ("vesph", ".venv/bin/vesph"):
+                    out.append((f"{path.name}:{start + offset}", words[1:]))
+    return out
+
+
+COMMANDS = command_lines()
+
+
+def test_the_docs_have_commands():
+    assert len(COMMANDS) >= 12  # README's, RENDERING's, DISTRIBUTED's (a broken parser finds none)
+
+
+@pytest.mark.parametrize("where,args", COMMANDS, ids=[w for w, _ in COMMANDS])
+def test_documented_command_parses(where, args):
+    from vesph.cli import build_parser, scene_argument
+    from vesph.scene import load_scene
+
+    try:
+        ns = build_parser().parse_args(args)
+    except SystemExit as exc:  # the CLI's parser exits 2 with its one line
+        pytest.fail(f"{where}: `vesph {shlex.join(args)}` does not parse ({exc})")
+    if ns.command == "run" and not ns.resume:
+        scene = ns.scene
+        if scene and not Path(scene).is_absolute() and (ROOT / scene).exists():
+            scene = str(ROOT / scene)  # the docs' commands run in the repository
+        overrides = dict(kv.split("=", 1) for kv in ns.set or [])
+        load_scene(scene_argument(scene), overrides=overrides)  # keys and values exist
+
+
+def _python_block(path: Path, index: int) -> str:
+    return code_blocks(path, ("python",))[index][1]
+
+
+def _replace(code: str, old: str, new: str) -> str:
+    assert old in code, f"the example changed: {old!r} is gone (update this test)"
+    return code.replace(old, new)
+
+
+def test_readme_python_example_runs(monkeypatch, capsys):
+    code = _python_block(ROOT / "README.md", 0)
+    # As written, but a few steps of the sphere drop instead of 0.5 s (minutes on 2 cores).
+    code = _replace(code, "sim.advance_to(0.5)", "sim.advance_to(0.002)")
+    monkeypatch.chdir(ROOT)
+    scope: dict = {}
+    exec(compile(code, "README.md", "exec"), scope)
+    sim = scope["sim"]
+    assert 0.002 <= sim.time < 0.01 and scope["x"].shape == (sim.fluid_count, 3)
+    assert scope["x"].dtype == np.float32 and capsys.readouterr().out.startswith(f"{sim.time}")
+
+
+def test_rendering_python_example_runs(tmp_path, monkeypatch):
+    pytest.importorskip("moderngl", reason="moderngl not installed (pip install vesph[render])")
+    from vesph.run import run_scene
+    from vesph.scene import builtin_scene_path, load_scene
+
+    scene = load_scene(builtin_scene_path("sphere"), overrides={
+        "simulation.dp": 0.05, "simulation.end_time": 0.02, "simulation.output_interval": 0.01})
+    run_scene(scene, tmp_path / "runs/sphere", backend="cpu", progress=False, threads=1)
+    code = _python_block(ROOT / "docs/RENDERING.md", 0)
+    code = _replace(code, "width=1920, height=1080", "width=64, height=48")  # llvmpipe's time
+    monkeypatch.chdir(tmp_path)
+    rng = np.random.default_rng(0)
+    scope = {"positions": (rng.random((300, 3)) * 0.1).astype(np.float32)}
+    exec(compile(code, "RENDERING.md", "exec"), scope)
+    assert scope["image"].dtype == np.uint8 and scope["image"].ndim == 3
+    assert len(list((tmp_path / "runs/sphere/render").glob("frame_*.png"))) == 3
