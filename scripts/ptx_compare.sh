@@ -3,8 +3,12 @@
 # cpp/src/cuda/cuda_backend.cu of each commit to PTX for sm_90 (the package build's flags)
 # and compares, kernel by kernel, the sequence of floating-point instructions (fma, add,
 # sub, mul, div, sqrt, rsqrt, min, max, abs, neg, compares, selects and conversions of
-# f32/f64), their rounding modes included; register names, addresses and integer code are
-# left out. Equal sequences mean the GPU computes what it computed at OLD.
+# f32/f64) with their rounding modes and operands: literal constants kept, float registers
+# renamed in order of first use (so the data flow between float values is compared), integer
+# registers and predicates anonymous, the two factors of fma and mul (terms of add, min, max)
+# unordered (IEEE: a*b is b*a exactly); integer code and loads/stores are left out. Equal
+# sequences mean the same float operations on the same constants, in the same order, on
+# values that flow alike (what is loaded from where is not compared).
 # Usage: bash scripts/ptx_compare.sh OLD [NEW (default HEAD)]
 set -euo pipefail
 old=${1:?usage: ptx_compare.sh OLD [NEW]}; new=${2:-HEAD}
@@ -24,15 +28,29 @@ FLOAT = re.compile(r"^\s*(?:@!?%p\d+\s+)?((?:fma|add|sub|mul|div|sqrt|rsqrt|rcp|
                    r"setp|selp|cvt|ex2|lg2|sin|cos)\.[\w.]*f(?:32|64)[\w.]*)")
 
 def kernels(path):
-    out, name, ops = {}, None, []
+    """Per kernel: its float instructions with their operands, the float registers renamed
+    in order of first use (f0, f1, ...), integer registers and predicates as R and P, so
+    literal constants and the data flow between float values are compared too."""
+    out, name, ops, regs = {}, None, [], {}
+
+    def rename(m):
+        return regs.setdefault(m.group(0), f"f{len(regs)}")
+
     for line in open(path):
         m = re.match(r"(?:\.visible |\.weak )?\.entry (\S+?)\(", line)
         if m:  # a kernel; the anonymous namespace's per-compile hash left out of its name
-            name, ops = re.sub(r"_GLOBAL__N__\w+?_cu_[0-9a-f]+", "_GLOBAL__N_", m.group(1)), []
+            name = re.sub(r"_GLOBAL__N__\w+?_cu_[0-9a-f]+", "_GLOBAL__N_", m.group(1))
+            ops, regs = [], {}
             out[name] = ops
             continue
         if name and (m := FLOAT.match(line)):
-            ops.append(m.group(1))
+            args = line[m.end():].split(";")[0]
+            args = re.sub(r"%fd?\d+", rename, args)
+            args = re.sub(r"%rd?\d+", "R", re.sub(r"%p\d+", "P", args))
+            operands = [a.strip() for a in args.split(",")]
+            if m.group(1).split(".")[0] in ("fma", "add", "mul", "min", "max"):
+                operands[1:3] = sorted(operands[1:3])  # a*b+c is b*a+c, bit for bit
+            ops.append(m.group(1) + " " + ", ".join(operands))
     return out
 
 def short(name):

@@ -58,7 +58,7 @@ def test_the_docs_have_commands():
 @pytest.mark.parametrize("where,args", COMMANDS, ids=[w for w, _ in COMMANDS])
 def test_documented_command_parses(where, args):
     from vesph.cli import build_parser, scene_argument
-    from vesph.scene import load_scene
+    from vesph.scene import load_scene, parse_override
 
     try:
         ns = build_parser().parse_args(args)
@@ -68,7 +68,7 @@ def test_documented_command_parses(where, args):
         scene = ns.scene
         if scene and not Path(scene).is_absolute() and (ROOT / scene).exists():
             scene = str(ROOT / scene)  # the docs' commands run in the repository
-        overrides = dict(kv.split("=", 1) for kv in ns.set or [])
+        overrides = dict(parse_override(kv) for kv in ns.set)  # as vesph run reads them
         load_scene(scene_argument(scene), overrides=overrides)  # keys and values exist
 
 
@@ -95,11 +95,18 @@ def test_readme_python_example_runs(monkeypatch, capsys):
 
 def test_rendering_python_example_runs(tmp_path, monkeypatch):
     pytest.importorskip("moderngl", reason="moderngl not installed (pip install vesph[render])")
+    pytest.importorskip("imageio_ffmpeg", reason="imageio-ffmpeg not installed (video output)")
+    from vesph.errors import VesphError
+    from vesph.render.context import create_context
     from vesph.run import run_scene
     from vesph.scene import builtin_scene_path, load_scene
 
     scene = load_scene(builtin_scene_path("sphere"), overrides={
         "simulation.dp": 0.05, "simulation.end_time": 0.02, "simulation.output_interval": 0.01})
+    try:
+        create_context().release()
+    except VesphError as e:
+        pytest.skip(f"no headless OpenGL context: {e}")
     run_scene(scene, tmp_path / "runs/sphere", backend="cpu", progress=False, threads=1)
     code = _python_block(ROOT / "docs/RENDERING.md", 0)
     code = _replace(code, "width=1920, height=1080", "width=64, height=48")  # llvmpipe's time

@@ -236,6 +236,21 @@ def test_run_stops_when_every_particle_has_left(tmp_path):
     assert "the run is finished" in r.stdout and "left the domain" in r.stdout
 
 
+def test_fluid_gone_within_a_step_of_the_end_is_no_early_stop(tmp_path):
+    from vesph.run import run_scene
+    from vesph.scene import load_scene
+
+    p = tmp_path / "thrown.toml"
+    p.write_text(THROWN.format(end=5.0, interval=0.01))
+    gone = run_scene(load_scene(p), tmp_path / "a", backend="cpu", progress=False, threads=1)
+    dt = gone["time"] / gone["steps"]  # ~3e-4 s
+    end = gone["time"] + 0.2 * dt  # the fluid is gone at a frame a fraction of a step before
+    meta = run_scene(load_scene(p), tmp_path / "b", backend="cpu", progress=False, threads=1,
+                     end_time=end)
+    assert meta["fluid_count"] == 0 and "stopped_early" not in meta
+    assert end <= meta["time"] < end + 2 * dt  # on to the end, as any run (whole steps)
+
+
 def test_run_without_frames_stops_when_every_particle_has_left(tmp_path):
     from vesph.run import run_scene
     from vesph.scene import load_scene
@@ -243,4 +258,5 @@ def test_run_without_frames_stops_when_every_particle_has_left(tmp_path):
     p = tmp_path / "thrown.toml"
     p.write_text(THROWN.format(end=5.0, interval=0.0))
     meta = run_scene(load_scene(p), tmp_path / "out", backend="cpu", progress=False, threads=1)
-    assert meta["fluid_count"] == 0 and meta["time"] < 1.0 and "stopped_early" in meta  # per slice
+    # Checked once per slice (~0.3 s of wall time): before the end time, not at a given t.
+    assert meta["fluid_count"] == 0 and meta["time"] < 5.0 and "stopped_early" in meta

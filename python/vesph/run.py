@@ -348,8 +348,13 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
             slice_steps = 4
             stop: int | None = None  # the signal, once every rank knows of it
             # Nothing left to simulate: the run stops (checked where a frame or the health
-            # check has just read the state, so it costs no copy).
+            # check has just read the state, so it costs no copy), unless within a step of
+            # its end, which it then reaches.
             emptied = False
+
+            def no_fluid_left() -> bool:
+                return sim.fluid_count == 0 and t_end - sim.time > sim.dt
+
             while sim.time < t_end:
                 target = min(next_out, t_end)
                 t0 = time.perf_counter()
@@ -367,7 +372,7 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
                     if interval <= 0 and (problem := sim.health()):
                         raise InstabilityError(f"numerical blow-up at t={sim.time:.6g} s, "
                                                f"step {sim.step_count}: {problem}")
-                    emptied = interval <= 0 and sim.fluid_count == 0
+                    emptied = interval <= 0 and no_fluid_left()
                 step_wall += time.perf_counter() - t0
                 if stop is not None:
                     if interval > 0:  # flagged when off the output times (see resume)
@@ -386,7 +391,7 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
                 if interval > 0 and sim.time >= next_out - 1e-12:
                     emit_frame()
                     next_out = interval * (math.floor(sim.time / interval + 1e-9) + 1)
-                    emptied = sim.fluid_count == 0
+                    emptied = no_fluid_left()
                 if emptied:
                     break
             if interval > 0 and meta["frames"][-1]["step"] != sim.step_count:
@@ -415,7 +420,7 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
         writer.shutdown(wait=True)
 
     steps = sim.step_count - steps_at_start
-    if sim.fluid_count == 0 and sim.time < t_end:
+    if emptied:
         meta["stopped_early"] = (f"every fluid particle left the domain by t={sim.time:.6g} s "
                                  f"(end time {t_end:g} s)")
     connections = sim.connection_stats()  # collective: brings a decomposed run's counts up to date

@@ -54,7 +54,8 @@ def main(argv: list[str] | None = None, prog: str = "python -m vesph.validate") 
         return 2
     doc = args.doc or args.out.parent / "VALIDATION.md"
     try:  # before minutes of cases, not after them
-        probe_output_dir(args.out)
+        if not args.report_only:  # the report alone only reads OUT
+            probe_output_dir(args.out)
         probe_output_dir(doc.parent)
     except VesphError as exc:
         print(f"vesph validate: {exc}", file=sys.stderr)
