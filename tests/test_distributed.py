@@ -432,3 +432,42 @@ def test_a_bug_on_one_rank_stops_every_rank_without_a_hang(tmp_path):
 
 if __name__ == "__main__":
     _worker(json.loads(sys.argv[1]))
+
+
+def test_decomposed_run_stops_when_every_particle_has_left(tmp_path):
+    """LEAVE's cube thrown out of the box on two ranks: every rank sees the fluid gone at the
+    same frame (the count is reduced over the ranks) and the run stops there together."""
+    from vesph import io
+
+    scene = tmp_path / "leave.toml"
+    d = LEAVE["data"]
+    shape = d["fluid"]["shapes"][0]
+    scene.write_text(f"""
+name = "leave"
+[simulation]
+dp = {d["simulation"]["dp"]}
+end_time = 5.0
+output_interval = 0.01
+gravity = [0.0, 0.0, 0.0]
+[fluid]
+c0 = {d["fluid"]["c0"]}
+correction = {d["fluid"]["correction"]}
+[[fluid.shapes]]
+type = "box"
+min = {shape["min"]}
+max = {shape["max"]}
+velocity = {shape["velocity"]}
+[domain]
+min = {d["domain"]["min"]}
+max = {d["domain"]["max"]}
+walls = []
+""")
+    cmd = [MPIEXEC, "-n", "2", sys.executable, "-m", "vesph.cli", "run", str(scene),
+           "--backend", "cpu", "--threads", "1", "--quiet", "--out", str(tmp_path / "out")]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=_env())
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert r.stderr.count("every fluid particle left the domain") == 1, r.stderr
+    info = io.read_run(tmp_path / "out")
+    assert info.meta["status"] == "finished" and info.meta["ranks"] == 2
+    assert info.meta["time"] < 0.5 and info.meta["fluid_count"] == 0
+    assert io.read_frame(info.frames[-1].file).count == 0
