@@ -132,37 +132,26 @@ def test_vtp_structure_offsets_and_counts(tmp_path):
     assert raw[end:].split() == [b"</AppendedData>", b"</VTKFile>"]
 
 
-def test_vtp_opens_in_vtk(tmp_path):
-    vtk = pytest.importorskip("vtk")
-    from vtk.util.numpy_support import vtk_to_numpy
-
-    positions, point_data = sample(64)
-    path = write_frame(tmp_path / "f.vtp", positions, point_data)
-    reader = vtk.vtkXMLPolyDataReader()
-    reader.SetFileName(str(path))
-    reader.Update()
-    poly = reader.GetOutput()
-    assert poly.GetNumberOfPoints() == 64
-    assert poly.GetNumberOfVerts() == 64
-    np.testing.assert_array_equal(vtk_to_numpy(poly.GetPoints().GetData()), positions)
-    for name, values in point_data.items():
-        np.testing.assert_array_equal(vtk_to_numpy(poly.GetPointData().GetArray(name)), values)
-
-
-def test_ply_opens_in_vtk(tmp_path):
-    # VTK's own PLY reader (an implementation independent of ours) finds every vertex; it
+@pytest.mark.parametrize("fmt", ["vtp", "ply"])
+def test_frame_opens_in_vtk(tmp_path, fmt):
+    # VTK's readers (ParaView's, and an implementation independent of ours). Its PLY reader
     # keeps positions only (the per-particle properties are ours, not PLY's standard ones).
     vtk = pytest.importorskip("vtk")
     from vtk.util.numpy_support import vtk_to_numpy
 
     positions, point_data = sample(64)
-    path = write_frame(tmp_path / "f.ply", positions, point_data)
-    reader = vtk.vtkPLYReader()
+    path = write_frame(tmp_path / f"f.{fmt}", positions, point_data)
+    reader = vtk.vtkXMLPolyDataReader() if fmt == "vtp" else vtk.vtkPLYReader()
     reader.SetFileName(str(path))
     reader.Update()
     poly = reader.GetOutput()
     assert poly.GetNumberOfPoints() == 64
     np.testing.assert_array_equal(vtk_to_numpy(poly.GetPoints().GetData()), positions)
+    if fmt == "vtp":
+        assert poly.GetNumberOfVerts() == 64
+        for name, values in point_data.items():
+            np.testing.assert_array_equal(vtk_to_numpy(poly.GetPointData().GetArray(name)),
+                                          values)
 
 
 @pytest.mark.parametrize("fmt", ["vtp", "ply"])
