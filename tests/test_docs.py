@@ -116,3 +116,17 @@ def test_rendering_python_example_runs(tmp_path, monkeypatch):
     exec(compile(code, "RENDERING.md", "exec"), scope)
     assert scope["image"].dtype == np.uint8 and scope["image"].ndim == 3
     assert len(list((tmp_path / "runs/sphere/render").glob("frame_*.png"))) == 3
+
+
+def test_every_environment_variable_read_is_documented():
+    """A VESPH_* variable the C++ or Python code reads (getenv, env_switch_on,
+    neighbor_list_cap_setting, os.environ) is named in README.md or docs/*.md."""
+    read = set()
+    sources = [*(ROOT / "cpp").rglob("*.[ch]*"), *(ROOT / "python").rglob("*.py")]
+    pattern = re.compile(r"(?:getenv|env_switch_on|neighbor_list_cap_setting\([^\"]*|"
+                         r"environ(?:\.get)?\(?\[?)\s*\(?\s*\"(VESPH_[A-Z0-9_]+)\"")
+    for path in sources:
+        read.update(pattern.findall(path.read_text(errors="replace")))
+    assert {"VESPH_CPU_LANES", "VESPH_GRID_REACH", "VESPH_MPI"} <= read, read  # it finds them
+    docs = "\n".join(p.read_text() for p in DOCS)
+    assert not {v for v in read if v not in docs}, "undocumented: add them to ARCHITECTURE.md"
