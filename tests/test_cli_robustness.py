@@ -170,6 +170,18 @@ def test_bad_mesh_settings_are_one_line(base_run, capsys, argv, words):
     assert words in one_line_error(capsys, code)
 
 
+def test_set_quoted_string_stays_a_string(tmp_path, capsys):
+    """`--set name='"2024"'`: TOML's quotes make the value a string; it is parsed once (it
+    was parsed again in load_scene, into the integer 2024: 'name: expected a string')."""
+    out = tmp_path / "run"
+    code = main(["run", "sphere", "--backend", "cpu", "--quiet", "--out", str(out),
+                 "--set", "simulation.dp=0.05", "--set", "simulation.end_time=0.005",
+                 "--set", 'name="2024"', "--set", "output.format='ply'"])
+    assert code == 0, capsys.readouterr().err
+    meta = json.loads((out / "run.json").read_text())
+    assert meta["scene"]["name"] == "2024" and meta["format"] == "ply"
+
+
 def test_os_errors_are_one_line(monkeypatch, capsys):
     import vesph.cli
 

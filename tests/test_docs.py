@@ -58,7 +58,7 @@ def test_the_docs_have_commands():
 @pytest.mark.parametrize("where,args", COMMANDS, ids=[w for w, _ in COMMANDS])
 def test_documented_command_parses(where, args):
     from vesph.cli import build_parser, scene_argument
-    from vesph.scene import load_scene, parse_override
+    from vesph.scene import load_scene, split_override
 
     try:
         ns = build_parser().parse_args(args)
@@ -68,7 +68,7 @@ def test_documented_command_parses(where, args):
         scene = ns.scene
         if scene and not Path(scene).is_absolute() and (ROOT / scene).exists():
             scene = str(ROOT / scene)  # the docs' commands run in the repository
-        overrides = dict(parse_override(kv) for kv in ns.set)  # as vesph run reads them
+        overrides = dict(split_override(kv) for kv in ns.set)  # as vesph run reads them
         load_scene(scene_argument(scene), overrides=overrides)  # keys and values exist
 
 

@@ -15,7 +15,7 @@ from vesph.errors import VesphError, VesphWarning
 def _cmd_run(args: argparse.Namespace) -> int:
     from vesph.distributed import make_ranks
     from vesph.run import run_scene
-    from vesph.scene import load_scene, parse_override
+    from vesph.scene import load_scene, split_override
 
     # Under mpirun -n K (or with --mpi) the run is decomposed over the ranks; mpi4py is
     # imported only then.
@@ -33,7 +33,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                              fmt=args.format, progress=not args.quiet, threads=args.threads,
                              resume=True, ranks=ranks)
         else:
-            overrides = dict(parse_override(s) for s in args.set)
+            overrides = dict(split_override(s) for s in args.set)
             path = scene_argument(args.scene)
             scene = load_scene(path, overrides=overrides)
             meta = run_scene(scene, out_dir=args.out, backend=args.backend,

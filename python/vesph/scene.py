@@ -424,12 +424,21 @@ def parse_override_value(text: str) -> Any:
     return parsed["v"] if list(parsed) == ["v"] else text
 
 
-def parse_override(text: str) -> tuple[str, Any]:
-    """Split a ``KEY=VALUE`` command-line override into ``(key, value)``."""
+def split_override(text: str) -> tuple[str, str]:
+    """Split a ``KEY=VALUE`` command-line override into ``(key, value text)``, the value
+    unparsed: ``load_scene`` parses a string value once (so ``name="123"`` stays a string)."""
     key, sep, value = text.partition("=")
     if not sep or not key.strip():
         raise SceneError(f"--set {text!r}: expected KEY=VALUE, e.g. fluid.correction=0.001")
-    return key.strip(), parse_override_value(value.strip())
+    return key.strip(), value.strip()
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """Split a ``KEY=VALUE`` command-line override into ``(key, value)``, the value parsed
+    (for ``overrides=``, give ``split_override``'s text instead: a parsed string value would
+    be parsed again)."""
+    key, value = split_override(text)
+    return key, parse_override_value(value)
 
 
 def _apply_override(data: dict, key: str, value: Any, source: str) -> None:
