@@ -243,6 +243,17 @@ def test_bench_sizes_that_do_not_fit_in_ram_are_refused_before_timing(capsys, tm
     assert not (tmp_path / "b.json").exists()
 
 
+@pytest.mark.parametrize("scene, dp, words", [
+    ("sphere", "1e-300", "2^31 lattice points"),  # dp^3 underflowed: ZeroDivisionError
+    ("cube", "1e-200", "2^31 lattice points"),  # an arange over the axis: ValueError
+    ("cube", "1e-9", "GiB available"),  # ~6e8 points an axis: 5 GB for the estimate alone
+])
+def test_absurdly_small_dp_is_one_line(capsys, tmp_path, scene, dp, words):
+    code = main(["run", scene, "--set", f"simulation.dp={dp}", "--quiet", "--backend", "cpu",
+                 "--out", str(tmp_path / "o")])
+    assert words in one_line_error(capsys, code)
+
+
 @pytest.mark.parametrize("argv", [["run", "--set", "simulation.dp=0.05", "--quiet",
                                    "--backend", "cpu", "--end-time", "0.001"],
                                   ["bench", "--sizes", "2k", "--backends", "cpu", "--steps",

@@ -367,15 +367,19 @@ def estimate_counts(scene: Scene) -> tuple[int, int]:
         if isinstance(shape, BoxShape):
             count = 1
             for a in range(3):
+                # Points between the first and last of the range are inside; the two ends
+                # may lie on a face (no arange over the axis: a tiny dp has ~1e9 points).
                 first, last = lattice.index_range(shape.min[a], shape.max[a], a)
-                x = lattice.coords(a, first, last)
-                count *= int(np.count_nonzero((x > shape.min[a] + eps) & (x < shape.max[a] - eps)))
+                ends = lattice.coords(a, first, last) if last - first < 2 else np.array(
+                    [lattice.coords(a, first, first)[0], lattice.coords(a, last, last)[0]])
+                inside = (ends > shape.min[a] + eps) & (ends < shape.max[a] - eps)
+                count *= max(last - first - 1, 0) + int(np.count_nonzero(inside))
             n_fluid += count
         elif isinstance(shape, SphereShape):
-            n_fluid += 4.0 / 3.0 * math.pi * shape.radius**3 / dp**3
+            n_fluid += 4.0 / 3.0 * math.pi * (shape.radius / dp) ** 3  # (dp^3 may underflow)
         else:
-            v = np.asarray(shape.vertices, dtype=np.float64)
-            n_fluid += abs(np.linalg.det(v[1:] - v[0])) / 6.0 / dp**3
+            v = np.asarray(shape.vertices, dtype=np.float64) / dp
+            n_fluid += abs(np.linalg.det(v[1:] - v[0])) / 6.0
     extent = lattice.ext_hi - lattice.ext_lo + 1
-    n_boundary = int(np.prod(extent)) - int(np.prod(lattice.n))
+    n_boundary = math.prod(map(int, extent)) - math.prod(map(int, lattice.n))  # (no overflow)
     return round(n_fluid), n_boundary

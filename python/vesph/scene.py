@@ -360,6 +360,21 @@ class Scene(_Model):
         return self
 
     @model_validator(mode="after")
+    def _lattice_fits(self):
+        """At most 2^31 lattice points along each axis of the domain (no run can have more:
+        the neighbour grid holds at most 2e9 cells); beyond that the lattice's integer
+        indices overflow."""
+        dp = self.simulation.dp
+        points = max((b - a) / dp for a, b in zip(self.domain.min, self.domain.max))
+        if not points <= 2.0**31:
+            detail = (f"expected a spacing that puts at most 2^31 lattice points along each "
+                      f"axis of the domain (domain.min, domain.max), got {dp:g} m: "
+                      f"{points:.3g} points")
+            raise PydanticCustomError("vesph_at", "{detail}",
+                                      {"key": "simulation.dp", "detail": detail})
+        return self
+
+    @model_validator(mode="after")
     def _connection_radius_in_support(self):
         """Connections are found by the neighbour search, so they reach at most 2h (compared
         in float32, as the solver compares them)."""
