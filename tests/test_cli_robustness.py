@@ -254,6 +254,17 @@ def test_absurdly_small_dp_is_one_line(capsys, tmp_path, scene, dp, words):
     assert words in one_line_error(capsys, code)
 
 
+def test_cuda_run_too_big_for_the_initial_state_is_refused(monkeypatch):
+    """The initial state of a CUDA run is built in RAM first: a scene of 1e19 particles is
+    refused before it (it was let through to fill its shapes)."""
+    import vesph.simulation
+
+    monkeypatch.setattr(vesph.simulation, "resolve_backend", lambda backend: "cuda")
+    with pytest.raises(VesphError, match="GiB available"):
+        vesph.simulation.check_memory(tiny_scene(**{"simulation.dp": 1e-7}), "cuda")
+    vesph.simulation.check_memory(tiny_scene(), "cuda")  # a small one passes
+
+
 @pytest.mark.parametrize("argv", [["run", "--set", "simulation.dp=0.05", "--quiet",
                                    "--backend", "cpu", "--end-time", "0.001"],
                                   ["bench", "--sizes", "2k", "--backends", "cpu", "--steps",

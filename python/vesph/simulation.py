@@ -130,14 +130,16 @@ def scene_and_threads(scene, threads, who: str) -> Scene:
 
 def check_memory(scene: Scene, backend: str) -> None:
     """Refuses, before allocating, a CPU run that would not fit in the available RAM
-    (`Simulation()`, `vesph run` and `vesph bench` call it). `backend` may be "auto"."""
-    if resolve_backend(backend) == "cuda":
-        return  # the CUDA backend checks the GPU's free memory itself before allocating
+    (`Simulation()`, `vesph run` and `vesph bench` call it). `backend` may be "auto".
+    A CUDA run is checked for its initial state only, built in RAM: the CUDA backend
+    checks the GPU's free memory itself before allocating."""
     from vesph.initial import estimate_counts
 
+    cuda = resolve_backend(backend) == "cuda"
     n_fluid, n_boundary = estimate_counts(scene)
     # Solver arrays (~330 B per particle with connections, measured) + the initial state.
-    need = 330 * n_fluid + 120 * n_boundary + 100 * (n_fluid + n_boundary)
+    need = 0 if cuda else 330 * n_fluid + 120 * n_boundary
+    need += 100 * (n_fluid + n_boundary)
     avail = _available_ram()
     if avail is not None and need > avail:
         raise VesphError(
