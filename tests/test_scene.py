@@ -321,7 +321,9 @@ def test_scene_keys_doc_is_the_schema():
 
 @pytest.mark.parametrize("key, value, words", [
     ("simulation.h_factor", 0.5, "in (0.5, 4]"),
-    ("simulation.verlet_steps", 0, "integer >= 1"),
+    ("simulation.verlet_steps", 0, "integer in [1, 2147483647]"),
+    ("simulation.verlet_steps", 2**31, "integer in [1, 2147483647]"),  # the core's int: a
+    # TypeError traceback from the Solver
     ("simulation.verlet_steps", 2.0, "an integer"),
     ("output.checkpoint_every", -1, "integer >= 0"),
     ("output.checkpoint_every", True, "an integer"),

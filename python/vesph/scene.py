@@ -78,15 +78,15 @@ def number(*, gt: float | None = None, ge: float | None = None, le: float | None
     ]
 
 
-def integer(*, ge: int):
-    """An int type (not a bool, not a float) at least `ge` (the range also goes into the JSON
-    schema)."""
-    text = f">= {ge}"
+def integer(*, ge: int, le: int | None = None):
+    """An int type (not a bool, not a float) at least `ge`, at most `le` (the range also goes
+    into the JSON schema)."""
+    text = f">= {ge}" if le is None else f"in [{ge}, {le}]"
 
     def check(v: Any) -> int:
         if isinstance(v, bool) or not isinstance(v, int):
             raise PydanticCustomError("vesph_type", "expected an integer")
-        if v < ge:
+        if v < ge or (le is not None and v > le):
             raise PydanticCustomError("vesph_range", f"expected an integer {text}")
         return v
 
@@ -181,7 +181,7 @@ class SimulationConfig(_Model):
         "an Euler step every verlet_steps steps; one neighbour sweep per step instead of two. "
         "Needs xsph_eps = 0, correction = 0, merge and stick off, density_update = 'seed'.",
     )
-    verlet_steps: integer(ge=1) = _f(
+    verlet_steps: integer(ge=1, le=2**31 - 1) = _f(  # the core's int
         40, "Verlet: an Euler step every N steps (the first included), which keeps the "
         "leapfrog's two interleaved solutions together (DualSPHysics' VerletSteps).")
     gravity: Vec3 = _f((0.0, 0.0, -9.81), "Gravitational acceleration (m/s^2), z is up.")
