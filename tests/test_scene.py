@@ -142,6 +142,9 @@ BAD_FILES = [
     ("[simulation]\ndpp = 0.01\n" + MINIMAL, "unknown key 'simulation.dpp'"),
     (MINIMAL + "colour = 'red'\n", "unknown key 'fluid.shapes.0.colour'"),
     (MINIMAL + "min = [0, 0, 0]\n", "unknown key 'fluid.shapes.0.min'"),
+    # A misspelt key is named first, not the key it misses ("center: missing required key").
+    (MINIMAL.replace("center", "centre"), "unknown key 'fluid.shapes.0.centre'"),
+    (MINIMAL.replace("[[fluid.shapes]]", "[[shapes]]"), "unknown key 'shapes'"),
     ("[simulation]\ndp = 'fine'\n" + MINIMAL, "simulation.dp: expected a number"),
     ("[simulation]\ndp = 0.0\n" + MINIMAL, "simulation.dp: expected a number > 0, got 0"),
     ("[simulation]\ndp = -1\n" + MINIMAL, "simulation.dp: expected a number > 0, got -1"),

@@ -104,7 +104,10 @@ def validation_message(source: str, errors: list[dict], tags: Collection[str] = 
     """One line from pydantic's ``ValidationError.errors()``: the first error, and a count.
 
     ``tags`` are the discriminator values of tagged unions, left out of the dotted key.
+    An unknown key comes first: a misspelt key (``centre``) is also a missing one (``center``),
+    and the unknown one is what the user has to fix.
     """
+    errors = sorted(errors, key=lambda err: err["type"] != "extra_forbidden")
     more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
     return f"{source}: {_one_error(errors[0], tags)}{more}"
 
