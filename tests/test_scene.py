@@ -344,8 +344,15 @@ def test_connection_radius_beyond_the_kernel_support_is_refused_on_loading():
     assert message.endswith("sphere.toml: fluid.connection_radius: expected a number <= 2h = "
                             "0.03 m (the kernel support, h = simulation.h_factor * "
                             "simulation.dp), got 0.05"), message
-    for radius in (0.03, 0.02, 0.0):
+    for radius in (0.03, 0.02, 0.01, 0.0):
         load_scene(SCENES / "sphere.toml", overrides={"fluid.connection_radius": radius})
+    # Below dp no particle is connected: the gel was silently Newtonian (and at 1e-9 m the
+    # solver refused a grid of 5e26 cells, naming domain.min, domain.max, simulation.dp).
+    for radius in (0.009, 1e-9):
+        message = scene_error(load_scene, SCENES / "sphere.toml",
+                              overrides={"fluid.connection_radius": radius})
+        assert "fluid.connection_radius: expected 0 (= h) or a number >= simulation.dp = " \
+            "0.01 m" in message, message
     load_scene(SCENES / "sphere.toml", overrides={"fluid.connection_radius": 0.05,
                                                   "simulation.dp": 0.02})
     # The loader and the solver agree at the limit (the solver compares float32 values).

@@ -280,7 +280,7 @@ class FluidConfig(_Model):
         "dp or CFL.",
     )
     connection_radius: NonNegative = _f(
-        0.0, "Radius of the initial connections (m), at most 2h; 0 = h.")
+        0.0, "Radius of the initial connections (m), in [dp, 2h]; 0 = h.")
     break_stretch: BreakStretch = _f(
         0.0, "A connection breaks when stretched beyond this multiple of its rest length (1); "
         "0 = never (the paper's behaviour).")
@@ -377,8 +377,15 @@ class Scene(_Model):
     @model_validator(mode="after")
     def _connection_radius_in_support(self):
         """Connections are found by the neighbour search, so they reach at most 2h (compared
-        in float32, as the solver compares them)."""
+        in float32, as the solver compares them), and at least the lattice spacing dp."""
         radius, h = self.fluid.connection_radius, self.simulation.h_factor * self.simulation.dp
+        dp = self.simulation.dp
+        if 0.0 < radius < dp:  # (a tiny one also made a grid of cells that wide)
+            detail = (f"expected 0 (= h) or a number >= simulation.dp = {dp:g} m: within a "
+                      f"smaller radius no particle has a neighbour, so none is connected (nor "
+                      f"merges), got {radius:g}")
+            raise PydanticCustomError("vesph_at", "{detail}",
+                                      {"key": "fluid.connection_radius", "detail": detail})
         if np.float32(radius) > 2.0 * np.float32(h):
             detail = (f"expected a number <= 2h = {2.0 * h:g} m (the kernel support, h = "
                       f"simulation.h_factor * simulation.dp), got {radius:g}")
