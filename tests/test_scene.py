@@ -329,6 +329,9 @@ def test_scene_keys_doc_is_the_schema():
     # TypeError traceback from the Solver
     ("simulation.verlet_steps", 2.0, "an integer"),
     ("output.checkpoint_every", -1, "integer >= 0"),
+    # Below 1 every connection broke in the first step, silently: a Newtonian fluid.
+    ("fluid.break_stretch", 0.5, "expected 0 (never) or a number >= 1"),
+    ("fluid.shapes.0.break_stretch", 0.99, "expected 0 (never) or a number >= 1"),
     ("output.checkpoint_every", True, "an integer"),
 ])
 def test_bad_numbers_are_refused_naming_the_range(key, value, words):

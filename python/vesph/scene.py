@@ -127,7 +127,19 @@ def _folder_name(name: str) -> str:
 Positive = number(gt=0)
 NonNegative = number(ge=0)
 Fraction = number(ge=0, le=1)
-BreakStretch = number(ge=0)
+
+
+def _break_stretch(v: float) -> float:
+    # Below 1 a connection at its rest length is already beyond the stretch: all break at once.
+    if 0.0 < v < 1.0:
+        raise PydanticCustomError(
+            "vesph_range", "expected 0 (never) or a number >= 1 (a multiple of the rest "
+            "length: below 1 every connection breaks in the first step)")
+    return v
+
+
+BreakStretch = Annotated[number(ge=0), AfterValidator(_break_stretch),
+                         Field(json_schema_extra={"range": "0 or >= 1"})]
 Vec3 = Annotated[tuple[float, float, float], BeforeValidator(_vec3)]
 Face = Literal["x-", "x+", "y-", "y+", "z-", "z+"]
 StrictBool = Annotated[bool, Strict()]
