@@ -111,6 +111,16 @@ def test_run_ply_on_request(tmp_path):
     assert files[0].read_bytes().startswith(b"ply\nformat binary_little_endian 1.0")
 
 
+
+def test_run_help_names_the_format_default():
+    """--format's default is the scene's output.format (the help said 'default vtp')."""
+    from vesph.cli import build_parser
+
+    run = build_parser()._subparsers._group_actions[0].choices["run"]
+    text = " ".join(run.format_help().split())
+    assert "default: the scene's output.format" in text and "(default vtp)" not in text
+
+
 def test_info():
     r = vesph("info", "--json")
     assert r.returncode == 0

@@ -249,7 +249,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--end-time", type=positive_float, help="simulated end time (s)")
     run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                      help="override a scene key, e.g. fluid.correction=0.001 (repeatable)")
-    run.add_argument("--format", choices=["vtp", "ply"], help="frame format (default vtp)")
+    run.add_argument("--format", choices=["vtp", "ply"],
+                     help="frame format (default: the scene's output.format, vtp unless set)")
     run.add_argument("--threads", type=positive_int, help="CPU threads (default: all cores)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.add_argument("--resume", metavar="RUN_DIR",
