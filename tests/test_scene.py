@@ -340,6 +340,18 @@ def test_bad_numbers_are_refused_naming_the_range(key, value, words):
     assert key in str(exc.value) and "\n" not in str(exc.value)
 
 
+@pytest.mark.parametrize("gravity", [[9.81, 0, 0], [0, 0, 9.81], [0.5, 0, -9.81]])
+def test_hydrostatic_init_needs_gravity_down_z(gravity):
+    # The profile is along z with |g|: gravity along x or up z got it silently wrong.
+    message = scene_error(load_scene, SCENES / "still_water.toml",
+                          overrides={"simulation.gravity": gravity})
+    assert "fluid.hydrostatic_init: expected simulation.gravity along -z" in message, message
+    for fine in ([0, 0, -9.81], [0, 0, 0], [0, 0, -1]):
+        load_scene(SCENES / "still_water.toml", overrides={"simulation.gravity": fine,
+                                                           "fluid.c0": 10.0})
+    load_scene(SCENES / "sphere.toml", overrides={"simulation.gravity": [9.81, 0, 0]})
+
+
 def test_connection_radius_beyond_the_kernel_support_is_refused_on_loading():
     # sphere.toml: dp = 0.01, h_factor = 1.5: 2h = 0.03 m
     message = scene_error(load_scene, SCENES / "sphere.toml",

@@ -406,6 +406,18 @@ class Scene(_Model):
         return self
 
     @model_validator(mode="after")
+    def _hydrostatic_along_z(self):
+        """The hydrostatic profile is rho0 |g| (H - z): depth along z, g pointing down z."""
+        gx, gy, gz = self.simulation.gravity
+        if self.fluid.hydrostatic_init and (gx != 0 or gy != 0 or gz > 0):
+            detail = (f"expected simulation.gravity along -z for fluid.hydrostatic_init = true "
+                      f"(the profile's depth is measured down z), got gravity "
+                      f"{show_value(self.simulation.gravity)}")
+            raise PydanticCustomError("vesph_at", "{detail}",
+                                      {"key": "fluid.hydrostatic_init", "detail": detail})
+        return self
+
+    @model_validator(mode="after")
     def _integrator_fits(self):
         """The Verlet step is one neighbour sweep: nothing may need the second (XSPH, the
         connection correction, merging, stick) or integrate rho in it (symplectic)."""
