@@ -417,6 +417,23 @@ def test_fixed_step_over_the_acoustic_limit_warns():
     assert len(caught) == 1 and "is 3x the" in str(caught[0].message)
 
 
+def test_positions_far_from_the_origin_warn():
+    """float32 positions 1e6 m from the origin are 0.06 m apart: at dp = 0.05 lattice points
+    coincided (216 particles at 150 places) and the run went on without a word."""
+    from vesph.errors import VesphWarning
+    from vesph.simulation import precision_warning
+
+    far = {"domain.min": [1e6, 1e6, 0.0], "domain.max": [1e6 + 0.6, 1e6 + 0.6, 0.6],
+           "fluid.shapes.0.center": [1e6 + 0.3, 1e6 + 0.3, 0.3]}
+    path = vesph.scene.builtin_scene_path("sphere")
+    with pytest.warns(VesphWarning, match="positions are float32: at 1e"):
+        vesph.Simulation(vesph.load_scene(path, overrides={"simulation.dp": 0.05, **far}),
+                         backend="cpu")
+    near = vesph.Simulation(vesph.load_scene(path, overrides={"simulation.dp": 0.05}),
+                            backend="cpu")
+    assert precision_warning(near.initial) is None
+
+
 def still_water(update, steps=1000):
     """Still water with no damping (XSPH and delta-SPH off, alpha 0.01) after `steps`."""
     scene = vesph.load_scene(vesph.scene.builtin_scene_path("still_water"), overrides={

@@ -108,9 +108,25 @@ def fixed_step_warning(initial) -> str | None:
             f"unstable (set simulation.dt = 0 for the adaptive CFL step)")
 
 
+def precision_warning(initial) -> str | None:
+    """A one-line warning when positions (float32) far from the origin are coarser than
+    dp / 1000: a step moves a particle by a few hundredths of dp, and at dp / 2 lattice
+    points coincide; else None."""
+    far = float(max(np.abs(initial.box_min).max(), np.abs(initial.box_max).max()))
+    ulp = float(np.spacing(np.float32(far)))
+    if ulp <= 1e-3 * initial.dp:
+        return None
+    return (f"positions are float32: at {far:.6g} m from the origin they are {ulp:.3g} m "
+            f"apart, {ulp / initial.dp:.3g} dp; a step moves a particle a few hundredths of "
+            f"dp, so the motion is rounded off (move domain.min and domain.max, and the "
+            f"shapes, near the origin)")
+
+
 def warn_fixed_step(initial) -> None:
-    if (msg := fixed_step_warning(initial)) is not None:
-        warnings.warn(msg, VesphWarning, stacklevel=3)
+    """Warns of a fixed step over the acoustic limit, and of coarse float32 positions."""
+    for msg in (fixed_step_warning(initial), precision_warning(initial)):
+        if msg is not None:
+            warnings.warn(msg, VesphWarning, stacklevel=3)
 
 
 def scene_and_threads(scene, threads, who: str) -> Scene:
