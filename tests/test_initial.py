@@ -237,7 +237,7 @@ def test_c0_from_throw_speed_and_explicit():
     thrown = make([sphere((0.3, 0.3, 0.3), 0.1, velocity=[30, 0, 40])])  # |v| = 50 m/s
     assert build_initial_state(thrown).c0 == pytest.approx(500)
     assert build_initial_state(load_scene(SCENES / "pyramid.toml")).c0 == pytest.approx(100)
-    explicit = make([sphere((0.3, 0.3, 0.3), 0.1, velocity=[30, 0, 0])], c0=7.5)
+    explicit = make([sphere((0.3, 0.3, 0.3), 0.1, velocity=[3, 0, 0])], c0=7.5)
     assert build_initial_state(explicit).c0 == 7.5
 
 

@@ -340,6 +340,17 @@ def test_bad_numbers_are_refused_naming_the_range(key, value, words):
     assert key in str(exc.value) and "\n" not in str(exc.value)
 
 
+def test_shape_at_the_speed_of_sound_is_refused():
+    # It passed, and the run stopped at t = 0 as a "numerical blow-up" (try a smaller cfl).
+    message = scene_error(load_scene, SCENES / "sphere.toml", overrides={
+        "fluid.c0": 1.0, "fluid.shapes.0.velocity": [3, 4, 0]})
+    assert "fluid.shapes.0.velocity: expected a speed below fluid.c0 = 1 m/s" in message
+    assert "got [3, 4, 0]: 5 m/s" in message
+    load_scene(SCENES / "sphere.toml", overrides={"fluid.c0": 6.0,
+                                                  "fluid.shapes.0.velocity": [3, 4, 0]})
+    load_scene(SCENES / "sphere.toml", overrides={"fluid.shapes.0.velocity": [30, 40, 0]})
+
+
 @pytest.mark.parametrize("gravity", [[9.81, 0, 0], [0, 0, 9.81], [0.5, 0, -9.81]])
 def test_hydrostatic_init_needs_gravity_down_z(gravity):
     # The profile is along z with |g|: gravity along x or up z got it silently wrong.

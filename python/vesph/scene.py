@@ -406,6 +406,20 @@ class Scene(_Model):
         return self
 
     @model_validator(mode="after")
+    def _shapes_slower_than_c0(self):
+        """A particle at or over the speed of sound stops the run as a blow-up at t = 0."""
+        c0 = self.fluid.c0
+        for i, shape in enumerate(self.fluid.shapes):
+            speed = math.hypot(*shape.velocity)
+            if c0 > 0 and speed >= c0:
+                detail = (f"expected a speed below fluid.c0 = {c0:g} m/s (raise fluid.c0, or "
+                          f"set it to 0 for coef_sound x the fastest shape), got "
+                          f"{show_value(shape.velocity)}: {speed:g} m/s")
+                raise PydanticCustomError("vesph_at", "{detail}",
+                                          {"key": f"fluid.shapes.{i}.velocity", "detail": detail})
+        return self
+
+    @model_validator(mode="after")
     def _hydrostatic_along_z(self):
         """The hydrostatic profile is rho0 |g| (H - z): depth along z, g pointing down z."""
         gx, gy, gz = self.simulation.gravity
