@@ -170,6 +170,15 @@ def test_bad_mesh_settings_are_one_line(base_run, capsys, argv, words):
     assert words in one_line_error(capsys, code)
 
 
+def test_flow_faster_than_c0_points_at_c0(tmp_path, capsys):
+    """A c0 too low for the fall: the blow-up's hint named only simulation.cfl and dt."""
+    code = main(["run", "sphere", "--backend", "cpu", "--quiet", "--out", str(tmp_path / "o"),
+                 "--set", "simulation.dp=0.05", "--set", "simulation.end_time=0.05",
+                 "--set", "fluid.c0=0.5"])
+    err = one_line_error(capsys, code)
+    assert "the speed of sound c0" in err and "try a larger fluid.c0 or fluid.coef_sound" in err
+
+
 def test_set_quoted_string_stays_a_string(tmp_path, capsys):
     """`--set name='"2024"'`: TOML's quotes make the value a string; it is parsed once (it
     was parsed again in load_scene, into the integer 2024: 'name: expected a string')."""

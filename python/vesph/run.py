@@ -158,6 +158,14 @@ def _read_resume(out: Path) -> tuple[dict, dict, dict]:
     return state, header, meta
 
 
+def _remedy(problem: str) -> str:
+    """What to try after a blow-up: a flow faster than c0 also needs a faster c0."""
+    if "speed of sound" in problem:
+        return ("try a larger fluid.c0 or fluid.coef_sound, or a smaller simulation.cfl or "
+                "simulation.dt")
+    return "try a smaller simulation.cfl or simulation.dt"
+
+
 def _reached(time, end_time) -> bool:
     """Is a run that stopped at `time` at its end time already?"""
     try:
@@ -316,7 +324,7 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
             raise InstabilityError(
                 f"numerical blow-up at t={sim.time:.6g} s, step {sim.step_count}: {problem}; "
                 f"last good frame {good}, checkpoint at t={ck if ck is not None else 'none'} "
-                f"(try a smaller simulation.cfl or simulation.dt)")
+                f"({_remedy(problem)})")
         index = meta["frames"][-1]["index"] + 1 if meta["frames"] else 0
         name = f"frames/fluid_{index:06d}.{fmt}"
         positions = sim.positions()  # a decomposed run gathers them on rank 0
