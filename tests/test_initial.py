@@ -278,6 +278,16 @@ def test_material_table_with_shape_overrides():
     np.testing.assert_array_equal(state.fluid_material, expected)
 
 
+def test_at_most_16_materials():
+    """The core holds 16 materials: a 17th passed the scene check and the Solver refused it
+    without naming a key ('between 1 and 16 materials')."""
+    shapes = [box((0.03 * i, 0, 0), (0.03 * i + 0.03, 0.1, 0.1), correction=0.001 * (i + 1))
+              for i in range(17)]
+    with pytest.raises(SceneError, match="fluid.shapes: expected at most 16 distinct materials"):
+        build_initial_state(make(shapes))
+    assert len(build_initial_state(make(shapes[:16])).materials) == 16
+
+
 def test_every_scene_builds():
     for path in sorted(SCENES.glob("*.toml")):
         scene = load_scene(path)

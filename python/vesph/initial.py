@@ -23,6 +23,7 @@ GAMMA = 7.0  # Tait exponent (seed Eq. 3)
 _CHUNK = 1 << 22  # lattice points tested per slab while filling a shape
 _FACE_TOL = 1e-7  # points within this fraction of dp of a shape's surface are outside
 _AXES = "xyz"
+MAX_MATERIALS = 16  # the core's kMaxMaterials (cpp/include/vesph/physics/sph_params.h)
 
 
 @dataclass(frozen=True)
@@ -215,6 +216,11 @@ def _materials(scene: Scene) -> tuple[list[Material], list[int]]:
                        float(pick("break_stretch")), float(pick("yield_ratio")),
                        float(pick("plasticity_rate")), bool(pick("merge")))
         of_shape.append(table.setdefault(mat, len(table)))
+    if len(table) > MAX_MATERIALS:
+        raise SceneError(
+            f"{scene.source}: fluid.shapes: expected at most {MAX_MATERIALS} distinct materials "
+            f"(per-shape correction, xsph_eps, break_stretch, yield_ratio, plasticity_rate, "
+            f"merge), got {len(table)}")
     return list(table), of_shape
 
 
