@@ -170,6 +170,28 @@ def test_bad_mesh_settings_are_one_line(base_run, capsys, argv, words):
     assert words in one_line_error(capsys, code)
 
 
+def test_a_run_of_absurdly_many_steps_warns(tmp_path, capsys, monkeypatch):
+    """simulation.dt = 1e-12 (2e12 steps) or coef_sound = 1e9 ran on for days without a
+    word. The count is of the run's own span (--end-time, from a resume's time on)."""
+    import vesph.simulation
+    from vesph.simulation import step_count_warning
+
+    init = Simulation(tiny_scene(**{"simulation.dt": 1e-12}), backend="cpu").initial
+    assert "the run takes 2e+12 steps: 2 s of simulated time at simulation.dt = 1e-12 s" \
+        == step_count_warning(init, 0.0, 2.0)
+    assert step_count_warning(init, 0.0, 1e-6) is None
+    fast = Simulation(tiny_scene(**{"fluid.coef_sound": 1e9}), backend="cpu").initial
+    assert step_count_warning(fast, 0.0, 2.0).startswith("the run takes at least 3.62e+11 ")
+    assert step_count_warning(Simulation(tiny_scene(), backend="cpu").initial, 0.0, 2.0) is None
+    monkeypatch.setattr(vesph.simulation, "MANY_STEPS", 100)  # a run that warns and ends
+    argv = ["run", "sphere", "--backend", "cpu", "--quiet", "--out", str(tmp_path / "o"),
+            "--set", "simulation.dp=0.05", "--set", "simulation.dt=1e-5"]
+    assert main(argv + ["--end-time", "0.002"]) == 0
+    assert "vesph: warning: the run takes 200 steps" in capsys.readouterr().err
+    assert main(argv + ["--end-time", "0.0005"]) == 0
+    assert "warning" not in capsys.readouterr().err
+
+
 def test_flow_faster_than_c0_points_at_c0(tmp_path, capsys):
     """A c0 too low for the fall: the blow-up's hint named only simulation.cfl and dt."""
     code = main(["run", "sphere", "--backend", "cpu", "--quiet", "--out", str(tmp_path / "o"),

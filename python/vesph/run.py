@@ -24,6 +24,7 @@ import platform
 import signal
 import threading
 import time
+import warnings
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
@@ -32,10 +33,10 @@ import numpy as np
 from vesph import io
 from vesph.checkpoint import BY_ID_FORMAT, CheckpointError, read_checkpoint, write_checkpoint
 from vesph.distributed import DistributedSimulation, SerialRanks
-from vesph.errors import VesphError
+from vesph.errors import VesphError, VesphWarning
 from vesph.provenance import cpu_build
 from vesph.scene import Scene, scene_from_dict
-from vesph.simulation import Simulation, check_memory
+from vesph.simulation import Simulation, check_memory, step_count_warning
 
 CHECKPOINT = "checkpoint.npz"
 
@@ -254,6 +255,8 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
         ranks.root_call(lambda: remove_stale_frames(out))
     init = sim.initial
     t_end = float(end_time if end_time is not None else init.end_time)
+    if root and (msg := step_count_warning(init, sim.time, t_end)) is not None:
+        warnings.warn(msg, VesphWarning, stacklevel=2)
     fmt = fmt or scene.output.format
     interval = init.output_interval
     every = scene.output.checkpoint_every

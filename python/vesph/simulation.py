@@ -122,6 +122,27 @@ def precision_warning(initial) -> str | None:
             f"shapes, near the origin)")
 
 
+MANY_STEPS = 1e8  # ~a day at 1 ms per step
+
+
+def step_count_warning(initial, start: float, end_time: float) -> str | None:
+    """A one-line warning when a run from `start` to `end_time` needs more than MANY_STEPS
+    steps: (end - start) / dt for a fixed step, at least that over CFL h / c0 for the
+    adaptive one; else None (`vesph run` warns before it starts)."""
+    span = end_time - start
+    if initial.dt_fixed > 0:
+        steps, why = span / initial.dt_fixed, (
+            f"{span:g} s of simulated time at simulation.dt = {initial.dt_fixed:.3g} s")
+    else:
+        dt = initial.cfl * initial.h / initial.c0
+        steps, why = span / dt, (
+            f"{span:g} s of simulated time at an adaptive step of at most CFL h / c0 = "
+            f"{dt:.3g} s (c0 = {initial.c0:.3g} m/s)")
+    if not steps > MANY_STEPS:
+        return None
+    return f"the run takes {'at least ' * (initial.dt_fixed <= 0)}{steps:.3g} steps: {why}"
+
+
 def warn_fixed_step(initial) -> None:
     """Warns of a fixed step over the acoustic limit, and of coarse float32 positions."""
     for msg in (fixed_step_warning(initial), precision_warning(initial)):
