@@ -118,8 +118,8 @@ def precision_warning(initial) -> str | None:
         return None
     return (f"positions are float32: at {far:.6g} m from the origin they are {ulp:.3g} m "
             f"apart, {ulp / initial.dp:.3g} dp; a step moves a particle a few hundredths of "
-            f"dp, so the motion is rounded off (move domain.min and domain.max, and the "
-            f"shapes, near the origin)")
+            f"dp, so the motion is rounded off (centre the domain and the shapes on the "
+            f"origin, or a larger simulation.dp)")
 
 
 MANY_STEPS = 1e8  # ~a day at 1 ms per step
@@ -217,7 +217,6 @@ class Simulation:
         name = resolve_backend(backend)
         check_memory(scene, name)
         self.initial: InitialState = build_initial_state(scene)
-        warn_fixed_step(self.initial)
         init = self.initial
         try:
             self._solver = _core().Solver(
@@ -235,6 +234,7 @@ class Simulation:
             raise VesphError(f"{scene.source}: {exc}") from exc
         except RuntimeError as exc:
             raise BackendError(str(exc)) from exc
+        warn_fixed_step(init)  # (a run the Solver refuses says only why)
         self._snap = None
         self._snap_step = -1
 
