@@ -115,6 +115,11 @@ def _unique(faces: list[str]) -> list[str]:
     return faces
 
 
+def _at(key: str, detail: str) -> PydanticCustomError:
+    """A scene check's error on dotted `key` (errors.validation_message names it)."""
+    return PydanticCustomError("vesph_at", "{detail}", {"key": key, "detail": detail})
+
+
 def _folder_name(name: str) -> str:
     """The name is the default output folder (runs/<name>): one safe path component."""
     if name in ("", ".", "..") or any(c in name for c in "/\\\0"):
@@ -368,7 +373,7 @@ class Scene(_Model):
                 )
                 detail = f"expected the {shape.type} inside the domain box {box}, got bounds {got}"
                 key = f"fluid.shapes.{i}"
-                raise PydanticCustomError("vesph_at", "{detail}", {"key": key, "detail": detail})
+                raise _at(key, detail)
         return self
 
     @model_validator(mode="after")
@@ -382,8 +387,7 @@ class Scene(_Model):
             detail = (f"expected a spacing that puts at most 2^31 lattice points along each "
                       f"axis of the domain (domain.min, domain.max), got {dp:g} m: "
                       f"{points:.3g} points")
-            raise PydanticCustomError("vesph_at", "{detail}",
-                                      {"key": "simulation.dp", "detail": detail})
+            raise _at("simulation.dp", detail)
         return self
 
     @model_validator(mode="after")
@@ -396,13 +400,11 @@ class Scene(_Model):
             detail = (f"expected 0 (= h) or a number >= simulation.dp = {dp:g} m: within a "
                       f"smaller radius no particle has a neighbour, so none is connected (nor "
                       f"merges), got {radius:g}")
-            raise PydanticCustomError("vesph_at", "{detail}",
-                                      {"key": "fluid.connection_radius", "detail": detail})
+            raise _at("fluid.connection_radius", detail)
         if np.float32(radius) > 2.0 * np.float32(h):
             detail = (f"expected a number <= 2h = {2.0 * h:g} m (the kernel support, h = "
                       f"simulation.h_factor * simulation.dp), got {radius:g}")
-            raise PydanticCustomError("vesph_at", "{detail}",
-                                      {"key": "fluid.connection_radius", "detail": detail})
+            raise _at("fluid.connection_radius", detail)
         return self
 
     @model_validator(mode="after")
@@ -415,8 +417,7 @@ class Scene(_Model):
                 detail = (f"expected a speed below fluid.c0 = {c0:g} m/s (raise fluid.c0, or "
                           f"set it to 0 for coef_sound x the fastest shape), got "
                           f"{show_value(shape.velocity)}: {speed:g} m/s")
-                raise PydanticCustomError("vesph_at", "{detail}",
-                                          {"key": f"fluid.shapes.{i}.velocity", "detail": detail})
+                raise _at(f"fluid.shapes.{i}.velocity", detail)
         return self
 
     @model_validator(mode="after")
@@ -427,8 +428,7 @@ class Scene(_Model):
             detail = (f"expected simulation.gravity along -z for fluid.hydrostatic_init = true "
                       f"(the profile's depth is measured down z), got gravity "
                       f"{show_value(self.simulation.gravity)}")
-            raise PydanticCustomError("vesph_at", "{detail}",
-                                      {"key": "fluid.hydrostatic_init", "detail": detail})
+            raise _at("fluid.hydrostatic_init", detail)
         return self
 
     @model_validator(mode="after")
@@ -441,7 +441,7 @@ class Scene(_Model):
         def refuse(key: str, expected: str, got: Any):
             detail = (f"simulation.integrator = 'verlet' is for Newtonian fluid (one neighbour "
                       f"sweep per step): expected {expected}, got {show_value(got)}")
-            raise PydanticCustomError("vesph_at", "{detail}", {"key": key, "detail": detail})
+            raise _at(key, detail)
 
         sim, fluid = self.simulation, self.fluid
         if sim.density_update != "seed":
