@@ -391,3 +391,29 @@ def test_connection_radius_beyond_the_kernel_support_is_refused_on_loading():
             scene_error(load_scene, SCENES / "sphere.toml", overrides=overrides)
         else:
             Simulation(load_scene(SCENES / "sphere.toml", overrides=overrides), backend="cpu")
+
+
+@pytest.mark.parametrize("key, value, hint", [
+    ("fluid.shapes.0.centre", [0.3, 0.3, 0.3], "(did you mean fluid.shapes.0.center?)"),
+    ("fluid.corection", 0.01, "(did you mean fluid.correction?)"),
+    ("fluid.walls", [], "(did you mean domain.walls?)"),
+    ("simulation.stick", True, "(did you mean domain.stick?)"),
+    ("fluid.shapes.0.zzz", 1, None),  # nothing close: no hint
+])
+def test_unknown_key_suggests_the_key_meant(key, value, hint):
+    from vesph.scene import scene_from_dict
+
+    data = {"fluid": {"shapes": [{"type": "sphere", "center": [0.3, 0.3, 0.3], "radius": 0.1}]}}
+    *path, name = key.split(".")
+    node = data
+    for part in path:
+        node = node[int(part)] if part.isdigit() else node.setdefault(part, {})
+    node[name] = value
+    with pytest.raises(SceneError) as info:
+        scene_from_dict(data)
+    message = str(info.value)
+    assert f"unknown key '{key}'" in message
+    if hint is None:
+        assert "did you mean" not in message, message
+    else:
+        assert message.endswith(f"'{key}' {hint}"), message

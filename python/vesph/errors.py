@@ -7,7 +7,7 @@ Python API shows it without a traceback from the library's internals.
 """
 
 import json
-from collections.abc import Collection
+from collections.abc import Callable, Collection
 from typing import Any
 
 
@@ -76,10 +76,10 @@ def _dotted(loc: tuple, tags: Collection[str]) -> str:
     )
 
 
-def _one_error(err: dict, tags: Collection[str]) -> str:
+def _one_error(err: dict, tags: Collection[str], hint: Callable[[str], str] | None) -> str:
     kind, ctx, key = err["type"], err.get("ctx") or {}, _dotted(err["loc"], tags)
     if kind == "extra_forbidden":
-        return f"unknown key '{key}'"
+        return f"unknown key '{key}'" + (hint(key) if hint else "")
     if kind == "missing":
         return f"{key}: missing required key"
     if kind == "vesph_at":  # a cross-field check that names its own key
@@ -100,16 +100,18 @@ def _one_error(err: dict, tags: Collection[str]) -> str:
     return f"{key or '<top level>'}: {expected}, got {show_value(err.get('input'))}"
 
 
-def validation_message(source: str, errors: list[dict], tags: Collection[str] = ()) -> str:
+def validation_message(source: str, errors: list[dict], tags: Collection[str] = (),
+                       hint: Callable[[str], str] | None = None) -> str:
     """One line from pydantic's ``ValidationError.errors()``: the first error, and a count.
 
     ``tags`` are the discriminator values of tagged unions, left out of the dotted key.
     An unknown key comes first: a misspelt key (``centre``) is also a missing one (``center``),
-    and the unknown one is what the user has to fix.
+    and the unknown one is what the user has to fix; ``hint(key)`` adds to it (a "did you
+    mean").
     """
     errors = sorted(errors, key=lambda err: err["type"] != "extra_forbidden")
     more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
-    return f"{source}: {_one_error(errors[0], tags)}{more}"
+    return f"{source}: {_one_error(errors[0], tags, hint)}{more}"
 
 
 __all__ = [

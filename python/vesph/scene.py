@@ -12,6 +12,7 @@ applied to the raw TOML data before validation.
 """
 
 import copy
+import difflib
 import math
 import numbers
 import sys
@@ -557,6 +558,34 @@ def _submodel(model: type[BaseModel], name: str) -> type[BaseModel] | None:
 # ----------------------------------------------------------------------------- loading
 
 
+def _key_tables() -> dict[str, set[str]]:
+    """The keys of each table of a scene: "" (the top level), "simulation", "fluid",
+    "fluid.shapes" (every shape type's), "domain", "output"."""
+    tables = {"": set(Scene.model_fields), "fluid.shapes": set(_ALL_SHAPE_KEYS)}
+    for name, field in Scene.model_fields.items():
+        if isinstance(field.annotation, type) and issubclass(field.annotation, BaseModel):
+            tables[name] = set(field.annotation.model_fields)
+    return tables
+
+
+def _key_hint(key: str) -> str:
+    """' (did you mean ...?)' for an unknown dotted key: a close spelling in its own table
+    (centre -> center), else the same name in another table (fluid.walls -> domain.walls)."""
+    *path, name = key.split(".")
+    table = ".".join(p for p in path if not p.isdigit())
+    tables = _key_tables()
+
+    def dotted(t: str, n: str) -> str:
+        return ".".join([*path, n]) if t == table else ("fluid.shapes.N." + n if t ==
+                                                        "fluid.shapes" else f"{t}.{n}".lstrip("."))
+
+    close = difflib.get_close_matches(name, sorted(tables.get(table, ())), n=1, cutoff=0.75)
+    if close:
+        return f" (did you mean {dotted(table, close[0])}?)"
+    elsewhere = [t for t in tables if t != table and name in tables[t]]
+    return f" (did you mean {dotted(elsewhere[0], name)}?)" if elsewhere else ""
+
+
 def scene_from_dict(
     data: dict[str, Any], source: str = "<dict>", overrides: dict[str, Any] | None = None
 ) -> Scene:
@@ -578,7 +607,7 @@ def scene_from_dict(
         scene = Scene.model_validate(data)
     except ValidationError as exc:
         errors = exc.errors(include_url=False)
-        raise SceneError(validation_message(source, errors, _SHAPE_MODELS)) from None
+        raise SceneError(validation_message(source, errors, _SHAPE_MODELS, _key_hint)) from None
     scene._source = source
     return scene
 
