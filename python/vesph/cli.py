@@ -21,9 +21,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     # imported only then.
     ranks = make_ranks(force_mpi=args.mpi)
     try:
-        for option, value in (("--resume", args.resume), ("--out", args.out)):
-            if value is not None and not value.strip():
-                raise ArgumentError(f"{option} is empty ({value!r}): give a folder")
+        _no_empty_folders(("--resume", args.resume), ("--out", args.out))
         if args.resume is not None:
             if args.scene or args.set:
                 raise ArgumentError("--resume continues a run as it was: give no SCENE or --set")
@@ -157,10 +155,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return run_bench_cli(args)
 
 
-def _no_empty_folders(args: argparse.Namespace) -> None:
+def _no_empty_folders(*options: tuple[str, str | None]) -> None:
     """`vesph render "$DIR" --out "$OUT"` with a variable unset must not use the current
-    folder (and write its images there)."""
-    for option, value in (("RUN_DIR", args.run_dir), ("--out", getattr(args, "out", None))):
+    folder (and write there): (option, value) pairs, None for not given."""
+    for option, value in options:
         if value is not None and not value.strip():
             raise ArgumentError(f"{option} is empty ({value!r}): give a folder")
 
@@ -168,7 +166,7 @@ def _no_empty_folders(args: argparse.Namespace) -> None:
 def _cmd_render(args: argparse.Namespace) -> int:
     from vesph.render import run_render_cli
 
-    _no_empty_folders(args)
+    _no_empty_folders(("RUN_DIR", args.run_dir), ("--out", args.out))
     return run_render_cli(args)
 
 
@@ -183,7 +181,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 def _cmd_mesh(args: argparse.Namespace) -> int:
     from vesph.mesh import run_mesh_cli
 
-    _no_empty_folders(args)
+    _no_empty_folders(("RUN_DIR", args.run_dir), ("--out", args.out))
     return run_mesh_cli(args)
 
 

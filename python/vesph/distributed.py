@@ -29,7 +29,7 @@ from vesph.errors import BackendError, VesphError
 from vesph.initial import InitialState, build_initial_state
 from vesph.scene import Scene
 from vesph.simulation import (Simulation, _core, resolve_backend, scene_and_threads,
-                              solver_parameters, time_step_collapse, warn_fixed_step)
+                              solver_parameters, time_step_collapse, warn_initial_state)
 
 # Boundary connection slots per fluid particle (the core's kMaxBoundaryConnections).
 MAX_BOUNDARY_CONNECTIONS = int(_core().max_boundary_connections)
@@ -387,7 +387,7 @@ class DistributedSimulation:
         self._verlet = scene.simulation.integrator == "verlet"
         self.initial: InitialState = build_initial_state(scene)
         if self.ranks.rank == 0:
-            warn_fixed_step(self.initial)
+            warn_initial_state(self.initial)
         init = self.initial
         name = self.ranks.all_call(lambda: resolve_backend(backend))  # a rank without a GPU
         core = _core()

@@ -143,6 +143,17 @@ def remove_temp_files(folder: Path, names: str) -> None:
                 path.unlink(missing_ok=True)
 
 
+def remove_unwritten(folder: Path, names: str, written: list[Path]) -> None:
+    """Deletes the files in `folder` whose names match the regex `names` (a series vesph
+    writes, e.g. frame_NNNNNN.png) that are not in `written`: what an earlier, longer series
+    left, so two runs' files are not mixed."""
+    pattern = re.compile(rf"^({names})$")
+    keep = {Path(p) for p in written}
+    for path in folder.iterdir():
+        if pattern.match(path.name) and path not in keep:
+            path.unlink(missing_ok=True)
+
+
 def probe_output_dir(out: Path, subdir: str | None = None) -> None:
     """Fails early, in one line, when folder `out` (and `out/subdir`, made if missing) cannot
     take files: a run's frames, a render's images."""

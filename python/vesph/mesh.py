@@ -10,14 +10,14 @@ from __future__ import annotations
 
 import argparse
 import math
-import re
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from vesph.errors import VesphError
-from vesph.io import atomic_open, probe_output_dir, read_frame, read_run, remove_temp_files
+from vesph.io import (atomic_open, probe_output_dir, read_frame, read_run, remove_temp_files,
+                      remove_unwritten)
 
 MESH_FORMATS = ("ply", "obj")
 
@@ -147,9 +147,7 @@ def mesh_run(
         v, n, t = reconstruct_surface(data.positions, dp, settings)
         written.append(write_mesh(out / f"surface_{entry.index:06d}.{fmt}", v, n, t))
     if frame is None:  # a whole run: no meshes of an earlier, longer one stay mixed in
-        for stale in set(out.glob(f"surface_*.{fmt}")) - set(written):
-            if re.match(rf"^surface_\d{{6,}}\.{fmt}$", stale.name):
-                stale.unlink(missing_ok=True)
+        remove_unwritten(out, rf"surface_\d{{6,}}\.{fmt}", written)
     return written
 
 

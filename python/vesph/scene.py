@@ -576,8 +576,11 @@ def _key_hint(key: str) -> str:
     tables = _key_tables()
 
     def dotted(t: str, n: str) -> str:
-        return ".".join([*path, n]) if t == table else ("fluid.shapes.N." + n if t ==
-                                                        "fluid.shapes" else f"{t}.{n}".lstrip("."))
+        if t == table:
+            return ".".join([*path, n])
+        if t == "fluid.shapes":
+            return f"fluid.shapes.N.{n}"
+        return f"{t}.{n}" if t else n
 
     close = difflib.get_close_matches(name, sorted(tables.get(table, ())), n=1, cutoff=0.75)
     if close:

@@ -143,7 +143,7 @@ def step_count_warning(initial, start: float, end_time: float) -> str | None:
     return f"the run takes {'at least ' * (initial.dt_fixed <= 0)}{steps:.3g} steps: {why}"
 
 
-def warn_fixed_step(initial) -> None:
+def warn_initial_state(initial) -> None:
     """Warns of a fixed step over the acoustic limit, and of coarse float32 positions."""
     for msg in (fixed_step_warning(initial), precision_warning(initial)):
         if msg is not None:
@@ -234,7 +234,7 @@ class Simulation:
             raise VesphError(f"{scene.source}: {exc}") from exc
         except RuntimeError as exc:
             raise BackendError(str(exc)) from exc
-        warn_fixed_step(init)  # (a run the Solver refuses says only why)
+        warn_initial_state(init)  # (a run the Solver refuses says only why)
         self._snap = None
         self._snap_step = -1
 

@@ -12,7 +12,7 @@ import numpy as np
 
 from vesph.errors import VesphError
 from vesph.io import (Frame, RunInfo, atomic_open, probe_output_dir, read_frame, read_run,
-                      remove_temp_files)
+                      remove_temp_files, remove_unwritten)
 from vesph.render.camera import Camera, auto_camera, box_corners
 from vesph.render.context import create_context, import_moderngl
 from vesph.render.renderer import Renderer
@@ -234,18 +234,13 @@ def render_run(
                 os.replace(video_tmp, video_path)
                 written.append(video_path)
             if frame is None:  # a whole run: no frames of an earlier, longer one stay mixed in
-                for stale in set(out.glob("frame_*.png")) - set(written):
-                    if _FRAME_PNG.match(stale.name):
-                        stale.unlink(missing_ok=True)
+                remove_unwritten(out, r"frame_\d{6,}\.png", written)
         finally:
             if writer is not None:
                 writer.close()
             if video_tmp is not None and video_tmp.exists():
                 video_tmp.unlink()
     return written
-
-
-_FRAME_PNG = re.compile(r"^frame_\d{6,}\.png$")  # render_run's own images
 
 
 @contextmanager
