@@ -97,6 +97,24 @@ def test_plastic_sample_keeps_a_permanent_set():
     assert np.abs(rest[:, None] - lattice[None]).min(axis=1).max() > 0.05 * 0.03
 
 
+def test_a_very_fast_creep_is_perfect_plasticity_not_a_collapse():
+    # dt alpha (1 + gamma) >> 1: the explicit creep step overshot the yield length, rest
+    # lengths flipped sign and every connection ended (measured before the clamp: 0 of
+    # 18576 connections left at t = 0.5 s, the sphere a loose splash); clamped, a step
+    # relaxes r0 at most to the yield length and the gel stays whole and flattened.
+    scene = vesph.load_scene(vesph.scene.builtin_scene_path("sphere"), overrides={
+        "simulation.dp": 0.03, "fluid.yield_ratio": 0.02, "fluid.plasticity_rate": 1e5})
+    sim = vesph.Simulation(scene, backend="cpu")
+    n0 = sim.connection_stats()["fluid_connections"]
+    sim.advance_to(0.5)
+    assert sim.connection_stats()["fluid_connections"] == n0
+    state = sim.save_state()
+    rest = state["conn_rest"][state["conn_rest"] > 0]
+    assert rest.size == n0 and rest.min() > 0.25 * 0.03  # measured 0.0097
+    # Measured 0.304 m: flattened like the slow-creep sample (0.33), not sprung back (0.35+).
+    assert float(sim.positions()[:, 2].max()) < 0.33
+
+
 def test_touching_blobs_merge():
     def cross_connections(merge):
         sim = vesph.Simulation(two_boxes(gap_cells=1, v=-0.6, merge=merge), backend="cpu")

@@ -180,6 +180,24 @@ TEST(ConnectionControlFormulas, PlasticCreepAnalytic) {
   EXPECT_FLOAT_EQ(plastic_rest_length(cc, 0.0095f, r0, dt), r0);
 }
 
+// A creep step dt alpha beyond 1/(1 + gamma) (1/(1 - gamma)) is clamped to it: r0 relaxes
+// at most to the length that puts L at the yield strain, never past it (the explicit update
+// would give r0 = 0.01 + 2 * 0.001 = 0.012 for L = 0.012: L/r0 = 1, past the yield band, and
+// for dt alpha = 20 a rest length longer than L; compressed, 0.01 - 2 * 0.0005 = 0.009 < L/0.9).
+TEST(ConnectionControlFormulas, PlasticCreepNeverOvershootsTheYieldLength) {
+  const ConnectionControl cc{0.0f, 0.1f, 2000.0f};
+  const float r0 = 0.01f, dt = 1e-3f;  // dt alpha = 2 > 1/1.1 and > 1/0.9
+  EXPECT_NEAR(plastic_rest_length(cc, 0.012f, r0, dt), 0.012f / 1.1f, 2e-9f);
+  EXPECT_NEAR(plastic_rest_length(cc, 0.0085f, r0, dt), 0.0085f / 0.9f, 2e-9f);
+  // Below the clamp the explicit update is unchanged: dt alpha = 0.5.
+  const ConnectionControl slow{0.0f, 0.1f, 500.0f};
+  EXPECT_NEAR(plastic_rest_length(slow, 0.012f, r0, dt), 0.0105f, 2e-9f);
+  // gamma = 1: no compressive yield (lo = 0), the stretched clamp is 1/2.
+  const ConnectionControl full{0.0f, 1.0f, 2000.0f};
+  EXPECT_NEAR(plastic_rest_length(full, 0.03f, r0, dt), 0.015f, 2e-9f);
+  EXPECT_FLOAT_EQ(plastic_rest_length(full, 0.001f, r0, dt), r0);
+}
+
 // ---------------------------------------------------------------------------------------
 // The step stages against a brute-force reference of SPEC §1-2 (double precision).
 
@@ -384,9 +402,9 @@ class Reference {
           const double alpha = 0.5 * (double(mi.plasticity_rate) + mj.plasticity_rate);
           if (gam > 0.0 && alpha > 0.0) {
             if (L > (1.0 + gam) * r0)
-              r0 += dt * alpha * (L - (1.0 + gam) * r0);
+              r0 += std::min(dt * alpha, 1.0 / (1.0 + gam)) * (L - (1.0 + gam) * r0);
             else if (L < (1.0 - gam) * r0)
-              r0 -= dt * alpha * ((1.0 - gam) * r0 - L);
+              r0 -= std::min(dt * alpha, 1.0 / (1.0 - gam)) * ((1.0 - gam) * r0 - L);
           }
           s_.rest[slot] = r0;
         }

@@ -37,6 +37,9 @@ VESPH_HD VESPH_INLINE Vec3 connection_correction(const Vec3& p_ij, float r0, flo
 //   length creeps toward L at rate alpha:
 //     L > (1 + gamma) r0:  r0 += dt alpha (L - (1 + gamma) r0)
 //     L < (1 - gamma) r0:  r0 -= dt alpha ((1 - gamma) r0 - L)
+//   with dt alpha clamped to 1/(1 + gamma) (1/(1 - gamma)): at most one step's full relaxation,
+//   r0 = L/(1 + gamma) (L/(1 - gamma)), the length at which L is at the yield strain (an explicit
+//   step of dt alpha (1 + gamma) > 1 overshoots it and flips the strain's sign).
 // Both ends of a connection see the same L and r0, so both copies stay equal.
 struct ConnectionControl {
   float break_stretch, yield_ratio, plasticity_rate;
@@ -62,8 +65,9 @@ VESPH_HD VESPH_INLINE float plastic_rest_length(const ConnectionControl& m, floa
                                                 float dt) {
   if (m.yield_ratio <= 0.0f || m.plasticity_rate <= 0.0f) return r0;
   const float hi = (1.0f + m.yield_ratio) * r0, lo = (1.0f - m.yield_ratio) * r0;
-  if (length > hi) return r0 + dt * m.plasticity_rate * (length - hi);
-  if (length < lo) return r0 - dt * m.plasticity_rate * (lo - length);
+  const float k = dt * m.plasticity_rate;
+  if (length > hi) return r0 + fminf(k, 1.0f / (1.0f + m.yield_ratio)) * (length - hi);
+  if (length < lo) return r0 - fminf(k, 1.0f / (1.0f - m.yield_ratio)) * (lo - length);
   return r0;
 }
 
