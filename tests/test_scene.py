@@ -246,6 +246,24 @@ def test_overrides_strings_and_absent_tables(tmp_path):
     assert load_scene(path, {"simulation.dp": "0.02"}).simulation.dp == 0.02
 
 
+def test_a_table_override_sets_its_keys_and_keeps_the_others():
+    base = load_scene(SCENES / "cube.toml")
+    scene = load_scene(SCENES / "cube.toml", overrides=dict([
+        parse_override("domain={stick=true}"),
+        parse_override("simulation={dp=0.02}")]))
+    assert scene.domain.stick is True and scene.simulation.dp == 0.02
+    # The other keys stay the scene's (a replaced table took the defaults: max 0.6).
+    assert scene.domain.max == base.domain.max == (0.9, 0.9, 0.9)
+    # Keys inside the table are checked like dotted ones.
+    message = scene_error(load_scene, SCENES / "sphere.toml",
+                          overrides={"domain": {"stik": True}})
+    assert "unknown key 'domain.stik'" in message
+    # A shape given as a table replaces the shape (its type may change).
+    box = {"type": "box", "min": [0.4, 0.4, 0.1], "max": [0.6, 0.6, 0.3]}
+    scene = load_scene(SCENES / "sphere.toml", overrides={"fluid.shapes.0": box})
+    assert scene.fluid.shapes[0].type == "box" and not hasattr(scene.fluid.shapes[0], "radius")
+
+
 def test_parse_override():
     assert parse_override("fluid.correction=0.001") == ("fluid.correction", 0.001)
     assert parse_override("domain.stick=true") == ("domain.stick", True)

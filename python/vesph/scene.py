@@ -531,6 +531,11 @@ def _apply_override(data: dict, key: str, value: Any, source: str) -> None:
             continue
         if model is not None and part not in model.model_fields:
             raise unknown
+        if last and isinstance(value, dict) and model is not None and _submodel(model, part):
+            # A table for a table (domain={stick=true}) sets its keys, keeping the others.
+            for sub, sub_value in value.items():
+                _apply_override(data, f"{key}.{sub}", sub_value, source)
+            return
         if last:
             node[part] = value
             return
