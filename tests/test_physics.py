@@ -434,6 +434,19 @@ def test_positions_far_from_the_origin_warn():
     assert precision_warning(near.initial) is None
 
 
+def test_stick_without_walls_warns():
+    from vesph.errors import VesphWarning
+    from vesph.simulation import stick_warning
+
+    path = vesph.scene.builtin_scene_path("sphere")
+    with pytest.warns(VesphWarning, match="domain.stick is on but the scene has no walls"):
+        vesph.Simulation(vesph.load_scene(path, overrides={
+            "simulation.dp": 0.05, "domain.stick": True, "domain.walls": []}), backend="cpu")
+    walls = vesph.Simulation(vesph.load_scene(path, overrides={
+        "simulation.dp": 0.05, "domain.stick": True}), backend="cpu")
+    assert walls.initial.stick and stick_warning(walls.initial) is None
+
+
 def still_water(update, steps=1000):
     """Still water with no damping (XSPH and delta-SPH off, alpha 0.01) after `steps`."""
     scene = vesph.load_scene(vesph.scene.builtin_scene_path("still_water"), overrides={

@@ -122,6 +122,15 @@ def precision_warning(initial) -> str | None:
             f"origin, or a larger simulation.dp)")
 
 
+def stick_warning(initial) -> str | None:
+    """A one-line warning when domain.stick is on but the scene has no boundary particles
+    (domain.walls = []): nothing for the fluid to stick to; else None."""
+    if not initial.stick or initial.boundary_count > 0:
+        return None
+    return ("domain.stick is on but the scene has no walls (domain.walls = []): nothing for "
+            "the fluid to stick to, so the run is the same as without it")
+
+
 MANY_STEPS = 1e8  # ~a day at 1 ms per step
 
 
@@ -144,8 +153,10 @@ def step_count_warning(initial, start: float, end_time: float) -> str | None:
 
 
 def warn_initial_state(initial) -> None:
-    """Warns of a fixed step over the acoustic limit, and of coarse float32 positions."""
-    for msg in (fixed_step_warning(initial), precision_warning(initial)):
+    """Warns of a fixed step over the acoustic limit, of coarse float32 positions and of
+    stick without walls."""
+    for msg in (fixed_step_warning(initial), precision_warning(initial),
+                stick_warning(initial)):
         if msg is not None:
             warnings.warn(msg, VesphWarning, stacklevel=3)
 
