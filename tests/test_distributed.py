@@ -125,7 +125,12 @@ def _worker(spec: dict) -> None:
 
 
 def _env() -> dict:
-    return {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": ""}
+    # The ranks import the vesph this test imported (with PYTHONPATH="" they took whatever
+    # vesph the interpreter has installed, not the one under test).
+    import vesph
+
+    return {**os.environ, "OMP_NUM_THREADS": "1",
+            "PYTHONPATH": str(Path(vesph.__file__).resolve().parents[1])}
 
 
 def _run_ranks(k: int, spec: dict, tmp_path: Path, name: str) -> dict:
