@@ -435,6 +435,18 @@ def test_a_bug_on_one_rank_stops_every_rank_without_a_hang(tmp_path):
                     ["ValueError", "VesphError ZeroDivisionError: division by zero"]], seen
 
 
+def test_a_scene_warning_is_given_once(tmp_path):
+    """A warning about the scene (here a fixed step over the acoustic limit) is one line on
+    two ranks, as on one: rank 0's one-rank solver that builds the initial connections
+    must not warn a second time."""
+    cmd = [MPIEXEC, "-n", "2", sys.executable, "-m", "vesph.cli", "run", "sphere", "--set",
+           "simulation.dp=0.05", "--set", "simulation.dt=0.01", "--end-time", "0.02",
+           "--backend", "cpu", "--quiet", "--out", str(tmp_path / "out")]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=_env())
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert r.stderr.count("vesph: warning:") == 1 and "acoustic limit" in r.stderr, r.stderr
+
+
 if __name__ == "__main__":
     _worker(json.loads(sys.argv[1]))
 

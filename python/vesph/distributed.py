@@ -21,11 +21,12 @@ from __future__ import annotations
 import math
 import os
 import time
+import warnings
 from typing import Any, Callable
 
 import numpy as np
 
-from vesph.errors import BackendError, VesphError
+from vesph.errors import BackendError, VesphError, VesphWarning
 from vesph.initial import InitialState, build_initial_state
 from vesph.scene import Scene
 from vesph.simulation import (Simulation, _core, resolve_backend, scene_and_threads,
@@ -425,8 +426,11 @@ class DistributedSimulation:
 
     # --- start, exchange, step -------------------------------------------------------
     def _initial_global_state(self) -> dict:
-        # A single-rank solver builds the initial connections (rank 0 only).
-        sim = Simulation(self.scene, backend="cpu", threads=self._base["threads"] or None)
+        # A single-rank solver builds the initial connections (rank 0 only); its warnings
+        # about the scene are the ones __init__ gave already.
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", VesphWarning)
+            sim = Simulation(self.scene, backend="cpu", threads=self._base["threads"] or None)
         g = global_state_from_single(sim.save_state(), self.n_fluid, self.n_boundary,
                                      self._stick)
         g["stride"] = int(sim.connection_stats()["connections_per_particle"])
