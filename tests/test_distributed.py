@@ -435,6 +435,40 @@ def test_a_bug_on_one_rank_stops_every_rank_without_a_hang(tmp_path):
                     ["ValueError", "VesphError ZeroDivisionError: division by zero"]], seen
 
 
+def test_a_state_that_does_not_fit_stops_every_rank(tmp_path):
+    """A one-rank state of another scene (more or fewer particles) given to 2 ranks: every
+    rank raises the same DistributedError. Rank 0 found it alone while rank 1 waited for
+    the particles in a collective forever (more particles), or the solvers refused the rows
+    with an internal message (fewer)."""
+    script = """if True:
+        import json, sys
+        from vesph.distributed import DistributedError, DistributedSimulation, make_ranks
+        from vesph.scene import scene_from_dict
+        from vesph.simulation import Simulation
+        ranks = make_ranks(force_mpi=True)
+        small = json.loads(sys.argv[2])
+        big = json.loads(json.dumps(small))
+        big["fluid"]["shapes"][0]["max"] = [0.2, 0.2, 0.2]
+        seen = []
+        for a, b in ((big, small), (small, big)):
+            state = Simulation(scene_from_dict(a), backend="cpu", threads=1).save_state()
+            try:
+                DistributedSimulation(scene_from_dict(b), backend="cpu", ranks=ranks,
+                                      state=state if ranks.rank == 0 else None)
+            except DistributedError as exc:
+                seen.append(str(exc))
+        with open(f"{sys.argv[1]}/{ranks.rank}.txt", "w") as f:
+            f.write(chr(10).join(seen))
+    """
+    cmd = [MPIEXEC, "-n", "2", sys.executable, "-c", script, str(tmp_path),
+           json.dumps(LEAVE["data"])]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=60, env=_env())
+    assert r.returncode == 0, r.stdout + r.stderr
+    seen = [(tmp_path / f"{rank}.txt").read_text().splitlines() for rank in (0, 1)]
+    assert seen[0] == seen[1] and len(seen[0]) == 2, seen
+    assert all("the state does not fit this scene" in line for line in seen[0]), seen
+
+
 def test_a_scene_warning_is_given_once(tmp_path):
     """A warning about the scene (here a fixed step over the acoustic limit) is one line on
     two ranks, as on one: rank 0's one-rank solver that builds the initial connections

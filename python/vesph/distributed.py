@@ -265,6 +265,9 @@ def global_state_from_single(state: dict, n_fluid: int, n_boundary: int,
     that a decomposed run starts from (removed particles are dropped, flagged `removed`)."""
     nf, nb = n_fluid, n_boundary
     ids = np.asarray(state["ids"], dtype=np.int64)
+    if len(ids) != nf + nb:
+        raise DistributedError(f"the state does not fit this scene: it holds {len(ids)} "
+                               f"particles, the scene {nf} fluid and {nb} boundary")
     n_active = int(state["n_active"])
     active = np.sort(ids[nb:n_active])
     if len(active) and (active.min() < 0 or active.max() >= nf):
@@ -438,26 +441,10 @@ class DistributedSimulation:
 
     def _start_from(self, g: dict | None) -> None:
         """Scatters a global state by id (held by rank 0) over the ranks."""
-        if self.ranks.rank == 0:
-            if "boundary_rho" not in g:  # a single-rank checkpoint
-                g = global_state_from_single(g, self.n_fluid, self.n_boundary, self._stick)
-            ok = (int(g["n_fluid"]) == self.n_fluid and len(g["boundary_rho"]) == self.n_boundary
-                  and bool(g["stick"]) == self._stick and ("prev" in g) == self._verlet)
-            head = {k: g[k] for k in ("time", "dt", "step", "stride")}
-            vr = np.asarray(g["velrho"], np.float64).reshape(-1, 4)
-            # The fluid still in the run (the only rows kept) and the walls' densities.
-            head["finite"] = bool(np.isfinite(np.asarray(g["pos"], np.float64)).all()
-                                  and np.isfinite(vr).all()
-                                  and np.isfinite(np.asarray(g["boundary_rho"], np.float64)).all())
-            head.update(ok=ok, removed=np.asarray(g["removed"], bool),
-                        longest=self._longest_global(g) if ok else 0.0,
-                        vmax=float(np.sqrt((vr[:, :3] ** 2).sum(axis=1).max())) if len(vr) else 0.0)
-        head = self.ranks.bcast(head if self.ranks.rank == 0 else None)
-        if not head["ok"]:
-            raise DistributedError("the state does not fit this scene (particle counts, "
-                                   "stick setting or integrator differ)")
-        if not head["finite"]:
-            raise DistributedError("the state holds a non-finite position, velocity or density")
+        # Rank 0 checks and packs its state; an error there is raised on every rank (the
+        # others would wait for its records forever).
+        packed = self.ranks.root_call(lambda: self._pack_state(g))
+        head = self.ranks.bcast(packed[0] if self.ranks.rank == 0 else None)
         self.time, self.dt, self.step_count = float(head["time"]), float(head["dt"]), int(
             head["step"])
         self._stride = int(head["stride"])
@@ -467,15 +454,45 @@ class DistributedSimulation:
         self._longest = float(head["longest"])
         self._vmax = float(head["vmax"])
         if self.ranks.rank == 0:
-            rec = _records_from_global(g, self._dtype)
-            bd = np.zeros(self.n_boundary, self._bdtype)
-            bd["bid"], bd["rho"] = np.arange(self.n_boundary), g["boundary_rho"]
-            if self._verlet:
-                bd["prev_rho"] = g["boundary_prev_rho"]
+            rec, bd = packed[1:]
         else:
             rec, bd = np.zeros(0, self._dtype), np.zeros(0, self._bdtype)
         self._solver = None
         self._exchange(rec, bd)
+
+    def _pack_state(self, g: dict) -> tuple[dict, np.ndarray, np.ndarray]:
+        """(head, fluid records, wall records) of a state after checking that it fits."""
+        try:
+            if "boundary_rho" not in g:  # a single-rank checkpoint
+                g = global_state_from_single(g, self.n_fluid, self.n_boundary, self._stick)
+            ok = (int(g["n_fluid"]) == self.n_fluid and len(g["boundary_rho"]) == self.n_boundary
+                  and len(g["removed"]) == self.n_fluid and bool(g["stick"]) == self._stick
+                  and ("prev" in g) == self._verlet)
+            if not ok:
+                raise DistributedError("the state does not fit this scene (particle counts, "
+                                       "stick setting or integrator differ)")
+            head = {k: g[k] for k in ("time", "dt", "step", "stride")}
+            vr = np.asarray(g["velrho"], np.float64).reshape(-1, 4)
+            # The fluid still in the run (the only rows kept) and the walls' densities.
+            if not (np.isfinite(np.asarray(g["pos"], np.float64)).all() and np.isfinite(vr).all()
+                    and np.isfinite(np.asarray(g["boundary_rho"], np.float64)).all()):
+                raise DistributedError("the state holds a non-finite position, velocity or "
+                                       "density")
+            head.update(removed=np.asarray(g["removed"], bool), longest=self._longest_global(g),
+                        vmax=float(np.sqrt((vr[:, :3] ** 2).sum(axis=1).max())) if len(vr) else 0.0)
+            dtype = record_dtype(int(head["stride"]), self._stick, self._verlet)
+            rec = _records_from_global(g, dtype)
+            bd = np.zeros(self.n_boundary, _BOUNDARY_VERLET_DTYPE if self._verlet else
+                          _BOUNDARY_DTYPE)
+            bd["bid"], bd["rho"] = np.arange(self.n_boundary), g["boundary_rho"]
+            if self._verlet:
+                bd["prev_rho"] = g["boundary_prev_rho"]
+        except KeyError as exc:
+            raise DistributedError(f"the state does not fit this scene: missing key "
+                                   f"{exc.args[0]!r}") from exc
+        except (ValueError, TypeError, IndexError) as exc:
+            raise DistributedError(f"the state does not fit this scene: {exc}") from exc
+        return head, rec, bd
 
     def _longest_global(self, g: dict) -> float:
         """Longest live connection (fluid or wall) of a global state (m)."""
