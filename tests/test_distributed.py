@@ -182,6 +182,26 @@ def test_serial_decomposition_is_the_single_run():
     assert d.connection_stats()["fluid_connections"] == sim.connection_stats()["fluid_connections"]
 
 
+def test_step_arguments_are_checked_as_in_one_rank():
+    """step() and advance_to() refuse what Simulation's refuse, with its message: a step
+    count of 1.7 or True stepped once, advance_to(inf) stepped on forever (up to
+    max_steps), advance_to(nan) returned as if done."""
+    from vesph.distributed import DistributedSimulation, SerialRanks
+    from vesph.errors import VesphError
+    from vesph.simulation import Simulation
+
+    d = DistributedSimulation(_scene(LEAVE), backend="cpu", threads=1, ranks=SerialRanks())
+    sim = Simulation(_scene(LEAVE), backend="cpu", threads=1)
+    for name, args in (("step", (1.7,)), ("step", (True,)), ("step", (-1,)),
+                       ("advance_to", (float("inf"), 3)), ("advance_to", (float("nan"),))):
+        with pytest.raises(VesphError) as single:
+            getattr(sim, name)(*args)
+        with pytest.raises(VesphError) as dist:
+            getattr(d, name)(*args)
+        assert str(dist.value) == str(single.value)
+    assert d.step_count == sim.step_count == 0
+
+
 def test_wall_beyond_the_halo_does_not_pull():
     """A stuck particle whose wall is not on its rank (beyond the halo) keeps the wall
     connection but is not pulled by it: here, after landing, every wall connection names a

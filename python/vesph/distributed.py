@@ -19,6 +19,7 @@ request, `make_ranks(force_mpi=True)`): `import vesph` and single-rank runs neve
 from __future__ import annotations
 
 import math
+import numbers
 import os
 import time
 import warnings
@@ -770,13 +771,16 @@ class DistributedSimulation:
 
     def step(self, n: int = 1) -> None:
         """Advance exactly n steps (collective)."""
-        if n < 0:
-            raise VesphError(f"step count must be >= 0, got {n}")
+        if isinstance(n, bool) or not isinstance(n, numbers.Integral) or n < 0:
+            raise VesphError(f"step count must be an integer >= 0, got {n!r}")
         for _ in range(int(n)):
             self._step_once()
 
     def advance_to(self, t: float, max_steps: int = 2**62) -> None:
         """Step until the simulated time reaches t (the last step ends at or just past t)."""
+        if not math.isfinite(float(t)):  # inf: steps forever
+            raise VesphError(f"advance_to needs a finite time, got {t!r}")
+        t, max_steps = float(t), int(max_steps)
         done = 0
         while self.time < t and done < max_steps:
             self._step_once()
