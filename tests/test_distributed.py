@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -230,6 +231,29 @@ def test_wall_beyond_the_halo_does_not_pull():
     # ...and pull nobody: without walls the fluid only falls (g * 5 dt is mm/s); a pull
     # toward the dummy wall 2 m away would give about c * 2 m / dt, hundreds of m/s.
     assert float(np.linalg.norm(d.velocities(), axis=1).max()) < 2.0
+
+
+def test_a_non_finite_particle_is_a_blow_up_not_a_removal():
+    """Particles that a step made NaN are reported by health() (a blow-up, as a one-rank
+    run reports it), not dropped at the exchange as fluid that left the box, after which
+    the run went on without them."""
+    from vesph.distributed import DistributedSimulation, SerialRanks
+
+    class Poisoned(DistributedSimulation):
+        def _build(self, own, *args):
+            if self.step_count == 2:  # a velocity gone NaN before step 3 (it spreads)
+                own = own.copy()
+                own["velrho"][own["gid"] == 100, 0] = np.nan
+            super()._build(own, *args)
+
+    d = Poisoned(_scene(LEAVE), backend="cpu", threads=1, ranks=SerialRanks())
+    d.step(1)
+    assert d.health() is None
+    d.step(2)
+    message = r"particle \d+ has a non-finite position or velocity"
+    assert re.fullmatch(message, d.health() or ""), d.health()
+    d.step(1)  # as in one rank, it stays reported
+    assert re.fullmatch(message, d.health() or ""), d.health()
 
 
 def test_import_vesph_does_not_import_mpi4py():

@@ -452,6 +452,7 @@ class DistributedSimulation:
         self._dtype = record_dtype(self._stride, self._stick, self._verlet)
         self._bdtype = _BOUNDARY_VERLET_DTYPE if self._verlet else _BOUNDARY_DTYPE
         self._removed = head["removed"].copy()
+        self._blown = -1  # the lowest id of fluid removed as non-finite (-1: none)
         self._longest = float(head["longest"])
         self._vmax = float(head["vmax"])
         if self.ranks.rank == 0:
@@ -591,6 +592,9 @@ class DistributedSimulation:
         lo32, hi32 = self._box
         p = rec["pos"][:, :3]
         inside = np.all((p >= lo32) & (p <= hi32), axis=1)  # as the core: NaN is outside
+        # Non-finite fluid leaves the run too, but it is a blow-up: health() reports it.
+        blown = rec["gid"][~(inside | np.isfinite(p).all(axis=1)
+                             & np.isfinite(rec["velrho"][:, :3]).all(axis=1))]
         gone, rec = rec["gid"][~inside], rec[inside]
         x = rec["pos"][:, axis].astype(np.float64)
         a_lo, a_hi = float(lo32[axis]), float(hi32[axis])
@@ -622,7 +626,11 @@ class DistributedSimulation:
         bsend = np.concatenate(bparts)
         brecv = ranks.alltoallv(bsend, np.array([len(b) for b in bparts]))
         if int(tally[-1]):
-            self._removed[np.concatenate(ranks.allgather(gone))] = True
+            every = ranks.allgather((gone, blown))
+            self._removed[np.concatenate([g for g, _ in every])] = True
+            blown = np.concatenate([b for _, b in every])
+            if len(blown):
+                self._blown = int(min(blown.min(), self._blown if self._blown >= 0 else 2**62))
         t1 = time.perf_counter()
         self.timings["exchange_bytes"] += int(send.nbytes + bsend.nbytes)
 
@@ -941,7 +949,8 @@ class DistributedSimulation:
                 float(speed[fastest]) if fastest >= 0 else 0.0,
                 int(gid[fastest]) if fastest >= 0 else -1)
         every = self.ranks.allgather(mine)
-        bad_ids = [b for b, _, _ in every if b is not None]
+        # A one-rank run keeps reporting a NaN particle after its sort took it out.
+        bad_ids = [b for b, _, _ in every if b is not None] + [self._blown] * (self._blown >= 0)
         if bad_ids:
             return f"particle {min(bad_ids)} has a non-finite position or velocity"
         limit = float(speed_limit if speed_limit is not None else self.initial.c0)
