@@ -447,6 +447,20 @@ def test_an_error_every_rank_finds_is_one_line(tmp_path, argv, why):
     assert r.stderr.count("\n") == 1 and why in r.stderr, r.stderr
 
 
+def test_an_os_error_on_rank_0_is_one_line(tmp_path):
+    """An OSError that rank 0 meets for every rank (here removing an earlier run's frames,
+    one of them a folder) ends the run as on one rank, in the same one line; rank 0 called
+    MPI_Abort instead, which printed its own lines too."""
+    out = tmp_path / "out"
+    (out / "frames" / "boundary.vtp").mkdir(parents=True)
+    run = [sys.executable, "-m", "vesph.cli", "run", "sphere", "--set", "simulation.dp=0.05",
+           "--backend", "cpu", "--quiet", "--end-time", "0.01", "--out", str(out)]
+    one, two = (subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=_env())
+                for cmd in (run, [MPIEXEC, "-n", "2", *run]))
+    assert one.returncode == 2 and one.stderr.count("\n") == 1, one.stderr
+    assert two.returncode == 2 and two.stderr == one.stderr, two.stderr
+
+
 def test_a_bug_on_one_rank_stops_every_rank_without_a_hang(tmp_path):
     """all_call / root_call: a rank whose fn raises something other than a VesphError (a bug)
     still takes part in the collective, so no rank waits forever; the others raise a

@@ -207,9 +207,10 @@ def _portable_error(exc: Exception) -> tuple[type, str]:
 
 def _raise_everywhere(own: Exception | None, error: tuple[type, str]) -> None:
     """Raise the error every rank now knows of: a rank whose own error is not a VesphError
-    raises that (the CLI reports it and aborts); the others a VesphError marked all_ranks,
-    so they stop alike without aborting one another."""
+    raises that, the others a VesphError; all marked all_ranks, so they stop alike without
+    aborting one another (the CLI reports an OSError on rank 0 as one rank does)."""
     if own is not None and not isinstance(own, VesphError):
+        own.all_ranks = True
         raise own
     cls, message = error
     try:
