@@ -11,6 +11,7 @@ import math
 import numbers
 import os
 import warnings
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +21,11 @@ from vesph.initial import InitialState, build_initial_state
 from vesph.scene import Scene, load_scene
 
 BACKENDS = ("auto", "cpu", "cuda")
+# save_state()'s arrays and their dtypes ("prev": the Verlet integrator's only).
+_STATE_ARRAYS = {"ids": np.uint32, "pos": np.float32, "velrho": np.float32,
+                 "conn_partner": np.uint32, "conn_rest": np.float32, "conn_count": np.uint8,
+                 "bpartner": np.uint32, "brest": np.float32, "bcount": np.uint8,
+                 "bbest": np.uint16, "prev": np.float32}
 
 
 def _core():
@@ -320,14 +326,94 @@ class Simulation:
         return dict(self._solver.save_state())
 
     def load_state(self, state: dict) -> None:
+        """Continues from `state` (a `save_state()` of a Simulation of the same scene, or a
+        checkpoint's); VesphError, and the run left as it was, when it does not fit."""
+        if not isinstance(state, Mapping):
+            raise VesphError(f"state does not fit this scene: expected the dict of save_state(),"
+                             f" got {type(state).__name__}")
         try:
-            self._solver.load_state(dict(state))
+            checked = self._checked_state(state)
+            self._solver.load_state(checked)
         except KeyError as exc:
             raise VesphError(f"state does not fit this scene: missing key {exc.args[0]!r}"
                              ) from exc
-        except (ValueError, TypeError) as exc:
+        except (ValueError, TypeError, RuntimeError) as exc:  # RuntimeError: a failed cast
             raise VesphError(f"state does not fit this scene: {exc}") from exc
         self._snap = None
+
+    def _checked_state(self, state: Mapping) -> dict:
+        """`state` with every array of its save_state() dtype, after the checks the core
+        leaves out: indices it follows unchecked (connection partners and counts, materials)
+        crashed the process, and a non-finite or non-positive time step made advance_to
+        step backwards or forever. The walls and materials must be this scene's."""
+        nf, nb = self.initial_fluid_count, self.boundary_count
+        n = nf + nb
+        out: dict = {}
+        for key, integral in (("time", False), ("dt", False), ("step", True),
+                              ("n_active", True)):
+            v = np.asarray(state[key])
+            if v.ndim != 0 or v.dtype.kind not in ("iu" if integral else "iuf"):
+                raise ValueError(f"'{key}' must be {'an integer' if integral else 'a number'}, "
+                                 f"got {state[key]!r:.40}")
+            out[key] = int(v) if integral else float(v)
+        if not math.isfinite(out["time"]):
+            raise ValueError(f"time {out['time']} is not finite")
+        if not (math.isfinite(out["dt"]) and out["dt"] > 0.0):
+            raise ValueError(f"the time step dt = {out['dt']} is not a finite number > 0")
+        if out["step"] < 0:
+            raise ValueError(f"step {out['step']} is negative")
+        if not nb <= out["n_active"] <= n:
+            raise ValueError(f"n_active = {out['n_active']} particles in the run, not {nb}..{n}")
+        rows = [len(np.asarray(state[k]).reshape(-1, 4 if k != "ids" else 1))
+                for k in ("ids", "pos", "velrho")]
+        if rows != [n, n, n]:
+            raise ValueError(f"it holds {rows[0]} ids, {rows[1]} positions and {rows[2]} "
+                             f"velocities; the scene has {n} particles")
+        shapes = {"ids": (n,), "pos": (n, 4), "velrho": (n, 4), "prev": (n, 4)}
+        for key, dtype in _STATE_ARRAYS.items():
+            if key == "prev" and key not in state:
+                continue
+            a = np.asarray(state[key])
+            if a.dtype.kind not in ("iu" if np.dtype(dtype).kind in "iu" else "iuf"):
+                raise ValueError(f"'{key}' holds {a.dtype}, expected {np.dtype(dtype)}")
+            want = shapes.get(key, (a.size,))
+            if a.shape != want:
+                raise ValueError(f"'{key}' has shape {a.shape}, expected {want}")
+            if a.dtype.kind in "iu" and a.size and not (
+                    0 <= a.min() and a.max() <= np.iinfo(dtype).max):
+                raise ValueError(f"'{key}' holds values outside {np.dtype(dtype)}'s range")
+            out[key] = np.ascontiguousarray(a, dtype=dtype)
+        ids, pos = out["ids"], out["pos"]
+        if not (ids < n).all():
+            raise ValueError(f"ids must be below {n}")
+        # Walls never move and every particle keeps its material (pos[:, 3]; -1: a wall):
+        # what tells a state of another scene with the same counts.
+        fluid = ids < nf
+        material = np.full(n, -1.0, np.float32)
+        material[:nf] = self.initial.fluid_material
+        walls = np.asarray(self.initial.boundary_positions, np.float32).reshape(-1, 3)
+        if not (np.array_equal(pos[:, 3], material[ids]) and np.array_equal(
+                pos[~fluid, :3], walls[ids[~fluid] - nf])):
+            raise ValueError("its walls or materials are not this scene's")
+        for partner, rest, count, stride, lo, hi in (
+                ("conn_partner", "conn_rest", "conn_count", None, 0, nf),
+                ("bpartner", "brest", "bcount", int(_core().max_boundary_connections), nf, n)):
+            c = out[count]
+            if c.size == 0:
+                continue  # no such connections in this scene (the core checks the sizes)
+            k = out[partner].size // nf if stride is None else stride
+            if c.size != nf or out[partner].size != nf * k or out[rest].size != nf * k:
+                raise ValueError(f"'{partner}', '{rest}' and '{count}' do not fit {nf} fluid "
+                                 f"particles")
+            live = np.arange(k)[None, :] < c[:, None]
+            if (c > k).any():
+                raise ValueError(f"'{count}' holds counts above {k} slots")
+            p, r = out[partner].reshape(nf, k)[live], out[rest].reshape(nf, k)[live]
+            if p.size and not (lo <= p.min() and p.max() < hi):
+                raise ValueError(f"'{partner}' holds ids outside {lo}..{hi - 1}")
+            if not np.isfinite(r).all():
+                raise ValueError(f"'{rest}' holds non-finite rest lengths")
+        return out
 
     def health(self, speed_limit: float | None = None) -> str | None:
         """None if every fluid particle is finite and slower than `speed_limit` (default

@@ -1,0 +1,138 @@
+"""The Python API (vesph.Simulation and the package's functions) on bad arguments and at its
+edges: one-line VesphErrors, never a crash, a hang or a silent wrong result."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+import vesph
+from vesph.scene import builtin_scene_path
+
+
+def coarse(name="sphere", **overrides):
+    return vesph.load_scene(builtin_scene_path(name),
+                            overrides={"simulation.dp": 0.05, **overrides})
+
+
+@pytest.fixture(scope="module")
+def stepped():
+    """A coarse sphere with stick on, landed (wall connections made), and its state."""
+    sim = vesph.Simulation(coarse(**{"domain.stick": True}), backend="cpu")
+    sim.advance_to(0.2)
+    assert sim.connection_stats()["boundary_connections"] > 0
+    return sim, sim.save_state()
+
+
+def edited(state, **changes):
+    out = {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in state.items()}
+    for key, change in changes.items():
+        out[key] = change(out[key]) if callable(change) else change
+    return out
+
+
+def set_all(value):
+    def change(a):
+        a[...] = value
+        return a
+    return change
+
+
+# Indices the core follows unchecked: each crashed the process (segmentation fault) at the
+# next step, after a load_state that raised nothing.
+CRASHED = {
+    "conn_partner": ("conn_partner", 10**9, "ids outside"),
+    "conn_count": ("conn_count", 250, "counts above"),
+    "material": ("pos", None, "walls or materials"),
+    "bpartner": ("bpartner", 10**9, "ids outside"),
+    "bcount": ("bcount", 255, "counts above"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CRASHED))
+def test_load_state_with_bad_indices_is_refused_not_a_crash(case):
+    key, value, message = CRASHED[case]
+    code = textwrap.dedent(f"""
+        import sys, numpy as np, vesph
+        from vesph.scene import builtin_scene_path
+        scene = vesph.load_scene(builtin_scene_path("sphere"), overrides={{
+            "simulation.dp": 0.05, "domain.stick": True}})
+        sim = vesph.Simulation(scene, backend="cpu")
+        sim.advance_to(0.2)
+        st = sim.save_state()
+        if {key!r} == "pos":
+            st["pos"][:, 3] = 7.0  # a material the scene does not have
+        else:
+            st[{key!r}][:] = {value!r}
+        if {key!r} == "bpartner":
+            st["bcount"][:] = 4
+        try:
+            sim.load_state(st)
+        except vesph.VesphError as exc:
+            print("refused:", exc)
+            sys.exit(0)
+        sim.step(3)
+        print("loaded and stepped")
+    """)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, f"exit {r.returncode}: {r.stdout}{r.stderr[-500:]}"
+    assert r.stdout.startswith("refused: state does not fit this scene") and message in r.stdout
+    assert r.stdout.count("\n") == 1, r.stdout
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"time": float("nan")}, "time nan is not finite"),  # loaded: advance_to then never stepped
+    ({"dt": -1e-4}, "dt = -0.0001"),  # loaded: the next step ran time backwards
+    ({"dt": 0.0}, "dt = 0"),
+    ({"dt": float("inf")}, "dt = inf"),
+    ({"step": -5}, "step -5 is negative"),
+    ({"time": "0.1"}, "'time' must be a number"),  # RuntimeError: std::bad_cast
+    ({"n_active": -1}, "n_active = -1"),  # RuntimeError: std::bad_cast
+    ({"pos": lambda a: np.ascontiguousarray(a.T)}, "'pos' has shape"),  # loaded as garbage
+    ({"ids": lambda a: a.astype(np.float32)}, "'ids' holds float32"),  # loaded, cast
+    ({"conn_rest": set_all(np.nan)}, "non-finite rest lengths"),
+    ({"brest": set_all(np.inf)}, "non-finite rest lengths"),
+    ({"pos": lambda a: a + np.float32(0.5)}, "walls or materials are not this scene's"),
+])
+def test_load_state_refuses_what_does_not_fit_in_one_line(stepped, changes, message):
+    sim, state = stepped
+    before = sim.save_state()
+    with pytest.raises(vesph.VesphError, match="state does not fit this scene") as exc:
+        sim.load_state(edited(state, **changes))
+    assert message in str(exc.value) and "\n" not in str(exc.value)
+    after = sim.save_state()  # the run is left as it was
+    assert after["step"] == before["step"] and np.array_equal(after["pos"], before["pos"])
+
+
+def test_load_state_of_another_scene_with_the_same_counts_is_refused():
+    # The same sphere in a box shifted by 0.05 m: as many particles, other walls.
+    a = vesph.Simulation(coarse(), backend="cpu")
+    shifted = coarse(**{"domain.min": [0.05, 0.0, 0.0], "domain.max": [0.65, 0.6, 0.6]})
+    b = vesph.Simulation(shifted, backend="cpu")
+    assert (a.initial_fluid_count, a.boundary_count) == (b.initial_fluid_count, b.boundary_count)
+    with pytest.raises(vesph.VesphError, match="walls or materials are not this scene's"):
+        b.load_state(a.save_state())
+
+
+def test_load_state_accepts_what_save_state_and_checkpoints_give(stepped, tmp_path):
+    # The checks refuse nothing a run writes: its state, a checkpoint read back, numpy
+    # scalars and wider integer arrays; the resumed run is the one never stopped.
+    from vesph.checkpoint import read_checkpoint, write_checkpoint
+
+    sim, state = stepped
+    straight = vesph.Simulation(sim.scene, backend="cpu")
+    straight.step(sim.step_count + 10)
+    write_checkpoint(tmp_path / "c.npz", state, {"scene": {}})
+    loaded, _ = read_checkpoint(tmp_path / "c.npz")
+    for st in (loaded, edited(state, ids=lambda a: a.astype(np.int64),
+                              step=np.int64(state["step"]), time=np.float64(state["time"]))):
+        resumed = vesph.Simulation(sim.scene, backend="cpu")
+        resumed.load_state(st)
+        resumed.step(10)
+        np.testing.assert_array_equal(resumed.positions(), straight.positions())
+        assert resumed.connection_stats() == straight.connection_stats()
