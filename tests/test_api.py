@@ -136,3 +136,18 @@ def test_load_state_accepts_what_save_state_and_checkpoints_give(stepped, tmp_pa
         resumed.step(10)
         np.testing.assert_array_equal(resumed.positions(), straight.positions())
         assert resumed.connection_stats() == straight.connection_stats()
+
+
+def test_accessors_return_copies():
+    sim = vesph.Simulation(coarse(), backend="cpu")
+    sim.step(2)
+    walls = sim.boundary_positions()
+    assert walls.shape == (sim.boundary_count, 3) and walls.dtype == np.float32
+    walls[:] = 0.0  # the caller's array (it was the initial state's: the walls moved)
+    assert np.abs(sim.boundary_positions()).max() > 0.0
+    assert np.abs(sim.initial.boundary_positions).max() > 0.0
+    for get in (sim.positions, sim.velocities, sim.densities, sim.pressures, sim.ids):
+        a = get()
+        expected = a.copy()
+        a[...] = 0
+        np.testing.assert_array_equal(get(), expected)

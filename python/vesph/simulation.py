@@ -482,7 +482,9 @@ class Simulation:
 
     def boundary_positions(self) -> np.ndarray:
         """Boundary particle positions (M, 3) float32 (m); they never move."""
-        return np.ascontiguousarray(self.initial.boundary_positions, dtype=np.float32)
+        # A copy: ascontiguousarray returned the initial state's own array, so writing to
+        # it moved the walls of later calls, of the frames and of load_state's check.
+        return np.array(self.initial.boundary_positions, dtype=np.float32).reshape(-1, 3)
 
     def __repr__(self) -> str:
         return (
