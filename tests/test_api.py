@@ -151,3 +151,28 @@ def test_accessors_return_copies():
         expected = a.copy()
         a[...] = 0
         np.testing.assert_array_equal(get(), expected)
+
+
+def test_step_and_advance_to_arguments():
+    sim = vesph.Simulation(coarse(), backend="cpu")
+    # A count past int64 raised a TypeError listing the core's whole signature.
+    for bad in (2**63, 2**70):
+        with pytest.raises(vesph.VesphError, match=r"step count must be an integer in \[0, 2\*\*63\)"):
+            sim.step(bad)
+        with pytest.raises(vesph.VesphError, match="max_steps must be an integer"):
+            sim.advance_to(0.01, max_steps=bad)
+    # max_steps was int()-ed: 1.7 took one step, -1 and True ran as 0 and 1, None and inf
+    # raised TypeError / OverflowError.
+    for bad in (1.7, -1, True, None, float("inf"), "5"):
+        with pytest.raises(vesph.VesphError, match="max_steps must be an integer"):
+            sim.advance_to(0.01, max_steps=bad)
+    # The time was float()-ed: "0.1" ran, None and 1j raised TypeError.
+    for bad in ("0.1", None, 1j, True, float("nan")):
+        with pytest.raises(vesph.VesphError, match="advance_to needs a finite time"):
+            sim.advance_to(bad)
+    assert sim.step_count == 0 and sim.time == 0.0
+    sim.advance_to(np.float32(0.004), max_steps=np.int64(3))
+    assert sim.step_count == 3
+    sim.advance_to(0.002)  # a time already reached: no step
+    sim.step(np.uint8(0))
+    assert sim.step_count == 3
