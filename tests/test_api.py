@@ -176,3 +176,16 @@ def test_step_and_advance_to_arguments():
     sim.advance_to(0.002)  # a time already reached: no step
     sim.step(np.uint8(0))
     assert sim.step_count == 3
+
+
+def test_threads_and_device_arguments():
+    scene = coarse()
+    for bad in (2**31, 2**40):  # raised a TypeError listing the core's whole signature
+        with pytest.raises(vesph.VesphError, match="threads must be an integer >= 0"):
+            vesph.Simulation(scene, backend="cpu", threads=bad)
+    for bad in (-1, 1.5, "0", None, True, 2**40):  # passed unseen, or a TypeError
+        with pytest.raises(vesph.VesphError, match="device must be a CUDA device index"):
+            vesph.Simulation(scene, backend="cpu", device=bad)
+    sim = vesph.Simulation(scene, backend="cpu", threads=np.int64(1), device=np.int32(0))
+    sim.step(1)
+    assert sim.step_count == 1

@@ -175,11 +175,16 @@ def scene_and_threads(scene, threads, who: str) -> Scene:
     if not isinstance(scene, Scene):
         raise VesphError(f"{who}: expected a Scene (vesph.load_scene) or the path of a scene "
                          f"file, got {type(scene).__name__}")
-    if threads is not None and (isinstance(threads, bool) or not isinstance(
-            threads, numbers.Integral) or threads < 0):
+    if threads is not None and not _is_int32(threads):
         raise VesphError(f"{who}: threads must be an integer >= 0 (0 or None: all cores), got "
                          f"{threads!r}")
     return scene
+
+
+def _is_int32(n) -> bool:
+    """n is an integer in [0, 2^31): what the core's int arguments take (past it, a
+    TypeError listing the core's whole signature)."""
+    return not isinstance(n, bool) and isinstance(n, numbers.Integral) and 0 <= n < 2**31
 
 
 def check_memory(scene: Scene, backend: str) -> None:
@@ -240,6 +245,9 @@ class Simulation:
         device: int = 0,
     ):
         scene = scene_and_threads(scene, threads, "Simulation")
+        if not _is_int32(device):  # (-1, 1.5, "0" passed unseen on the CPU; None: TypeError)
+            raise VesphError(f"Simulation: device must be a CUDA device index >= 0, got "
+                             f"{device!r}")
         self.scene: Scene = scene
         name = resolve_backend(backend)
         check_memory(scene, name)
