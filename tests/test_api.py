@@ -189,3 +189,16 @@ def test_threads_and_device_arguments():
     sim = vesph.Simulation(scene, backend="cpu", threads=np.int64(1), device=np.int32(0))
     sim.step(1)
     assert sim.step_count == 1
+
+
+def test_health_speed_limit():
+    sim = vesph.Simulation(coarse(**{"fluid.shapes.0.velocity": [2.0, 0.0, 0.0]}),
+                           backend="cpu")
+    # The limit given is not c0: the message said "(the speed of sound c0)" all the same.
+    problem = sim.health(speed_limit=1.0)
+    assert problem is not None and "faster than 1 m/s" in problem
+    assert "c0" not in problem
+    for bad in (float("nan"), float("inf"), 0.0, -1.0, "1", True):  # nan: every particle passed
+        with pytest.raises(vesph.VesphError, match="speed_limit must be a finite number > 0"):
+            sim.health(speed_limit=bad)
+    assert sim.health(speed_limit=np.float32(3.0)) is None

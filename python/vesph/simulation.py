@@ -437,6 +437,11 @@ class Simulation:
         """None if every fluid particle is finite and slower than `speed_limit` (default
         c0: WCSPH flows stay far below Mach 1) and the adaptive time step has not collapsed;
         else a one-line description of the first offending particle by id."""
+        # (A NaN limit passed every particle; a string raised ValueError.)
+        if speed_limit is not None and (isinstance(speed_limit, bool) or not isinstance(
+                speed_limit, numbers.Real) or not speed_limit > 0 or math.isinf(speed_limit)):
+            raise VesphError(f"health: speed_limit must be a finite number > 0 (m/s), got "
+                             f"{speed_limit!r}")
         if (problem := time_step_collapse(self.initial, self.dt)) is not None:
             return problem
         snap = self._snapshot()  # shared with the frame written at the same step
@@ -451,8 +456,9 @@ class Simulation:
         speed[~snap["fluid_active"]] = 0.0
         pid = int(np.argmax(speed))
         if speed[pid] > limit:
+            what = " (the speed of sound c0)" if speed_limit is None else ""
             return (f"particle {pid} moves at {speed[pid]:.3g} m/s, faster than "
-                    f"{limit:.3g} m/s (the speed of sound c0)")
+                    f"{limit:.3g} m/s{what}")
         return None
 
     def connection_stats(self) -> dict:
