@@ -202,3 +202,49 @@ def test_health_speed_limit():
         with pytest.raises(vesph.VesphError, match="speed_limit must be a finite number > 0"):
             sim.health(speed_limit=bad)
     assert sim.health(speed_limit=np.float32(3.0)) is None
+
+
+def thrown_gel(dp=0.02):
+    """A gel cube thrown at 3 m/s out of a box without walls: gone by t ~ 0.06 s."""
+    side = 0.06
+    return vesph.scene.scene_from_dict({
+        "name": "thrown",
+        "simulation": {"dp": dp, "end_time": 1.0, "output_interval": 0.01,
+                       "gravity": [0.0, 0.0, 0.0]},
+        "fluid": {"c0": 10.0, "correction": 0.01,
+                  "shapes": [{"type": "box", "min": [0.1, 0.1, 0.1],
+                              "max": [0.1 + side, 0.1 + side, 0.1 + side],
+                              "velocity": [3.0, 0.0, 0.0]}]},
+        "domain": {"min": [0.0, 0.0, 0.0], "max": [0.3, 0.3, 0.3], "walls": []},
+    })
+
+
+def connections_among(sim) -> int:
+    """Live connections between the fluid particles the accessors return, from the state."""
+    st = sim.save_state()
+    nf = sim.initial_fluid_count
+    stride = len(st["conn_partner"]) // nf
+    active = np.zeros(nf, bool)
+    active[sim.ids()] = True
+    n = 0
+    for i in np.nonzero(active)[0]:
+        for k in range(st["conn_count"][i]):
+            slot = i * stride + k
+            n += bool(st["conn_rest"][slot] >= 0 and active[st["conn_partner"][slot]])
+    return n
+
+
+def test_connection_stats_leave_out_particles_removed_this_step():
+    sim = vesph.Simulation(thrown_gel(), backend="cpu")
+    n0 = sim.connection_stats()["fluid_connections"]
+    assert n0 == connections_among(sim) > 0
+    counts = [sim.fluid_count]
+    while sim.fluid_count and sim.step_count < 400:
+        sim.step(1)
+        if sim.fluid_count != counts[-1]:  # a step that moved particles out
+            counts.append(sim.fluid_count)
+            # The core counted them until the next step (measured: 252 connections left of
+            # 18 particles, 146 among them; 40 when none was left).
+            assert sim.connection_stats()["fluid_connections"] == connections_among(sim)
+    assert counts[-1] == 0 and len(counts) > 2, counts
+    assert sim.connection_stats()["fluid_connections"] == 0

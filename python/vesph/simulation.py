@@ -463,7 +463,27 @@ class Simulation:
 
     def connection_stats(self) -> dict:
         """Connections in use: fluid-fluid slots, fluid-boundary, stuck particles."""
-        return dict(self._solver.connection_stats())
+        stats = dict(self._solver.connection_stats())
+        if int(self._solver.state()["n_active"]) - self.boundary_count > self.fluid_count:
+            # This step moved particles out of the box: fluid_count and the accessors leave
+            # them out now, the core's count only from the next step's sort on (with the
+            # last of a gel gone: fluid_count 0 and 40 connections). Counted without them,
+            # from the state (a copy, made only on such a step).
+            stats["fluid_connections"] = self._fluid_connections(
+                self._snapshot()["fluid_active"], int(stats["connections_per_particle"]))
+        return stats
+
+    def _fluid_connections(self, active: np.ndarray, stride: int) -> int:
+        """Live fluid-fluid connection slots (rest >= 0) of particles `active` by id whose
+        partner is active too, as the core counts them."""
+        st = self._solver.save_state()
+        nf = self.initial_fluid_count
+        if stride == 0 or len(st["conn_count"]) != nf:
+            return 0
+        live = np.arange(stride)[None, :] < st["conn_count"][:, None]
+        live &= st["conn_rest"].reshape(nf, stride) >= 0.0
+        partner = np.where(live, st["conn_partner"].reshape(nf, stride), 0)
+        return int((live & active[:, None] & active[partner]).sum())
 
     def _snapshot(self) -> dict:
         step = self.step_count
