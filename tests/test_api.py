@@ -248,3 +248,25 @@ def test_connection_stats_leave_out_particles_removed_this_step():
             assert sim.connection_stats()["fluid_connections"] == connections_among(sim)
     assert counts[-1] == 0 and len(counts) > 2, counts
     assert sim.connection_stats()["fluid_connections"] == 0
+
+
+def test_load_scene_takes_paths_only():
+    # An int went to open() as a file descriptor: 0 read stdin (a hang at a terminal) and
+    # the `with` closed it; 1 closed stdout. None and bytes raised TypeError.
+    code = textwrap.dedent("""
+        import os, sys, vesph
+        for bad in (0, 1, None, b"scenes/sphere.toml", 2.5):
+            try:
+                vesph.load_scene(bad)
+            except vesph.VesphError as exc:
+                print("refused:", exc, flush=True)
+        os.fstat(0), os.fstat(1)  # still open
+    """)
+    r = subprocess.run([sys.executable, "-c", code], input="", capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 0, r.stderr[-500:]
+    lines = r.stdout.splitlines()
+    assert len(lines) == 5 and all(
+        line.startswith("refused: load_scene: expected the path of a scene file")
+        for line in lines), r.stdout
+    assert vesph.load_scene(str(builtin_scene_path("sphere"))).name == "sphere"

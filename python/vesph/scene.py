@@ -15,6 +15,7 @@ import copy
 import difflib
 import math
 import numbers
+import os
 import sys
 from collections.abc import Mapping
 from importlib import resources
@@ -623,6 +624,11 @@ def scene_from_dict(
 def load_scene(path: str | Path, overrides: dict[str, Any] | None = None) -> Scene:
     """Read and validate a TOML scene file; ``overrides`` maps dotted keys to values."""
     source = str(path)
+    # open() takes an int as a file descriptor: load_scene(0) read stdin, load_scene(1)
+    # closed stdout; None and bytes raised TypeError.
+    if not isinstance(path, (str, os.PathLike)):
+        raise SceneError(f"load_scene: expected the path of a scene file (str or Path), got "
+                         f"{type(path).__name__}")
     if tomllib is None:  # pragma: no cover - Python 3.10 without tomli
         raise SceneError(f"{source}: reading TOML needs Python >= 3.11 or the 'tomli' package")
     try:
