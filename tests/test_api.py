@@ -270,3 +270,20 @@ def test_load_scene_takes_paths_only():
         line.startswith("refused: load_scene: expected the path of a scene file")
         for line in lines), r.stdout
     assert vesph.load_scene(str(builtin_scene_path("sphere"))).name == "sphere"
+
+
+def test_load_scene_overrides_take_numpy_values():
+    # np.int64 and np.bool_ were refused ("expected an integer, got np.int64(3)").
+    scene = vesph.load_scene(builtin_scene_path("sphere"), overrides={
+        "output.checkpoint_every": np.int64(3), "domain.stick": np.bool_(True),
+        "simulation.dp": np.float32(0.05), "simulation.gravity": np.array([0.0, 0.0, -1.0]),
+        "fluid.shapes.0.center": np.arange(3) * 0.1 + 0.2})
+    assert scene.output.checkpoint_every == 3 and scene.domain.stick is True
+    assert scene.simulation.gravity == (0.0, 0.0, -1.0)
+    assert np.allclose(scene.fluid.shapes[0].center, (0.2, 0.3, 0.4))
+    table = vesph.load_scene(builtin_scene_path("sphere"),
+                             overrides={"domain": {"stick": np.bool_(True)}})
+    assert table.domain.stick is True
+    with pytest.raises(vesph.SceneError, match="output.checkpoint_every"):
+        vesph.load_scene(builtin_scene_path("sphere"),
+                         overrides={"output.checkpoint_every": np.float64(2.5)})

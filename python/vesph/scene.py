@@ -609,6 +609,7 @@ def scene_from_dict(
     for key, value in (overrides or {}).items():
         if not isinstance(key, str) or not key:
             raise SceneError(f"{source}: override key {key!r}: expected a dotted key string")
+        value = _plain(value)
         _apply_override(
             data, key, parse_override_value(value) if isinstance(value, str) else value, source
         )
@@ -619,6 +620,18 @@ def scene_from_dict(
         raise SceneError(validation_message(source, errors, _SHAPE_MODELS, _key_hint)) from None
     scene._source = source
     return scene
+
+
+def _plain(value: Any) -> Any:
+    """An override value with numpy scalars and arrays as Python ones: np.int64(3) and
+    np.True_ were refused ("expected an integer, got np.int64(3)"; float64 is a float)."""
+    if isinstance(value, (np.generic, np.ndarray)):
+        return value.tolist()
+    if isinstance(value, Mapping):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value
 
 
 def load_scene(path: str | Path, overrides: dict[str, Any] | None = None) -> Scene:
