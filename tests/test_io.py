@@ -192,6 +192,35 @@ def test_bad_input_to_writer_names_the_file(tmp_path):
     assert not list(tmp_path.iterdir())
 
 
+@pytest.mark.parametrize("positions, point_data, message", [
+    # Each raised from numpy or Python instead: ValueError, AttributeError, TypeError.
+    ([["a", "b", "c"]], None, "positions are not an"),
+    ([[1, 2, 3], [1, 2]], None, "positions are not an"),
+    (np.zeros((4, 3)), [("density", np.zeros(4))], "point data must be a dict"),
+    (np.zeros((4, 3)), {1: np.zeros(4)}, "point data name 1 is not"),
+    (np.zeros((4, 3)), {"d": [[1.0], [2.0, 3.0], [], [4.0]]}, "point data 'd' is not"),
+    (np.zeros((4, 3)), {"e": np.zeros((4, 0))}, r"point data 'e' has shape \(4, 0\)"),
+])
+def test_writer_refuses_what_is_not_arrays_of_numbers(tmp_path, positions, point_data, message):
+    for fmt in ("vtp", "ply"):
+        with pytest.raises(FrameError, match=rf"a\.{fmt}: {message}"):
+            write_frame(tmp_path / f"a.{fmt}", positions, point_data)
+    assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("point_data, twice", [
+    ({"x": np.zeros(4)}, "x"),  # the positions' own names
+    ({"velocity": np.zeros((4, 3)), "vx": np.zeros(4)}, "vx"),
+    ({"a": np.zeros((4, 2)), "a_1": np.zeros(4)}, "a_1"),
+])
+def test_ply_names_written_twice_are_refused(tmp_path, point_data, twice):
+    # PLY's names are one flat list: numpy raised "field 'x' occurs more than once".
+    with pytest.raises(FrameError, match=rf"a\.ply: PLY property '{twice}' would be written"):
+        write_frame(tmp_path / "a.ply", np.zeros((4, 3)), point_data)
+    frame = read_frame(write_frame(tmp_path / "a.vtp", np.zeros((4, 3)), point_data))
+    assert set(frame.point_data) == set(point_data)  # VTP names its arrays apart
+
+
 @pytest.mark.parametrize("fmt", ["vtp", "ply"])
 def test_truncated_and_corrupt_frames_raise_frame_error(tmp_path, fmt):
     positions, point_data = sample(50)

@@ -199,20 +199,31 @@ def write_json_atomic(path: str | os.PathLike, obj: Any) -> None:
 
 
 def _check_arrays(path: Path, positions: Any, point_data: Mapping[str, Any] | None):
-    pos = np.ascontiguousarray(positions, dtype="<f4")
+    # (Text, ragged lists or a list of pairs raised numpy's ValueError / AttributeError.)
+    try:
+        pos = np.ascontiguousarray(positions, dtype="<f4")
+    except (TypeError, ValueError) as exc:
+        raise FrameError(f"{path}: positions are not an (N, 3) array of numbers ({exc})"
+                         ) from None
     if pos.ndim != 2 or pos.shape[1] != 3:
         raise FrameError(f"{path}: positions must have shape (N, 3), got {pos.shape}")
     n = pos.shape[0]
+    if point_data is not None and not isinstance(point_data, Mapping):
+        raise FrameError(f"{path}: point data must be a dict of names to arrays, got "
+                         f"{type(point_data).__name__}")
     data: dict[str, np.ndarray] = {}
     for name, values in (point_data or {}).items():
-        if not _NAME_RE.match(name):
+        if not isinstance(name, str) or not _NAME_RE.match(name):
             raise FrameError(f"{path}: point data name {name!r} is not a plain identifier")
-        arr = np.asarray(values)
+        try:
+            arr = np.asarray(values)
+        except ValueError as exc:
+            raise FrameError(f"{path}: point data {name!r} is not an array ({exc})") from None
         if arr.dtype == np.bool_:
             arr = arr.astype(np.uint8)
         if arr.dtype.kind not in "fiu" or arr.dtype.str[1:] not in _VTK_TYPES:
             raise FrameError(f"{path}: point data {name!r} has unsupported dtype {arr.dtype}")
-        if arr.ndim not in (1, 2) or arr.shape[0] != n:
+        if arr.ndim not in (1, 2) or arr.shape[0] != n or arr.ndim == 2 and arr.shape[1] == 0:
             raise FrameError(
                 f"{path}: point data {name!r} has shape {arr.shape}, expected ({n},) or ({n}, k)"
             )
@@ -308,6 +319,13 @@ def _ply_columns(path: Path, data: dict[str, np.ndarray]) -> list[tuple[str, np.
 
 def _write_ply(f, path: Path, pos: np.ndarray, data: dict[str, np.ndarray]) -> None:
     columns = [("x", pos[:, 0]), ("y", pos[:, 1]), ("z", pos[:, 2])] + _ply_columns(path, data)
+    # PLY has one flat list of names: data "x", or "vx" beside "velocity", raised numpy's
+    # "field 'x' occurs more than once".
+    names = [name for name, _ in columns]
+    if len(set(names)) != len(names):
+        twice = next(name for name in names if names.count(name) > 1)
+        raise FrameError(f"{path}: PLY property {twice!r} would be written twice (the "
+                         f"positions are x y z, 3-vectors name_0.. or vx vy vz, nx ny nz)")
     dtype = np.dtype([(name, col.dtype.newbyteorder("<")) for name, col in columns])
     record = np.empty(pos.shape[0], dtype=dtype)
     for name, col in columns:
