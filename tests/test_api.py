@@ -250,6 +250,29 @@ def test_connection_stats_leave_out_particles_removed_this_step():
     assert sim.connection_stats()["fluid_connections"] == 0
 
 
+def test_stuck_particles_that_left_the_run_are_not_counted(stepped):
+    # Stuck particles put below the floor leave the run at the next step; their wall rows
+    # stayed in the counts for good (the core summed bcount over every id).
+    sim, state = stepped
+    stuck = np.nonzero(state["bcount"])[0]
+    assert len(stuck) > 0
+    moved = edited(state)
+    ids = moved["ids"].astype(np.int64)
+    where = np.nonzero(np.isin(ids, stuck))[0]  # rows of the stuck ids
+    moved["pos"][where, 2] = -1.0
+    sim2 = vesph.Simulation(coarse(**{"domain.stick": True}), backend="cpu")
+    sim2.load_state(moved)
+    for steps in (1, 1, 1):
+        sim2.step(steps)
+        stats = sim2.connection_stats()
+        bcount = sim2.save_state()["bcount"]
+        active = np.zeros(len(bcount), bool)
+        active[sim2.ids()] = True
+        assert not active[stuck].any()
+        assert stats["stuck_particles"] == np.count_nonzero(bcount[active])
+        assert stats["boundary_connections"] == int(bcount[active].sum())
+
+
 def test_load_scene_takes_paths_only():
     # An int went to open() as a file descriptor: 0 read stdin (a hang at a terminal) and
     # the `with` closed it; 1 closed stdout. None and bytes raised TypeError.

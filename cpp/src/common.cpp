@@ -206,9 +206,10 @@ ConnectionStats count_connections(const InitialState& init, const std::vector<in
       c.fluid_connections +=
           conn_rest[id * stride + k] >= 0.0f && active(conn_partner[id * stride + k]) ? 1 : 0;
   }
-  for (uint8_t b : bcount) {
-    c.boundary_connections += b;
-    c.stuck_particles += b > 0 ? 1 : 0;
+  for (uint32_t id = 0; id < bcount.size(); ++id) {  // by id; a removed particle's row stays
+    if (!active(id)) continue;
+    c.boundary_connections += bcount[id];
+    c.stuck_particles += bcount[id] > 0 ? 1 : 0;
   }
   return c;
 }

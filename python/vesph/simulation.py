@@ -469,21 +469,26 @@ class Simulation:
             # them out now, the core's count only from the next step's sort on (with the
             # last of a gel gone: fluid_count 0 and 40 connections). Counted without them,
             # from the state (a copy, made only on such a step).
-            stats["fluid_connections"] = self._fluid_connections(
-                self._snapshot()["fluid_active"], int(stats["connections_per_particle"]))
+            stats.update(self._connections_among(
+                self._snapshot()["fluid_active"], int(stats["connections_per_particle"])))
         return stats
 
-    def _fluid_connections(self, active: np.ndarray, stride: int) -> int:
-        """Live fluid-fluid connection slots (rest >= 0) of particles `active` by id whose
-        partner is active too, as the core counts them."""
+    def _connections_among(self, active: np.ndarray, stride: int) -> dict:
+        """The core's counts for the particles `active` by id only: live fluid-fluid slots
+        (rest >= 0) whose partner is active too, wall connections and stuck particles."""
         st = self._solver.save_state()
         nf = self.initial_fluid_count
-        if stride == 0 or len(st["conn_count"]) != nf:
-            return 0
-        live = np.arange(stride)[None, :] < st["conn_count"][:, None]
-        live &= st["conn_rest"].reshape(nf, stride) >= 0.0
-        partner = np.where(live, st["conn_partner"].reshape(nf, stride), 0)
-        return int((live & active[:, None] & active[partner]).sum())
+        out = {"fluid_connections": 0}
+        if stride and len(st["conn_count"]) == nf:
+            live = np.arange(stride)[None, :] < st["conn_count"][:, None]
+            live &= st["conn_rest"].reshape(nf, stride) >= 0.0
+            partner = np.where(live, st["conn_partner"].reshape(nf, stride), 0)
+            out["fluid_connections"] = int((live & active[:, None] & active[partner]).sum())
+        if len(st["bcount"]) == nf:
+            bcount = st["bcount"].astype(np.int64) * active
+            out.update(boundary_connections=int(bcount.sum()),
+                       stuck_particles=int(np.count_nonzero(bcount)))
+        return out
 
     def _snapshot(self) -> dict:
         step = self.step_count
