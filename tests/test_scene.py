@@ -264,6 +264,14 @@ def test_a_table_override_sets_its_keys_and_keeps_the_others():
     assert scene.fluid.shapes[0].type == "box" and not hasattr(scene.fluid.shapes[0], "radius")
 
 
+@pytest.mark.parametrize("key, value", [("fluid.c0", 1e300), ("simulation.dp", 1e39),
+                                        ("simulation.gravity", [0.0, 0.0, -1e300])])
+def test_numbers_beyond_float32_are_refused_at_their_key(key, value):
+    # float32(1e300) is inf: c0 = 1e300 gave dt = 0 and a run that never advanced.
+    message = scene_error(load_scene, SCENES / "sphere.toml", overrides={key: value})
+    assert f"{key}: expected " in message and "3.4e38" in message
+
+
 def test_parse_override():
     assert parse_override("fluid.correction=0.001") == ("fluid.correction", 0.001)
     assert parse_override("domain.stick=true") == ("domain.stick", True)

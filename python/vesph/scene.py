@@ -50,12 +50,18 @@ else:  # pragma: no cover - Python 3.10
 # ----------------------------------------------------------------------------- value types
 
 
+_FLOAT32_MAX = 3.4028234663852886e38
+
+
 def _number(value: Any) -> float:
     """Accept an int or float (not a bool, not a string) that is finite."""
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise PydanticCustomError("vesph_type", "expected a number")
     if not math.isfinite(float(value)):
         raise PydanticCustomError("vesph_type", "expected a finite number")
+    if abs(float(value)) > _FLOAT32_MAX:  # the core computes in float32: it would be inf
+        raise PydanticCustomError("vesph_type", "expected a number of at most 3.4e38 in "
+                                  "magnitude (the solver computes in float32)")
     return float(value)
 
 
@@ -101,7 +107,11 @@ def _vec3(value: Any) -> tuple[float, float, float]:
         raise PydanticCustomError("vesph_type", "expected a list of 3 numbers [x, y, z]")
     try:
         return tuple(_number(x) for x in value)
-    except PydanticCustomError:
+    except PydanticCustomError as exc:
+        if "float32" in exc.message():
+            raise PydanticCustomError("vesph_type", "expected a list of 3 numbers of at most "
+                                      "3.4e38 in magnitude (the solver computes in float32)"
+                                      ) from None
         raise PydanticCustomError("vesph_type", "expected a list of 3 finite numbers") from None
 
 
