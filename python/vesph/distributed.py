@@ -19,7 +19,6 @@ request, `make_ranks(force_mpi=True)`): `import vesph` and single-rank runs neve
 from __future__ import annotations
 
 import math
-import numbers
 import os
 import time
 import warnings
@@ -30,8 +29,9 @@ import numpy as np
 from vesph.errors import BackendError, VesphError, VesphWarning
 from vesph.initial import InitialState, build_initial_state
 from vesph.scene import Scene
-from vesph.simulation import (Simulation, _core, resolve_backend, scene_and_threads,
-                              solver_parameters, time_step_collapse, warn_initial_state)
+from vesph.simulation import (Simulation, _core, advance_to_arguments, resolve_backend,
+                              scene_and_threads, solver_parameters, step_count_argument,
+                              time_step_collapse, warn_initial_state)
 
 # Boundary connection slots per fluid particle (the core's kMaxBoundaryConnections).
 MAX_BOUNDARY_CONNECTIONS = int(_core().max_boundary_connections)
@@ -780,16 +780,12 @@ class DistributedSimulation:
 
     def step(self, n: int = 1) -> None:
         """Advance exactly n steps (collective)."""
-        if isinstance(n, bool) or not isinstance(n, numbers.Integral) or n < 0:
-            raise VesphError(f"step count must be an integer >= 0, got {n!r}")
-        for _ in range(int(n)):
+        for _ in range(step_count_argument(n)):
             self._step_once()
 
     def advance_to(self, t: float, max_steps: int = 2**62) -> None:
         """Step until the simulated time reaches t (the last step ends at or just past t)."""
-        if not math.isfinite(float(t)):  # inf: steps forever
-            raise VesphError(f"advance_to needs a finite time, got {t!r}")
-        t, max_steps = float(t), int(max_steps)
+        t, max_steps = advance_to_arguments(t, max_steps)
         done = 0
         while self.time < t and done < max_steps:
             self._step_once()

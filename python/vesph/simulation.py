@@ -216,7 +216,7 @@ def _available_ram() -> int | None:
     return None
 
 
-def _step_count(n, what: str) -> int:
+def step_count_argument(n, what: str = "step count") -> int:
     """`n` steps as the core's int64, VesphError unless an integer in [0, 2^63)."""
     # A float was truncated (1.7: one step), a negative or True taken as 0 or 1, and a
     # count past int64 raised a TypeError listing the core's whole signature.
@@ -224,6 +224,14 @@ def _step_count(n, what: str) -> int:
             0 <= n < 2**63):
         raise VesphError(f"{what} must be an integer in [0, 2**63), got {n!r}")
     return int(n)
+
+
+def advance_to_arguments(t, max_steps) -> tuple[float, int]:
+    """advance_to's (t, max_steps) checked (`Simulation` and `DistributedSimulation`)."""
+    # A string ("0.1") was parsed and None or a complex number raised TypeError.
+    if isinstance(t, bool) or not isinstance(t, numbers.Real) or not math.isfinite(t):
+        raise VesphError(f"advance_to needs a finite time, got {t!r}")
+    return float(t), step_count_argument(max_steps, "advance_to: max_steps")
 
 
 class Simulation:
@@ -276,15 +284,12 @@ class Simulation:
     # --- stepping -----------------------------------------------------------------------
     def step(self, n: int = 1) -> None:
         """Advance exactly n steps."""
-        self._run(float("inf"), _step_count(n, "step count"))
+        self._run(float("inf"), step_count_argument(n))
 
     def advance_to(self, t: float, max_steps: int = 2**62) -> None:
         """Step until the simulated time reaches t (the last step ends at or just past t),
         at most `max_steps` steps; a time already reached takes none."""
-        # A string ("0.1") was parsed and None or a complex number raised TypeError.
-        if isinstance(t, bool) or not isinstance(t, numbers.Real) or not math.isfinite(t):
-            raise VesphError(f"advance_to needs a finite time, got {t!r}")
-        self._run(float(t), _step_count(max_steps, "advance_to: max_steps"))
+        self._run(*advance_to_arguments(t, max_steps))
 
     def _run(self, t_stop: float, max_steps: int) -> None:
         try:
