@@ -4,7 +4,6 @@ files are refused in one line (issue 6)."""
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
