@@ -85,6 +85,38 @@ def test_load_state_with_bad_indices_is_refused_not_a_crash(case):
     assert r.stdout.count("\n") == 1, r.stdout
 
 
+@pytest.mark.parametrize("case", sorted(CRASHED))
+def test_the_core_refuses_bad_indices_itself(case):
+    # The core's own check (DistributedSimulation hands the ranks' states to it directly).
+    key, value, _ = CRASHED[case]
+    code = textwrap.dedent(f"""
+        import sys, vesph
+        from vesph.scene import builtin_scene_path
+        scene = vesph.load_scene(builtin_scene_path("sphere"), overrides={{
+            "simulation.dp": 0.05, "domain.stick": True}})
+        sim = vesph.Simulation(scene, backend="cpu")
+        sim.advance_to(0.2)
+        st = sim.save_state()
+        if {key!r} == "pos":
+            st["pos"][:, 3] = 7.0
+        else:
+            st[{key!r}][:] = {value!r}
+        if {key!r} == "bpartner":
+            st["bcount"][:] = 4
+        try:
+            sim._solver.load_state(st)
+        except Exception as exc:
+            print("refused:", exc)
+            sys.exit(0)
+        sim.step(3)
+        print("loaded and stepped")
+    """)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, f"exit {r.returncode}: {r.stdout}{r.stderr[-500:]}"
+    assert r.stdout.startswith("refused: checkpoint holds"), r.stdout
+
+
 @pytest.mark.parametrize("changes, message", [
     ({"time": float("nan")}, "time nan is not finite"),  # loaded: advance_to then never stepped
     ({"dt": -1e-4}, "dt = -0.0001"),  # loaded: the next step ran time backwards

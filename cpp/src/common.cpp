@@ -236,6 +236,26 @@ void check_state(const InitialState& init, const BackendState& st) {
     throw InputError(init.params.verlet
                          ? "checkpoint has no previous-step state for the Verlet integrator"
                          : "checkpoint holds Verlet state, the scene's integrator is not Verlet");
+  if (!(std::isfinite(st.step.time) && std::isfinite(st.step.dt) && st.step.dt > 0.0))
+    throw InputError("checkpoint's time is not finite or its time step not a finite number > 0");
+  // Indices the step follows unchecked: a wrong one would read out of bounds.
+  const size_t stride = init.conn_stride;
+  for (uint32_t id = 0; id < st.conn_count.size(); ++id) {
+    if (st.conn_count[id] > stride)
+      throw InputError("checkpoint holds more connections per particle than its slots");
+    for (uint32_t k = 0; k < st.conn_count[id]; ++k)
+      if (st.conn_partner[id * stride + k] >= nf)
+        throw InputError("checkpoint holds a connection to a particle that is not fluid");
+  }
+  for (uint32_t id = 0; id < st.bcount.size(); ++id) {
+    if (st.bcount[id] > kMaxBoundaryConnections)
+      throw InputError("checkpoint holds more wall connections per particle than its slots");
+    for (uint32_t k = 0; k < st.bcount[id]; ++k) {
+      const uint32_t b = st.bpartner[size_t(id) * kMaxBoundaryConnections + k];
+      if (b < nf || b >= n)
+        throw InputError("checkpoint holds a wall connection to a particle that is not a wall");
+    }
+  }
   std::vector<uint8_t> seen(n, 0);
   for (uint32_t i = 0; i < n; ++i) {
     if (st.ids[i] >= n || seen[st.ids[i]]) throw InputError("checkpoint ids are not a permutation");
@@ -243,6 +263,9 @@ void check_state(const InitialState& init, const BackendState& st) {
     // Walls never move and keep their index range.
     if ((i < n - nf) != (st.ids[i] >= nf))
       throw InputError("checkpoint layout does not match the scene's boundary");
+    if (st.ids[i] < nf && !(st.pos[i].w >= 0.0f && st.pos[i].w < float(init.params.n_materials)))
+      throw InputError("checkpoint holds a material that is not the scene's (particle id " +
+                       std::to_string(st.ids[i]) + ")");
     // Particles in the run (walls, then the fluid still in the domain) are finite: a NaN
     // would only show as a blow-up frames later.
     if (i < st.step.n_active) {
