@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
-import json
 import math
 import platform
 from pathlib import Path
@@ -18,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from vesph.errors import VesphError
+from vesph.io import write_json_atomic
 from vesph.provenance import cpu_build, git_commit
 from vesph.scene import builtin_scene_path, load_scene
 from vesph.simulation import Simulation, available_backends, check_memory
@@ -235,10 +235,12 @@ def run_bench_cli(args: argparse.Namespace) -> int:
         if (label, "cpu") in by and (label, "cuda") in by:
             console.print(f"{label}: CUDA speedup over CPU "
                           f"{by[(label, 'cpu')]['ms_median'] / by[(label, 'cuda')]['ms_median']:.1f}x")
-    out.write_text(json.dumps({
+    # Temp file then rename: a bench killed (or a disk full) while writing leaves the last
+    # results file whole, never half of one.
+    write_json_atomic(out, {
         "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "commit": git_commit(), "host": platform.node(), "cpu": _cpu_name(),
         "cpu_build": cpu_build(),
-        "results": rows}, indent=2))
+        "results": rows})
     console.print(f"wrote {out}")
     return 0

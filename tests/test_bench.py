@@ -1,0 +1,48 @@
+"""`vesph bench`: what its table and JSON say was measured, its options' one-line errors,
+and the provenance of its results."""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import signal
+import subprocess
+import sys
+
+import pytest
+
+from vesph.cli import main
+
+# The smallest bench that runs: a 2k sphere, one step, no warm-up.
+TINY = ["--sizes", "2k", "--backends", "cpu", "--steps", "1", "--warmup", "0"]
+
+
+def one_line_error(capsys, code: int) -> str:
+    assert code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    return err
+
+
+def bench(*argv: str, env: dict | None = None, preexec_fn=None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "vesph.cli", "bench", *argv],
+                          capture_output=True, text=True, timeout=120,
+                          env={**os.environ, **(env or {})}, preexec_fn=preexec_fn)
+
+
+def test_results_file_is_never_left_half_written(tmp_path):
+    # A results file cut short (disk full, killed mid-write): the file of the last bench
+    # stays whole and no temp file is left. RLIMIT_FSIZE makes any write past 256 bytes fail.
+    out = tmp_path / "b.json"
+    old = json.dumps({"results": []})
+    out.write_text(old)
+
+    def small_files():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # EFBIG, not death by the signal
+        resource.setrlimit(resource.RLIMIT_FSIZE, (256, 256))
+
+    r = bench(*TINY, "--json", str(out), preexec_fn=small_files)
+    assert r.returncode == 2 and "b.json" in r.stderr, r.stderr
+    assert out.read_text() == old
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["b.json"]
