@@ -46,3 +46,40 @@ def test_results_file_is_never_left_half_written(tmp_path):
     assert r.returncode == 2 and "b.json" in r.stderr, r.stderr
     assert out.read_text() == old
     assert sorted(p.name for p in tmp_path.iterdir()) == ["b.json"]
+
+
+def test_auto_backend_rows_are_the_backend_that_ran(tmp_path):
+    # --backends auto: the row, its printed line and --cpu-steps go by the backend that ran
+    # (the line said "2k auto", and a CPU row under auto took --steps, not --cpu-steps).
+    from vesph.simulation import resolve_backend
+
+    ran = resolve_backend("auto")
+    out = tmp_path / "b.json"
+    r = bench("--sizes", "2k", "--backends", "auto", "--steps", "2", "--cpu-steps", "1",
+              "--warmup", "0", "--json", str(out))
+    assert r.returncode == 0, r.stderr
+    row = json.loads(out.read_text())["results"][0]
+    assert row["backend"] == ran and row["steps"] == (1 if ran == "cpu" else 2)
+    assert f"2k {ran}: " in r.stdout
+
+
+@pytest.mark.parametrize("backends, words", [
+    ("cpu,cpu", "twice"),  # timed twice, one row hidden behind the other in the speed-up
+    ("", "unknown backend ''"),  # an unset variable: it ran every backend found
+    ("cpu,gpu", "unknown backend 'gpu'"),
+])
+def test_bad_backends_are_one_line(capsys, tmp_path, backends, words):
+    out = tmp_path / "b.json"
+    code = main(["bench", *TINY, "--backends", backends, "--json", str(out)])
+    err = one_line_error(capsys, code)
+    assert "--backends" in err and words in err
+    assert "ms/step" not in capsys.readouterr().out and not out.exists()
+
+
+def test_cuda_without_a_gpu_is_one_line(capsys, tmp_path):
+    from vesph.simulation import available_backends
+
+    if "cuda" in available_backends():
+        pytest.skip("a CUDA GPU is here")
+    code = main(["bench", *TINY, "--backends", "cuda", "--json", str(tmp_path / "b.json")])
+    assert "backend 'cuda' is not available" in one_line_error(capsys, code)

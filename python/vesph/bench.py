@@ -16,11 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
-from vesph.errors import VesphError
+from vesph.errors import BackendError, VesphError
 from vesph.io import write_json_atomic
 from vesph.provenance import cpu_build, git_commit
 from vesph.scene import builtin_scene_path, load_scene
-from vesph.simulation import Simulation, available_backends, check_memory
+from vesph.simulation import (Simulation, available_backends, check_memory,
+                              resolve_backend)
 
 # SPEC §3: dp = 0.2 (4 pi / (3 N))^(1/3) puts N fluid particles in the r = 0.2 sphere.
 TABLE1 = {"100k": 100_000, "300k": 300_000, "500k": 500_000, "750k": 750_000, "1M": 1_000_000}
@@ -56,6 +57,21 @@ def _size(text: str) -> int:
         raise VesphError(f"particle count {text!r}: expected a number >= 1, optionally with "
                          "k or M (100k, 1.37M)")
     return int(n)
+
+
+def _backends(text: str | None) -> list[str]:
+    """--backends as backend names ("auto" resolved: the rows, --cpu-steps and the speed-up
+    line go by the backend that ran); VesphError for one unknown, unavailable or repeated."""
+    if text is None:
+        return available_backends()
+    try:
+        names = [resolve_backend(b.strip()) for b in text.split(",")]
+    except BackendError as exc:
+        raise VesphError(f"--backends {text!r}: {exc}") from None
+    if len(set(names)) < len(names):
+        raise VesphError(f"--backends {text!r} names a backend twice (auto is "
+                         f"{resolve_backend('auto')} here)")
+    return names
 
 
 def _cpu_name() -> str:
@@ -145,7 +161,9 @@ def add_bench_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sizes", default=None,
                    help="fluid particle counts of the sphere and control cases, e.g. 100k,1M "
                         f"(default {TABLE1_SIZES})")
-    p.add_argument("--backends", default=None, help="cpu,cuda (default: all available)")
+    p.add_argument("--backends", default=None,
+                   help="cpu,cuda or auto (the GPU if found, else the CPU); default: all "
+                        "available")
     p.add_argument("--steps", type=positive_int, default=100, help="timed steps per size")
     p.add_argument("--warmup", type=non_negative_int, default=10)
     p.add_argument("--cpu-steps", type=positive_int, default=None,
@@ -175,7 +193,7 @@ def run_bench_cli(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    backends = args.backends.split(",") if args.backends else available_backends()
+    backends = _backends(args.backends)
     out = Path(args.json or "bench.json")
     _probe_json(out)
     rows = []
