@@ -83,3 +83,20 @@ def test_cuda_without_a_gpu_is_one_line(capsys, tmp_path):
         pytest.skip("a CUDA GPU is here")
     code = main(["bench", *TINY, "--backends", "cuda", "--json", str(tmp_path / "b.json")])
     assert "backend 'cuda' is not available" in one_line_error(capsys, code)
+
+
+def argparse_error(capsys, argv: list[str]) -> str:
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--help" in err and not err.startswith("usage"), err
+    return err
+
+
+@pytest.mark.parametrize("option", ["--steps", "--warmup", "--cpu-steps", "--threads"])
+def test_counts_past_the_cores_int_are_one_line(capsys, tmp_path, option):
+    # The core takes a C int: 2^31 steps ended in a TypeError and its traceback.
+    err = argparse_error(capsys, ["bench", *TINY, option, str(2**31),
+                                  "--json", str(tmp_path / "b.json")])
+    assert option in err and "2147483647" in err

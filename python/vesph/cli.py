@@ -206,13 +206,18 @@ non_negative_float = _finite_float(True)  # --settle
 
 
 def _int_at_least(low: int):
+    """An argparse type: an integer in [low, 2^31), what the core's int arguments take
+    (`vesph bench --steps 3000000000` ended in a TypeError listing the core's signature)."""
+    high = 2**31 - 1
+
     def parse(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
             value = low - 1
-        if value < low:
-            raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {text!r}")
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"expected an integer from {low} to {high}, got "
+                                             f"{text!r}")
         return value
 
     return parse
