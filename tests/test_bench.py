@@ -100,3 +100,43 @@ def test_counts_past_the_cores_int_are_one_line(capsys, tmp_path, option):
     err = argparse_error(capsys, ["bench", *TINY, option, str(2**31),
                                   "--json", str(tmp_path / "b.json")])
     assert option in err and "2147483647" in err
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--sizes", ""], "particle count ''"),  # an unset variable: it ran the whole Table 1
+    (["--json", ""], "--json is empty"),  # an unset variable: it wrote ./bench.json
+])
+def test_empty_and_conflicting_options_are_one_line(capsys, tmp_path, monkeypatch, argv,
+                                                    words):
+    import vesph.bench
+
+    timed = []
+    monkeypatch.setattr(vesph.bench, "measure", lambda *a, **k: timed.append(a) or {})
+    monkeypatch.chdir(tmp_path)
+    rest = ["--backends", "cpu", "--steps", "1", "--warmup", "0"]
+    if "--json" not in argv:
+        rest += ["--json", str(tmp_path / "b.json")]
+    code = main(["bench", *rest, *argv])
+    assert words in one_line_error(capsys, code)
+    assert not timed and not list(tmp_path.iterdir())
+
+
+def fake_measure(scene, backend, steps, warmup, threads=None, settle=0.0):
+    """measure()'s row without the run (a 1M sphere is not timed in a test)."""
+    return {"backend": backend, "device": "test", "fluid": 1, "boundary": 1, "steps": steps,
+            "warmup": warmup, "ms_median": 1.0, "ms_p10": 1.0, "ms_p90": 1.0, "ms_mean": 1.0,
+            "stages_ms_mean": {}, "bytes_per_particle": 1.0}
+
+
+def test_size_labels_are_stripped_and_matched_to_table1(capsys, tmp_path, monkeypatch):
+    # "1000000, 100K": the label kept its space, and sizes written otherwise than Table 1's
+    # names lost the paper's column (the same spheres: dp comes from the count).
+    import vesph.bench
+
+    monkeypatch.setattr(vesph.bench, "measure", fake_measure)
+    out = tmp_path / "b.json"
+    code = main(["bench", "--sizes", "1000000, 100K", "--backends", "cpu", "--json", str(out)])
+    assert code == 0
+    assert [r["size"] for r in json.loads(out.read_text())["results"]] == ["1000000", "100K"]
+    rows = [line for line in capsys.readouterr().out.splitlines() if "│ test " in line]
+    assert len(rows) == 2 and "5368" in rows[0] and "461" in rows[1], rows

@@ -74,6 +74,18 @@ def _backends(text: str | None) -> list[str]:
     return names
 
 
+def _labels(text: str) -> list[str]:
+    """--sizes as its labels, each stripped ("100k, 1M"); '' (an unset variable) is no size
+    (it ran the whole Table 1)."""
+    return [t.strip() for t in text.split(",")]
+
+
+def _table1_key(label: str) -> str | None:
+    """Table 1's name of a size however it was written (1m, 1000000: the paper's column)."""
+    n = _size(label)
+    return next((k for k, v in TABLE1.items() if v == n), None)
+
+
 def _cpu_name() -> str:
     """The CPU model ('model name' of /proc/cpuinfo on Linux, where platform.processor()
     is empty), else what platform knows."""
@@ -194,6 +206,8 @@ def run_bench_cli(args: argparse.Namespace) -> int:
     from rich.table import Table
 
     backends = _backends(args.backends)
+    if args.json is not None and not args.json.strip():  # `--json "$OUT"`, OUT unset
+        raise VesphError(f"--json is empty ({args.json!r}): give the results file's path")
     out = Path(args.json or "bench.json")
     _probe_json(out)
     rows = []
@@ -214,10 +228,11 @@ def run_bench_cli(args: argparse.Namespace) -> int:
         cases = [(label, load_scene(base, overrides={"simulation.dp": sphere_dp(_size(label)),
                                                      "fluid.correction": 0.01, **extra,
                                                      **chosen}))
-                 for label in (args.sizes or TABLE1_SIZES).split(",")]
+                 for label in _labels(TABLE1_SIZES if args.sizes is None else args.sizes)]
     else:
-        overrides = {**dam_break_overrides(_size(args.dambreak_particles)), **chosen}
-        cases = [(args.dambreak_particles,
+        label = _labels(args.dambreak_particles or "1.37M")[0]
+        overrides = {**dam_break_overrides(_size(label)), **chosen}
+        cases = [(label,
                   load_scene(builtin_scene_path("dam_break"), overrides=overrides))]
     for _, scene in cases:  # refused before any timing: a size that cannot fit in RAM
         for b in backends:
@@ -242,7 +257,8 @@ def run_bench_cli(args: argparse.Namespace) -> int:
                 "B/particle", "paper"):
         table.add_column(col, overflow="fold")
     for r in rows:
-        paper = ((PAPER_GPU if r["backend"] == "cuda" else PAPER_CPU).get(r["size"])
+        anchors = PAPER_GPU if r["backend"] == "cuda" else PAPER_CPU
+        paper = (anchors.get(_table1_key(r["size"]))
                  if r["case"] == "sphere" else None)  # the paper timed fixed connections only
         table.add_row(r["size"], str(r["fluid"]), str(r["boundary"]), r["backend"], r["device"],
                       f"{r['ms_median']:.3f}", f"{r['ms_p10']:.3f}-{r['ms_p90']:.3f}",
