@@ -105,6 +105,8 @@ def test_counts_past_the_cores_int_are_one_line(capsys, tmp_path, option):
 @pytest.mark.parametrize("argv, words", [
     (["--sizes", ""], "particle count ''"),  # an unset variable: it ran the whole Table 1
     (["--json", ""], "--json is empty"),  # an unset variable: it wrote ./bench.json
+    (["--dambreak-particles", "5M"], "--case dambreak"),  # ignored: the spheres were timed
+    (["--dambreak-particles", "5M", "--case", "control"], "--case dambreak"),
 ])
 def test_empty_and_conflicting_options_are_one_line(capsys, tmp_path, monkeypatch, argv,
                                                     words):

@@ -185,7 +185,7 @@ def add_bench_arguments(p: argparse.ArgumentParser) -> None:
                    help="sphere: the paper's Table 1; control: the same spheres with connection "
                         "control on (breaking, plasticity, merging); dambreak: the peer case "
                         "(c = 0, h = 2dp)")
-    p.add_argument("--dambreak-particles", default="1.37M",
+    p.add_argument("--dambreak-particles", default=None,
                    help="particles of the dam break case, fluid and walls together (default "
                         "1.37M, DualSPHysics' published run)")
     p.add_argument("--density-update", default=None, choices=["seed", "symplectic"],
@@ -222,6 +222,9 @@ def run_bench_cli(args: argparse.Namespace) -> int:
     if args.case == "dambreak" and args.sizes is not None:
         raise VesphError("--sizes sets the sphere cases' sizes; the dam break's is "
                          "--dambreak-particles")
+    if args.case != "dambreak" and args.dambreak_particles is not None:
+        raise VesphError(f"--dambreak-particles sets the dam break's size (--case dambreak); "
+                         f"the {args.case} case's are --sizes")
     if args.case in ("sphere", "control"):
         base = builtin_scene_path("sphere")
         extra = CONTROL_OVERRIDES if args.case == "control" else {}
