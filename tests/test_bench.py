@@ -142,3 +142,19 @@ def test_size_labels_are_stripped_and_matched_to_table1(capsys, tmp_path, monkey
     assert [r["size"] for r in json.loads(out.read_text())["results"]] == ["1000000", "100K"]
     rows = [line for line in capsys.readouterr().out.splitlines() if "│ test " in line]
     assert len(rows) == 2 and "5368" in rows[0] and "461" in rows[1], rows
+
+
+def test_settings_of_the_environment_are_recorded(tmp_path):
+    # VESPH_* knobs and OpenMP settings change the code timed; the JSON said nothing of
+    # them (device_all.sh's A/B files of one commit were indistinguishable).
+    out = tmp_path / "b.json"
+    env = {"VESPH_GRID_REACH": "3", "OMP_WAIT_POLICY": "passive", "VESPH_CPU_LANES": "0"}
+    r = bench(*TINY, "--json", str(out), env=env)
+    assert r.returncode == 0, r.stderr
+    data = json.loads(out.read_text())
+    assert {k: data["env"].get(k) for k in env} == env
+    from vesph import __version__
+
+    assert data["version"] == __version__
+    line = next(line for line in r.stdout.splitlines() if line.startswith("settings: "))
+    assert all(f"{k}={v}" in line.split() for k, v in env.items()), line

@@ -11,11 +11,13 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import math
+import os
 import platform
 from pathlib import Path
 
 import numpy as np
 
+from vesph import __version__
 from vesph.errors import BackendError, VesphError
 from vesph.io import write_json_atomic
 from vesph.provenance import cpu_build, git_commit
@@ -84,6 +86,14 @@ def _table1_key(label: str) -> str | None:
     """Table 1's name of a size however it was written (1m, 1000000: the paper's column)."""
     n = _size(label)
     return next((k for k, v in TABLE1.items() if v == n), None)
+
+
+def _knobs() -> dict[str, str]:
+    """The environment settings that change the code timed (VESPH_*: docs/ARCHITECTURE.md's
+    knobs; OMP_*/GOMP_*: threads, binding, waiting): two results files of one commit with
+    different knobs said nothing of them."""
+    return {k: v for k, v in sorted(os.environ.items())
+            if k.startswith(("VESPH_", "OMP_", "GOMP_"))}
 
 
 def _cpu_name() -> str:
@@ -267,6 +277,9 @@ def run_bench_cli(args: argparse.Namespace) -> int:
                       f"{r['ms_median']:.3f}", f"{r['ms_p10']:.3f}-{r['ms_p90']:.3f}",
                       f"{r['bytes_per_particle']:.0f}", f"{paper:g}" if paper else "")
     console.print(table)
+    if knobs := _knobs():  # the table's numbers are for these settings
+        console.print("settings: " + " ".join(f"{k}={v}" for k, v in knobs.items()),
+                      soft_wrap=True)
     by = {(r["size"], r["backend"]): r for r in rows}
     for label, _ in cases:
         if (label, "cpu") in by and (label, "cuda") in by:
@@ -277,7 +290,7 @@ def run_bench_cli(args: argparse.Namespace) -> int:
     write_json_atomic(out, {
         "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "commit": git_commit(), "host": platform.node(), "cpu": _cpu_name(),
-        "cpu_build": cpu_build(),
+        "cpu_build": cpu_build(), "version": __version__, "env": knobs,
         "results": rows})
     console.print(f"wrote {out}")
     return 0
