@@ -158,3 +158,34 @@ def test_settings_of_the_environment_are_recorded(tmp_path):
     assert data["version"] == __version__
     line = next(line for line in r.stdout.splitlines() if line.startswith("settings: "))
     assert all(f"{k}={v}" in line.split() for k, v in env.items()), line
+
+
+def test_commit_of_an_install_inside_a_checkout(tmp_path, monkeypatch):
+    # An installed package (a .venv ignored by the checkout it sits in) took that checkout's
+    # HEAD even when installed from another commit: its results named the wrong commit.
+    import shutil
+
+    import vesph.provenance as provenance
+
+    monkeypatch.delenv("VESPH_COMMIT", raising=False)
+    repo = tmp_path / "repo"
+    (repo / "python" / "vesph").mkdir(parents=True)
+    (repo / "python" / "vesph" / "__init__.py").write_text("x = 1\n")
+    (repo / ".gitignore").write_text(".venv/\n")
+
+    def git(*args: str) -> str:
+        return subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *args],
+                              cwd=repo, capture_output=True, text=True, check=True).stdout
+    git("init", "-q")
+    git("add", "-A")
+    git("commit", "-qm", "one")
+    head = git("rev-parse", "--short", "HEAD").strip()
+    site = repo / ".venv" / "site" / "vesph"
+    shutil.copytree(repo / "python" / "vesph", site)
+    (site / "_build.py").write_text("MARCH = ''\n")  # the build's own file
+    monkeypatch.setattr(provenance, "__file__", str(site / "provenance.py"))
+    assert provenance.git_commit() == head  # installed from this tree as it is
+    (site / "__init__.py").write_text("x = 0\n")  # installed from another commit
+    assert provenance.git_commit() == "unknown"
+    monkeypatch.setenv("VESPH_COMMIT", "abc1234")
+    assert provenance.git_commit() == "abc1234"

@@ -9,19 +9,44 @@ from pathlib import Path
 
 def git_commit() -> str:
     """Short commit of the source tree ("+dirty" with uncommitted changes); VESPH_COMMIT
-    when set (a copied tree without .git, as on the GPU machine); else "unknown"."""
+    when set (a copied tree without .git, as on the GPU machine); else "unknown".
+
+    An installed copy inside a checkout (`make install`'s .venv) takes the checkout's commit
+    only while its Python files are the checkout's: an install of an older commit, or of
+    another project's checkout, gave that checkout's HEAD. (The compiled core cannot be
+    compared: it is the commit of the last install.)"""
     if os.environ.get("VESPH_COMMIT"):
         return os.environ["VESPH_COMMIT"]
     here = Path(__file__).resolve().parent
+
+    def git(*args: str) -> str:
+        return subprocess.run(["git", *args], capture_output=True, text=True, check=True,
+                              cwd=here, timeout=10).stdout.strip()
+
     try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                              text=True, check=True, cwd=here, timeout=10).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, check=True, cwd=here,
-                               timeout=10).stdout.strip()
-        return head + ("+dirty" if dirty else "")
+        top = Path(git("rev-parse", "--show-toplevel"))
+        head = git("rev-parse", "--short", "HEAD")
+        dirty = git("status", "--porcelain", "--untracked-files=no")
+        try:
+            git("ls-files", "--error-unmatch", "--", "__init__.py")
+        except subprocess.CalledProcessError:  # not the checkout's own package
+            if not _same_sources(here, top / "python" / "vesph"):
+                return "unknown"
     except (OSError, subprocess.SubprocessError):
         return "unknown"
+    return head + ("+dirty" if dirty else "")
+
+
+def _same_sources(installed: Path, tree: Path) -> bool:
+    """The installed package's .py files are the tree's, by name and bytes (_build.py is
+    the build's own)."""
+    def sources(root: Path) -> dict[str, Path]:
+        return {str(p.relative_to(root)): p for p in root.rglob("*.py")
+                if "__pycache__" not in p.parts and p.relative_to(root) != Path("_build.py")}
+
+    mine, theirs = sources(installed), sources(tree)
+    return bool(mine) and mine.keys() == theirs.keys() and all(
+        mine[k].read_bytes() == theirs[k].read_bytes() for k in mine)
 
 
 def build_march() -> str:
