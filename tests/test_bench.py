@@ -189,3 +189,21 @@ def test_commit_of_an_install_inside_a_checkout(tmp_path, monkeypatch):
     assert provenance.git_commit() == "unknown"
     monkeypatch.setenv("VESPH_COMMIT", "abc1234")
     assert provenance.git_commit() == "abc1234"
+
+
+def test_table_says_which_steps_were_timed(capsys, tmp_path, monkeypatch):
+    # The table gave no step counts (--cpu-steps makes them differ by row) nor --settle's
+    # start: a median of 5 steps after the landing read as Table 1's.
+    import vesph.bench
+
+    monkeypatch.setattr(vesph.bench, "measure", fake_measure)
+    code = main(["bench", "--sizes", "2k", "--backends", "cpu", "--steps", "7", "--cpu-steps",
+                 "5", "--warmup", "3", "--settle", "0.25", "--json", str(tmp_path / "b.json")])
+    assert code == 0
+    out = capsys.readouterr().out
+    header = next(line for line in out.splitlines() if "size" in line and "fluid" in line)
+    row = next(line for line in out.splitlines() if "│ test " in line)
+    cells = [c.strip() for c in row.strip("│").split("│")]
+    names = [c.strip() for c in header.strip("┃").split("┃")]
+    assert cells[names.index("steps")] == "5 after 3"
+    assert "timed from t = 0.25 s" in out

@@ -265,16 +265,18 @@ def run_bench_cli(args: argparse.Namespace) -> int:
                 console.print(f"{label} {b} stages (mean ms): " + ", ".join(
                     f"{name} {t:.2f}" for name, t in r["stages_ms_mean"].items()),
                     soft_wrap=True)
-    table = Table(title=f"vesph bench ({args.case}), ms/step (median)")
-    for col in ("size", "fluid", "boundary", "backend", "device", "ms/step", "p10-p90",
-                "B/particle", "paper"):
+    # What was timed, as the JSON says it: the steps after the warm-up, from which time.
+    start = f", timed from t = {args.settle:g} s" if args.settle > 0.0 else ""
+    table = Table(title=f"vesph bench ({args.case}{start}), ms/step (median)")
+    for col in ("size", "fluid", "boundary", "backend", "device", "steps", "ms/step",
+                "p10-p90", "B/particle", "paper"):
         table.add_column(col, overflow="fold")
     for r in rows:
         anchors = PAPER_GPU if r["backend"] == "cuda" else PAPER_CPU
         paper = (anchors.get(_table1_key(r["size"]))
                  if r["case"] == "sphere" else None)  # the paper timed fixed connections only
         table.add_row(r["size"], str(r["fluid"]), str(r["boundary"]), r["backend"], r["device"],
-                      f"{r['ms_median']:.3f}", f"{r['ms_p10']:.3f}-{r['ms_p90']:.3f}",
+                      f"{r['steps']} after {r['warmup']}", f"{r['ms_median']:.3f}", f"{r['ms_p10']:.3f}-{r['ms_p90']:.3f}",
                       f"{r['bytes_per_particle']:.0f}", f"{paper:g}" if paper else "")
     console.print(table)
     if knobs := _knobs():  # the table's numbers are for these settings
