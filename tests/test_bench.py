@@ -207,3 +207,19 @@ def test_table_says_which_steps_were_timed(capsys, tmp_path, monkeypatch):
     names = [c.strip() for c in header.strip("┃").split("┃")]
     assert cells[names.index("steps")] == "5 after 3"
     assert "timed from t = 0.25 s" in out
+
+
+@pytest.mark.parametrize("option", ["--threads", "--cpu-steps"])
+def test_cpu_options_without_the_cpu_backend_are_one_line(capsys, tmp_path, monkeypatch,
+                                                         option):
+    # --backends cuda --threads 8: the option was ignored, the rows as if it had not been
+    # given. (The GPU is faked: the check comes before any run.)
+    import vesph.bench
+
+    monkeypatch.setattr(vesph.bench, "resolve_backend", lambda b: b)
+    monkeypatch.setattr(vesph.bench, "check_memory", lambda scene, b: None)
+    monkeypatch.setattr(vesph.bench, "measure", fake_measure)
+    code = main(["bench", "--sizes", "2k", "--backends", "cuda", option, "2",
+                 "--json", str(tmp_path / "b.json")])
+    err = one_line_error(capsys, code)
+    assert option in err and "CPU backend" in err

@@ -216,6 +216,10 @@ def run_bench_cli(args: argparse.Namespace) -> int:
     from rich.table import Table
 
     backends = _backends(args.backends)
+    for option, value in (("--threads", args.threads), ("--cpu-steps", args.cpu_steps)):
+        if value is not None and "cpu" not in backends:  # it changed nothing timed
+            raise VesphError(f"{option} is for the CPU backend; --backends is "
+                             f"{','.join(backends)}")
     if args.json is not None and not args.json.strip():  # `--json "$OUT"`, OUT unset
         raise VesphError(f"--json is empty ({args.json!r}): give the results file's path")
     out = Path(args.json or "bench.json")
