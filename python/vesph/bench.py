@@ -280,7 +280,8 @@ def run_bench_cli(args: argparse.Namespace) -> int:
         paper = (anchors.get(_table1_key(r["size"]))
                  if r["case"] == "sphere" else None)  # the paper timed fixed connections only
         table.add_row(r["size"], str(r["fluid"]), str(r["boundary"]), r["backend"], r["device"],
-                      f"{r['steps']} after {r['warmup']}", f"{r['ms_median']:.3f}", f"{r['ms_p10']:.3f}-{r['ms_p90']:.3f}",
+                      f"{r['steps']} after {r['warmup']}", f"{r['ms_median']:.3f}",
+                      f"{r['ms_p10']:.3f}-{r['ms_p90']:.3f}",
                       f"{r['bytes_per_particle']:.0f}", f"{paper:g}" if paper else "")
     console.print(table)
     if knobs := _knobs():  # the table's numbers are for these settings
