@@ -121,6 +121,16 @@ def test_run_help_names_the_format_default():
     assert "default: the scene's output.format" in text and "(default vtp)" not in text
 
 
+def test_python_dash_m_vesph_is_the_command():
+    # (There was no vesph/__main__.py: "No module named vesph.__main__".)
+    r = subprocess.run([sys.executable, "-m", "vesph", "--version"], capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 0 and r.stdout == vesph("--version").stdout != ""
+    bad = subprocess.run([sys.executable, "-m", "vesph", "run", "--backend", "gpu"],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and bad.stderr.count("\n") <= 3 and "vesph" in bad.stderr
+
+
 def test_info():
     r = vesph("info", "--json")
     assert r.returncode == 0
