@@ -183,6 +183,26 @@ def test_serial_decomposition_is_the_single_run():
     assert d.connection_stats()["fluid_connections"] == sim.connection_stats()["fluid_connections"]
 
 
+def test_health_speed_limit_as_in_one_rank():
+    """health(speed_limit) refuses and words what Simulation's does (a NaN limit passed
+    every particle; a caller's limit was called the speed of sound c0)."""
+    from vesph.distributed import DistributedSimulation, SerialRanks
+    from vesph.errors import VesphError
+    from vesph.simulation import Simulation
+
+    d = DistributedSimulation(_scene(LEAVE), backend="cpu", threads=1, ranks=SerialRanks())
+    sim = Simulation(_scene(LEAVE), backend="cpu", threads=1)
+    limit = 0.5 * float(np.linalg.norm(sim.velocities(), axis=1).max())
+    assert limit > 0
+    assert d.health(limit) == sim.health(limit) is not None and "c0" not in d.health(limit)
+    for bad in (float("nan"), -1.0, "1"):
+        with pytest.raises(VesphError) as single:
+            sim.health(bad)
+        with pytest.raises(VesphError) as dist:
+            d.health(bad)
+        assert str(dist.value) == str(single.value)
+
+
 def test_step_arguments_are_checked_as_in_one_rank():
     """step() and advance_to() refuse what Simulation's refuse, with its message: a step
     count of 1.7 or True stepped once, advance_to(inf) stepped on forever (up to

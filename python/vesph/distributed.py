@@ -30,8 +30,9 @@ from vesph.errors import BackendError, VesphError, VesphWarning
 from vesph.initial import InitialState, build_initial_state
 from vesph.scene import Scene
 from vesph.simulation import (Simulation, _core, advance_to_arguments, resolve_backend,
-                              scene_and_threads, solver_parameters, step_count_argument,
-                              time_step_collapse, warn_initial_state)
+                              scene_and_threads, solver_parameters, speed_limit_argument,
+                              step_count_argument, time_step_collapse, too_fast,
+                              warn_initial_state)
 
 # Boundary connection slots per fluid particle (the core's kMaxBoundaryConnections).
 MAX_BOUNDARY_CONNECTIONS = int(_core().max_boundary_connections)
@@ -934,6 +935,7 @@ class DistributedSimulation:
 
     def health(self, speed_limit: float | None = None) -> str | None:
         """As `Simulation.health`, over every rank (the same answer on every rank)."""
+        limit, named = speed_limit_argument(speed_limit, self.initial.c0)
         if (problem := time_step_collapse(self.initial, self.dt)) is not None:
             return problem  # dt is the ranks' common step
         s = self._local()
@@ -950,12 +952,9 @@ class DistributedSimulation:
         bad_ids = [b for b, _, _ in every if b is not None] + [self._blown] * (self._blown >= 0)
         if bad_ids:
             return f"particle {min(bad_ids)} has a non-finite position or velocity"
-        limit = float(speed_limit if speed_limit is not None else self.initial.c0)
         top = max(sp for _, sp, _ in every)
         if top > limit:
-            pid = min(i for _, sp, i in every if sp == top)
-            return (f"particle {pid} moves at {top:.3g} m/s, faster than "
-                    f"{limit:.3g} m/s (the speed of sound c0)")
+            return too_fast(min(i for _, sp, i in every if sp == top), top, limit, named)
         return None
 
     def connection_stats(self) -> dict:

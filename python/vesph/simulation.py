@@ -234,6 +234,24 @@ def advance_to_arguments(t, max_steps) -> tuple[float, int]:
     return float(t), step_count_argument(max_steps, "advance_to: max_steps")
 
 
+def speed_limit_argument(speed_limit, c0: float) -> tuple[float, bool]:
+    """health()'s limit (m/s): the caller's, checked, else c0; and whether it is c0."""
+    # (A NaN limit passed every particle; a string raised ValueError.)
+    if speed_limit is None:
+        return float(c0), True
+    if (isinstance(speed_limit, bool) or not isinstance(speed_limit, numbers.Real)
+            or not speed_limit > 0 or math.isinf(speed_limit)):
+        raise VesphError(f"health: speed_limit must be a finite number > 0 (m/s), got "
+                         f"{speed_limit!r}")
+    return float(speed_limit), False
+
+
+def too_fast(pid: int, speed: float, limit: float, is_c0: bool) -> str:
+    """health()'s line for the fastest particle over the limit."""
+    return (f"particle {pid} moves at {speed:.3g} m/s, faster than {limit:.3g} m/s"
+            + (" (the speed of sound c0)" if is_c0 else ""))
+
+
 class Simulation:
     """A running simulation of one scene.
 
@@ -442,11 +460,7 @@ class Simulation:
         """None if every fluid particle is finite and slower than `speed_limit` (default
         c0: WCSPH flows stay far below Mach 1) and the adaptive time step has not collapsed;
         else a one-line description of the first offending particle by id."""
-        # (A NaN limit passed every particle; a string raised ValueError.)
-        if speed_limit is not None and (isinstance(speed_limit, bool) or not isinstance(
-                speed_limit, numbers.Real) or not speed_limit > 0 or math.isinf(speed_limit)):
-            raise VesphError(f"health: speed_limit must be a finite number > 0 (m/s), got "
-                             f"{speed_limit!r}")
+        limit, named = speed_limit_argument(speed_limit, self.initial.c0)
         if (problem := time_step_collapse(self.initial, self.dt)) is not None:
             return problem
         snap = self._snapshot()  # shared with the frame written at the same step
@@ -456,14 +470,11 @@ class Simulation:
         if bad.any():
             pid = int(np.argmax(bad))
             return f"particle {pid} has a non-finite position or velocity"
-        limit = float(speed_limit if speed_limit is not None else self.initial.c0)
         speed = np.linalg.norm(v.astype(np.float64), axis=1)  # |v|^2 of a float32 may overflow
         speed[~snap["fluid_active"]] = 0.0
         pid = int(np.argmax(speed))
         if speed[pid] > limit:
-            what = " (the speed of sound c0)" if speed_limit is None else ""
-            return (f"particle {pid} moves at {speed[pid]:.3g} m/s, faster than "
-                    f"{limit:.3g} m/s{what}")
+            return too_fast(pid, float(speed[pid]), limit, named)
         return None
 
     def connection_stats(self) -> dict:
