@@ -45,11 +45,11 @@ def set_all(value):
 # Indices the core follows unchecked: each crashed the process (segmentation fault) at the
 # next step, after a load_state that raised nothing.
 CRASHED = {
-    "conn_partner": ("conn_partner", 10**9, "ids outside"),
-    "conn_count": ("conn_count", 250, "counts above"),
+    "conn_partner": ("conn_partner", 10**9, "a connection to a particle that is not fluid"),
+    "conn_count": ("conn_count", 250, "more connections per particle than its slots"),
     "material": ("pos", None, "walls or materials"),
-    "bpartner": ("bpartner", 10**9, "ids outside"),
-    "bcount": ("bcount", 255, "counts above"),
+    "bpartner": ("bpartner", 10**9, "a wall connection to a particle that is not a wall"),
+    "bcount": ("bcount", 255, "more wall connections per particle than its slots"),
 }
 
 
@@ -114,7 +114,8 @@ def test_the_core_refuses_bad_indices_itself(case):
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        timeout=120)
     assert r.returncode == 0, f"exit {r.returncode}: {r.stdout}{r.stderr[-500:]}"
-    assert r.stdout.startswith("refused: checkpoint holds"), r.stdout
+    core = "a material that is not the scene's" if case == "material" else CRASHED[case][2]
+    assert r.stdout.startswith("refused: checkpoint holds") and core in r.stdout, r.stdout
 
 
 @pytest.mark.parametrize("changes, message", [
@@ -122,13 +123,14 @@ def test_the_core_refuses_bad_indices_itself(case):
     ({"dt": -1e-4}, "dt = -0.0001"),  # loaded: the next step ran time backwards
     ({"dt": 0.0}, "dt = 0"),
     ({"dt": float("inf")}, "dt = inf"),
-    ({"step": -5}, "step -5 is negative"),
+    ({"step": -5}, "step -5 is not in [0, 2**63)"),
+    ({"step": np.uint64(2**63)}, "is not in [0, 2**63)"),  # std::bad_cast
     ({"time": "0.1"}, "'time' must be a number"),  # RuntimeError: std::bad_cast
     ({"n_active": -1}, "n_active = -1"),  # RuntimeError: std::bad_cast
     ({"pos": lambda a: np.ascontiguousarray(a.T)}, "'pos' has shape"),  # loaded as garbage
     ({"ids": lambda a: a.astype(np.float32)}, "'ids' holds float32"),  # loaded, cast
-    ({"conn_rest": set_all(np.nan)}, "non-finite rest lengths"),
-    ({"brest": set_all(np.inf)}, "non-finite rest lengths"),
+    ({"conn_rest": set_all(np.nan)}, "non-finite rest length"),
+    ({"brest": set_all(np.inf)}, "non-finite rest length"),
     ({"pos": lambda a: a + np.float32(0.5)}, "walls or materials are not this scene's"),
 ])
 def test_load_state_refuses_what_does_not_fit_in_one_line(stepped, changes, message):

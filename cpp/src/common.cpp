@@ -243,9 +243,12 @@ void check_state(const InitialState& init, const BackendState& st) {
   for (uint32_t id = 0; id < st.conn_count.size(); ++id) {
     if (st.conn_count[id] > stride)
       throw InputError("checkpoint holds more connections per particle than its slots");
-    for (uint32_t k = 0; k < st.conn_count[id]; ++k)
+    for (uint32_t k = 0; k < st.conn_count[id]; ++k) {
       if (st.conn_partner[id * stride + k] >= nf)
         throw InputError("checkpoint holds a connection to a particle that is not fluid");
+      if (!std::isfinite(st.conn_rest[id * stride + k]))
+        throw InputError("checkpoint holds a non-finite rest length");
+    }
   }
   for (uint32_t id = 0; id < st.bcount.size(); ++id) {
     if (st.bcount[id] > kMaxBoundaryConnections)
@@ -254,6 +257,8 @@ void check_state(const InitialState& init, const BackendState& st) {
       const uint32_t b = st.bpartner[size_t(id) * kMaxBoundaryConnections + k];
       if (b < nf || b >= n)
         throw InputError("checkpoint holds a wall connection to a particle that is not a wall");
+      if (!std::isfinite(st.brest[size_t(id) * kMaxBoundaryConnections + k]))
+        throw InputError("checkpoint holds a non-finite rest length");
     }
   }
   std::vector<uint8_t> seen(n, 0);

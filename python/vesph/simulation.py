@@ -378,8 +378,10 @@ class Simulation:
         except KeyError as exc:
             raise VesphError(f"state does not fit this scene: missing key {exc.args[0]!r}"
                              ) from exc
-        except (ValueError, TypeError, RuntimeError) as exc:  # RuntimeError: a failed cast
+        except (ValueError, TypeError) as exc:
             raise VesphError(f"state does not fit this scene: {exc}") from exc
+        except RuntimeError as exc:  # the backend failed (a CUDA upload), not the state
+            raise BackendError(str(exc)) from exc
         self._snap = None
 
     def _checked_state(self, state: Mapping) -> dict:
@@ -401,8 +403,8 @@ class Simulation:
             raise ValueError(f"time {out['time']} is not finite")
         if not (math.isfinite(out["dt"]) and out["dt"] > 0.0):
             raise ValueError(f"the time step dt = {out['dt']} is not a finite number > 0")
-        if out["step"] < 0:
-            raise ValueError(f"step {out['step']} is negative")
+        if not 0 <= out["step"] < 2**63:
+            raise ValueError(f"step {out['step']} is not in [0, 2**63)")
         if not nb <= out["n_active"] <= n:
             raise ValueError(f"n_active = {out['n_active']} particles in the run, not {nb}..{n}")
         rows = [len(np.asarray(state[k]).reshape(-1, 4 if k != "ids" else 1))
@@ -436,24 +438,8 @@ class Simulation:
         if not (np.array_equal(pos[:, 3], material[ids]) and np.array_equal(
                 pos[~fluid, :3], walls[ids[~fluid] - nf])):
             raise ValueError("its walls or materials are not this scene's")
-        for partner, rest, count, stride, lo, hi in (
-                ("conn_partner", "conn_rest", "conn_count", None, 0, nf),
-                ("bpartner", "brest", "bcount", int(_core().max_boundary_connections), nf, n)):
-            c = out[count]
-            if c.size == 0:
-                continue  # no such connections in this scene (the core checks the sizes)
-            k = out[partner].size // nf if stride is None else stride
-            if c.size != nf or out[partner].size != nf * k or out[rest].size != nf * k:
-                raise ValueError(f"'{partner}', '{rest}' and '{count}' do not fit {nf} fluid "
-                                 f"particles")
-            live = np.arange(k)[None, :] < c[:, None]
-            if (c > k).any():
-                raise ValueError(f"'{count}' holds counts above {k} slots")
-            p, r = out[partner].reshape(nf, k)[live], out[rest].reshape(nf, k)[live]
-            if p.size and not (lo <= p.min() and p.max() < hi):
-                raise ValueError(f"'{partner}' holds ids outside {lo}..{hi - 1}")
-            if not np.isfinite(r).all():
-                raise ValueError(f"'{rest}' holds non-finite rest lengths")
+        # Connection counts, partners and rest lengths: the core's check (in place, no
+        # n x stride temporaries: a 10M-particle state is GBs of them).
         return out
 
     def health(self, speed_limit: float | None = None) -> str | None:
