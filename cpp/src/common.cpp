@@ -6,6 +6,7 @@
 #include <string>
 
 #include "cpu/counting_sort.h"
+#include "vesph/neighbors/cell_grid.h"
 #include "vesph/physics/connections_takahashi2016.h"
 #include "vesph/sim/backend.h"
 #include "vesph/sim/particle_views.h"
@@ -193,11 +194,16 @@ void initial_layout(const InitialState& init, const BoundaryLayout& layout,
 }
 
 ConnectionStats count_connections(const InitialState& init, const std::vector<int32_t>& index_of_id,
-                                  uint32_t n_active, const std::vector<uint32_t>& conn_partner,
+                                  uint32_t n_active, const std::vector<Vec4>& pos,
+                                  const std::vector<uint32_t>& conn_partner,
                                   const std::vector<float>& conn_rest,
                                   const std::vector<uint8_t>& conn_count,
                                   const std::vector<uint8_t>& bcount) {
-  auto active = [&](uint32_t id) { return static_cast<uint32_t>(index_of_id[id]) < n_active; };
+  const SphParams& p = init.params;
+  auto active = [&](uint32_t id) {
+    const uint32_t i = static_cast<uint32_t>(index_of_id[id]);
+    return i < n_active && (id >= p.n_fluid || inside_box(xyz(pos[i]), p.box_min, p.box_max));
+  };
   ConnectionStats c;
   const size_t stride = init.conn_stride;
   for (uint32_t id = 0; id < conn_count.size(); ++id) {

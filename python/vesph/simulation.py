@@ -465,32 +465,9 @@ class Simulation:
 
     def connection_stats(self) -> dict:
         """Connections in use: fluid-fluid slots, fluid-boundary, stuck particles."""
-        stats = dict(self._solver.connection_stats())
-        if int(self._solver.state()["n_active"]) - self.boundary_count > self.fluid_count:
-            # This step moved particles out of the box: fluid_count and the accessors leave
-            # them out now, the core's count only from the next step's sort on (with the
-            # last of a gel gone: fluid_count 0 and 40 connections). Counted without them,
-            # from the state (a copy, made only on such a step).
-            stats.update(self._connections_among(
-                self._snapshot()["fluid_active"], int(stats["connections_per_particle"])))
-        return stats
-
-    def _connections_among(self, active: np.ndarray, stride: int) -> dict:
-        """The core's counts for the particles `active` by id only: live fluid-fluid slots
-        (rest >= 0) whose partner is active too, wall connections and stuck particles."""
-        st = self._solver.save_state()
-        nf = self.initial_fluid_count
-        out = {"fluid_connections": 0}
-        if stride and len(st["conn_count"]) == nf:
-            live = np.arange(stride)[None, :] < st["conn_count"][:, None]
-            live &= st["conn_rest"].reshape(nf, stride) >= 0.0
-            partner = np.where(live, st["conn_partner"].reshape(nf, stride), 0)
-            out["fluid_connections"] = int((live & active[:, None] & active[partner]).sum())
-        if len(st["bcount"]) == nf:
-            bcount = st["bcount"].astype(np.int64) * active
-            out.update(boundary_connections=int(bcount.sum()),
-                       stuck_particles=int(np.count_nonzero(bcount)))
-        return out
+        # The core leaves out the fluid this step moved out of the box, as fluid_count and
+        # the accessors do (it leaves the run at the next step's sort).
+        return dict(self._solver.connection_stats())
 
     def _snapshot(self) -> dict:
         step = self.step_count

@@ -226,8 +226,8 @@ class CpuBackend final : public Backend {
   }
 
   ConnectionStats connection_stats() override {
-    return count_connections(init_, index_of_id_, st_.n_active, init_.conn_partner, init_.conn_rest,
-                             init_.conn_count, bcount_);
+    return count_connections(init_, index_of_id_, st_.n_active, state_pos_, init_.conn_partner,
+                             init_.conn_rest, init_.conn_count, bcount_);
   }
 
   BackendState save_state() override {

@@ -199,15 +199,18 @@ class CudaBackend final : public Backend {
   ConnectionStats connection_stats() override {
     VESPH_CUDA_CHECK(cudaStreamSynchronize(stream_));
     std::vector<int32_t> where;
+    std::vector<Vec4> pos;
     std::vector<uint32_t> partner;
     std::vector<float> rest;
     std::vector<uint8_t> count, bcount;
     download(where, index_of_id_);
+    download(pos, state_pos_);
     download(partner, conn_partner_);
     download(rest, conn_rest_);
     download(count, conn_count_);
     if (init_.params.stick) download(bcount, bcount_);
-    return count_connections(init_, where, host_ctrl_[0].n_active, partner, rest, count, bcount);
+    return count_connections(init_, where, host_ctrl_[0].n_active, pos, partner, rest, count,
+                             bcount);
   }
 
   BackendState save_state() override {

@@ -123,9 +123,12 @@ int cuda_device_count();  // 0 when not compiled or no GPU
 std::string cuda_device_name(int device);
 std::unique_ptr<Backend> make_cuda_backend(const InitialState& init, int device);
 
-// Counts of connections alive between particles still in the run.
+// Counts of connections alive between particles still in the run: in the first n_active of
+// the state order (pos, by index) and, for fluid, inside the box (a particle this step moved
+// out leaves the run at the next step's sort; the snapshot and the frames leave it out now).
 ConnectionStats count_connections(const InitialState& init, const std::vector<int32_t>& index_of_id,
-                                  uint32_t n_active, const std::vector<uint32_t>& conn_partner,
+                                  uint32_t n_active, const std::vector<Vec4>& pos,
+                                  const std::vector<uint32_t>& conn_partner,
                                   const std::vector<float>& conn_rest,
                                   const std::vector<uint8_t>& conn_count,
                                   const std::vector<uint8_t>& bcount);
