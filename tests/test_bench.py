@@ -107,6 +107,9 @@ def test_counts_past_the_cores_int_are_one_line(capsys, tmp_path, option):
     (["--json", ""], "--json is empty"),  # an unset variable: it wrote ./bench.json
     (["--dambreak-particles", "5M"], "--case dambreak"),  # ignored: the spheres were timed
     (["--dambreak-particles", "5M", "--case", "control"], "--case dambreak"),
+    (["--dambreak-particles", "", "--case", "dambreak"], "particle count ''"),  # ran 1.37M
+    (["--dambreak-particles", "1M,2M", "--case", "dambreak"], "is one size"),  # kept 1M
+    (["--sizes", "100k,100000"], "names a size twice"),  # timed twice, one row kept
 ])
 def test_empty_and_conflicting_options_are_one_line(capsys, tmp_path, monkeypatch, argv,
                                                     words):

@@ -242,12 +242,20 @@ def run_bench_cli(args: argparse.Namespace) -> int:
     if args.case in ("sphere", "control"):
         base = builtin_scene_path("sphere")
         extra = CONTROL_OVERRIDES if args.case == "control" else {}
-        cases = [(label, load_scene(base, overrides={"simulation.dp": sphere_dp(_size(label)),
+        labels = _labels(TABLE1_SIZES if args.sizes is None else args.sizes)
+        counts = [_size(label) for label in labels]
+        if len(set(counts)) != len(counts):  # timed twice, the second row replaced the first
+            raise VesphError(f"--sizes names a size twice: {args.sizes!r}")
+        cases = [(label, load_scene(base, overrides={"simulation.dp": sphere_dp(n),
                                                      "fluid.correction": 0.01, **extra,
                                                      **chosen}))
-                 for label in _labels(TABLE1_SIZES if args.sizes is None else args.sizes)]
+                 for label, n in zip(labels, counts)]
     else:
-        label = _labels(args.dambreak_particles or "1.37M")[0]
+        # '' (an unset variable) fell back to 1.37M; '1M,2M' kept the first silently.
+        labels = _labels("1.37M" if args.dambreak_particles is None else args.dambreak_particles)
+        if len(labels) != 1:
+            raise VesphError(f"--dambreak-particles is one size, got {args.dambreak_particles!r}")
+        label = labels[0]
         overrides = {**dam_break_overrides(_size(label)), **chosen}
         cases = [(label,
                   load_scene(builtin_scene_path("dam_break"), overrides=overrides))]
