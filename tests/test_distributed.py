@@ -513,6 +513,36 @@ def test_a_bug_on_one_rank_stops_every_rank_without_a_hang(tmp_path):
                     ["ValueError", "VesphError ZeroDivisionError: division by zero"]], seen
 
 
+@pytest.mark.parametrize("key, value, words", [
+    ("time", float("nan"), "not a finite time"),  # the run never stepped
+    ("dt", -1e-4, "not a finite time"),  # a ValueError from set_time_step
+    ("conn_partner", 10**6, "'conn_partner' holds ids outside"),  # IndexError in the build
+    ("conn_count", 200, "'conn_count' holds counts above"),
+    ("bpartner", 10**6, "'bpartner' holds ids outside"),
+    ("pos", 7.0, "a material that is not the scene's"),
+])
+def test_a_state_with_a_bad_clock_or_index_is_refused(key, value, words):
+    from vesph.distributed import DistributedError, DistributedSimulation, SerialRanks
+    from vesph.simulation import Simulation
+
+    sim = Simulation(_scene(STICK), backend="cpu", threads=1)
+    sim.step(40)  # landed: wall connections made
+    state = sim.save_state()
+    assert state["bcount"].any()
+    if key == "pos":
+        state["pos"][:, 3] = value
+    elif key == "bpartner":
+        state["bpartner"][:] = value
+    elif key in ("conn_partner", "conn_count"):
+        state[key][:] = value
+    else:
+        state[key] = value
+    with pytest.raises(DistributedError, match="the state does not fit this scene") as info:
+        DistributedSimulation(_scene(STICK), backend="cpu", threads=1, ranks=SerialRanks(),
+                              state=state)
+    assert words in str(info.value)
+
+
 def test_a_state_that_does_not_fit_stops_every_rank(tmp_path):
     """A one-rank state of another scene (more or fewer particles) given to 2 ranks: every
     rank raises the same DistributedError. Rank 0 found it alone while rank 1 waited for

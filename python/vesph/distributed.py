@@ -476,6 +476,7 @@ class DistributedSimulation:
                 raise DistributedError("the state does not fit this scene (particle counts, "
                                        "stick setting or integrator differ)")
             head = {k: g[k] for k in ("time", "dt", "step", "stride")}
+            self._check_indices(g)
             vr = np.asarray(g["velrho"], np.float64).reshape(-1, 4)
             # The fluid still in the run (the only rows kept) and the walls' densities.
             if not (np.isfinite(np.asarray(g["pos"], np.float64)).all() and np.isfinite(vr).all()
@@ -497,6 +498,34 @@ class DistributedSimulation:
         except (ValueError, TypeError, IndexError) as exc:
             raise DistributedError(f"the state does not fit this scene: {exc}") from exc
         return head, rec, bd
+
+    def _check_indices(self, g: dict) -> None:
+        """What Simulation.load_state and the core refuse, for a global state: its clock,
+        and the indices the build follows (an out-of-range partner was an IndexError, a
+        NaN time a run that never stepped)."""
+        time, dt, step = float(g["time"]), float(g["dt"]), int(g["step"])
+        if not (math.isfinite(time) and math.isfinite(dt) and dt > 0.0 and 0 <= step < 2**63):
+            raise ValueError(f"time {time}, dt {dt} or step {step} is not a finite time, a "
+                             f"finite step > 0 and a count in [0, 2**63)")
+        nf, stride = self.n_fluid, int(g["stride"])
+        gid = np.asarray(g["gid"], np.int64)
+        if len(gid) and not (0 <= gid.min() and gid.max() < nf):
+            raise ValueError("it holds fluid ids outside the scene's")
+        material = np.asarray(g["pos"], np.float64).reshape(-1, 4)[:, 3]
+        if not ((material >= 0) & (material < len(self.initial.materials))).all():
+            raise ValueError("it holds a material that is not the scene's")
+        for count, partner, width, hi in (
+                ("conn_count", "conn_partner", stride, nf),
+                ("bcount", "bpartner", MAX_BOUNDARY_CONNECTIONS if self._stick else 0,
+                 self.n_boundary)):
+            if not width or not len(gid):
+                continue
+            c = np.asarray(g[count], np.int64)
+            if (c > width).any():
+                raise ValueError(f"'{count}' holds counts above {width} slots")
+            p = np.asarray(g[partner], np.int64).reshape(len(gid), width)[_slot_mask(c, width)]
+            if p.size and not (0 <= p.min() and p.max() < hi):
+                raise ValueError(f"'{partner}' holds ids outside 0..{hi - 1}")
 
     def _longest_global(self, g: dict) -> float:
         """Longest live connection (fluid or wall) of a global state (m)."""
