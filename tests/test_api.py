@@ -54,8 +54,11 @@ CRASHED = {
 
 
 @pytest.mark.parametrize("case", sorted(CRASHED))
-def test_load_state_with_bad_indices_is_refused_not_a_crash(case):
+@pytest.mark.parametrize("through", ["load_state", "core"])
+def test_load_state_with_bad_indices_is_refused_not_a_crash(case, through):
+    # "core": the core's own check (DistributedSimulation hands the ranks' states to it).
     key, value, message = CRASHED[case]
+    call = "sim.load_state" if through == "load_state" else "sim._solver.load_state"
     code = textwrap.dedent(f"""
         import sys, numpy as np, vesph
         from vesph.scene import builtin_scene_path
@@ -71,42 +74,9 @@ def test_load_state_with_bad_indices_is_refused_not_a_crash(case):
         if {key!r} == "bpartner":
             st["bcount"][:] = 4
         try:
-            sim.load_state(st)
-        except vesph.VesphError as exc:
-            print("refused:", exc)
-            sys.exit(0)
-        sim.step(3)
-        print("loaded and stepped")
-    """)
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                       timeout=120)
-    assert r.returncode == 0, f"exit {r.returncode}: {r.stdout}{r.stderr[-500:]}"
-    assert r.stdout.startswith("refused: state does not fit this scene") and message in r.stdout
-    assert r.stdout.count("\n") == 1, r.stdout
-
-
-@pytest.mark.parametrize("case", sorted(CRASHED))
-def test_the_core_refuses_bad_indices_itself(case):
-    # The core's own check (DistributedSimulation hands the ranks' states to it directly).
-    key, value, _ = CRASHED[case]
-    code = textwrap.dedent(f"""
-        import sys, vesph
-        from vesph.scene import builtin_scene_path
-        scene = vesph.load_scene(builtin_scene_path("sphere"), overrides={{
-            "simulation.dp": 0.05, "domain.stick": True}})
-        sim = vesph.Simulation(scene, backend="cpu")
-        sim.advance_to(0.2)
-        st = sim.save_state()
-        if {key!r} == "pos":
-            st["pos"][:, 3] = 7.0
-        else:
-            st[{key!r}][:] = {value!r}
-        if {key!r} == "bpartner":
-            st["bcount"][:] = 4
-        try:
-            sim._solver.load_state(st)
+            {call}(st)
         except Exception as exc:
-            print("refused:", exc)
+            print("refused:", type(exc).__name__, exc)
             sys.exit(0)
         sim.step(3)
         print("loaded and stepped")
@@ -114,8 +84,13 @@ def test_the_core_refuses_bad_indices_itself(case):
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        timeout=120)
     assert r.returncode == 0, f"exit {r.returncode}: {r.stdout}{r.stderr[-500:]}"
-    core = "a material that is not the scene's" if case == "material" else CRASHED[case][2]
-    assert r.stdout.startswith("refused: checkpoint holds") and core in r.stdout, r.stdout
+    assert r.stdout.count("\n") == 1, r.stdout
+    if through == "core":
+        core = "a material that is not the scene's" if case == "material" else message
+        assert r.stdout.startswith("refused: ValueError checkpoint holds") and core in r.stdout
+    else:
+        assert r.stdout.startswith("refused: VesphError state does not fit this scene")
+        assert message in r.stdout
 
 
 @pytest.mark.parametrize("changes, message", [

@@ -13,6 +13,7 @@ import sys
 import pytest
 
 from vesph.cli import main
+from test_cli_robustness import argparse_error  # tests/ is on sys.path (pytest)
 
 # The smallest bench that runs: a 2k sphere, one step, no warm-up.
 TINY = ["--sizes", "2k", "--backends", "cpu", "--steps", "1", "--warmup", "0"]
@@ -83,15 +84,6 @@ def test_cuda_without_a_gpu_is_one_line(capsys, tmp_path):
         pytest.skip("a CUDA GPU is here")
     code = main(["bench", *TINY, "--backends", "cuda", "--json", str(tmp_path / "b.json")])
     assert "backend 'cuda' is not available" in one_line_error(capsys, code)
-
-
-def argparse_error(capsys, argv: list[str]) -> str:
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
-    assert exc.value.code == 2
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "--help" in err and not err.startswith("usage"), err
-    return err
 
 
 @pytest.mark.parametrize("option", ["--steps", "--warmup", "--cpu-steps", "--threads"])
