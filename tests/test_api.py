@@ -319,3 +319,40 @@ def test_load_scene_overrides_take_numpy_values():
     with pytest.raises(vesph.SceneError, match="output.checkpoint_every"):
         vesph.load_scene(builtin_scene_path("sphere"),
                          overrides={"output.checkpoint_every": np.float64(2.5)})
+
+
+@pytest.mark.parametrize("driver_loaded", [True, False])
+def test_cuda_that_cannot_run_is_named(monkeypatch, driver_loaded):
+    """A CUDA build on a machine whose GPU the runtime can't use (an old driver): `cuda`
+    is refused with the runtime's error, and `auto` runs on the CPU — saying so where an
+    NVIDIA driver is loaded (a GPU is there), silently where none is (a laptop, CI)."""
+    import warnings
+
+    import vesph.simulation as simulation
+    from vesph.errors import BackendError, VesphWarning
+
+    err = "cudaErrorInsufficientDriver: CUDA driver version is insufficient for CUDA runtime"
+
+    class Core:
+        @staticmethod
+        def cuda_compiled():
+            return True
+
+        @staticmethod
+        def cuda_device_error():
+            return err
+
+    monkeypatch.setattr(simulation, "_core", lambda: Core)
+    monkeypatch.setattr(simulation, "nvidia_driver_loaded", lambda: driver_loaded)
+    assert simulation.available_backends() == ["cpu"]
+    with pytest.raises(BackendError, match="backend 'cuda' is not available: no usable CUDA "
+                       "GPU \\(cudaErrorInsufficientDriver"):
+        simulation.resolve_backend("cuda")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert simulation.resolve_backend("auto") == "cpu"
+    said = [str(w.message) for w in caught if issubclass(w.category, VesphWarning)]
+    assert said == ([f"running on the CPU: the NVIDIA driver is loaded but no usable CUDA GPU "
+                     f"({err})"] if driver_loaded else [])
+    Core.cuda_device_error = staticmethod(lambda: "")
+    assert simulation.resolve_backend("auto") == "cuda" == simulation.resolve_backend("cuda")

@@ -136,6 +136,12 @@ def test_info():
     assert r.returncode == 0
     info = json.loads(r.stdout)
     assert "cpu" in info["backends_compiled"] and info["cpu_threads"] >= 1
+    # Why there is no CUDA backend, in the runtime's words (none where it runs).
+    from vesph.simulation import available_backends
+
+    assert (info["cuda_unavailable"] is None) == ("cuda" in available_backends())
+    if info["cuda_unavailable"]:
+        assert f"GPUs found: none; {info['cuda_unavailable']}" in vesph("info").stdout
     # make installs the MPI wheels, and vesph reports them without starting MPI.
     assert "mpi4py" in info["mpi"] and "mpich" in info["mpi"]
     # The build's -march and its lane loops: built with AVX2 + FMA (the default build is

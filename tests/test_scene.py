@@ -426,20 +426,35 @@ def test_connection_radius_beyond_the_kernel_support_is_refused_on_loading():
     ("simulation.stick", True, "(did you mean domain.stick?)"),
     ("fluid.shapes.0.zzz", 1, None),  # nothing close: no hint
 ])
-def test_unknown_key_suggests_the_key_meant(key, value, hint):
+@pytest.mark.parametrize("through", ["table", "override"])
+def test_unknown_key_suggests_the_key_meant(key, value, hint, through):
+    """In a scene's tables and in an override (vesph run --set): --set had no hint."""
     from vesph.scene import scene_from_dict
 
     data = {"fluid": {"shapes": [{"type": "sphere", "center": [0.3, 0.3, 0.3], "radius": 0.1}]}}
-    *path, name = key.split(".")
-    node = data
-    for part in path:
-        node = node[int(part)] if part.isdigit() else node.setdefault(part, {})
-    node[name] = value
+    if through == "override":
+        overrides = {key: value}
+    else:
+        overrides = None
+        *path, name = key.split(".")
+        node = data
+        for part in path:
+            node = node[int(part)] if part.isdigit() else node.setdefault(part, {})
+        node[name] = value
     with pytest.raises(SceneError) as info:
-        scene_from_dict(data)
+        scene_from_dict(data, overrides=overrides)
     message = str(info.value)
-    assert f"unknown key '{key}'" in message
+    shown = f"'{key}'" + (" (override)" if through == "override" else "")
+    assert f"unknown key {shown}" in message
     if hint is None:
         assert "did you mean" not in message, message
     else:
-        assert message.endswith(f"'{key}' {hint}"), message
+        assert message.endswith(f"{shown} {hint}"), message
+
+
+def test_override_of_a_misspelt_table_suggests_the_key_meant():
+    from vesph.scene import scene_from_dict
+
+    data = {"fluid": {"shapes": [{"type": "sphere", "center": [0.3, 0.3, 0.3], "radius": 0.1}]}}
+    message = scene_error(scene_from_dict, data, overrides={"simulaton.dp": 0.01})
+    assert message.endswith("unknown key 'simulaton.dp' (override) (did you mean simulation.dp?)")

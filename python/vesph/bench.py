@@ -20,7 +20,7 @@ import numpy as np
 from vesph import __version__
 from vesph.errors import BackendError, VesphError
 from vesph.io import write_json_atomic
-from vesph.provenance import cpu_build, git_commit
+from vesph.provenance import build_commit, cpu_build, git_commit
 from vesph.scene import builtin_scene_path, load_scene
 from vesph.simulation import (Simulation, available_backends, check_memory,
                               resolve_backend)
@@ -304,8 +304,8 @@ def run_bench_cli(args: argparse.Namespace) -> int:
     # results file whole, never half of one.
     write_json_atomic(out, {
         "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "commit": git_commit(), "host": platform.node(), "cpu": _cpu_name(),
-        "cpu_build": cpu_build(), "version": __version__, "env": knobs,
+        "commit": git_commit(), "build_commit": build_commit(), "host": platform.node(),
+        "cpu": _cpu_name(), "cpu_build": cpu_build(), "version": __version__, "env": knobs,
         "results": rows})
     console.print(f"wrote {out}")
     return 0

@@ -95,9 +95,10 @@ class ArgumentError(VesphError):
 def _cmd_info(args: argparse.Namespace) -> int:
     from vesph import __version__
     from vesph.errors import BackendError
-    from vesph.provenance import build_march
+    from vesph.provenance import build_commit, build_march
     from vesph.scene import list_builtin_scenes
     from vesph.simulation import _core as load_core
+    from vesph.simulation import cuda_unavailable
 
     try:
         _core = load_core()
@@ -109,8 +110,10 @@ def _cmd_info(args: argparse.Namespace) -> int:
         "version": __version__,
         "backends_compiled": ["cpu"] + (["cuda"] if _core.cuda_compiled() else []),
         "gpus": gpus,
+        "cuda_unavailable": cuda_unavailable(),
         "cpu_threads": _core.openmp_threads(),
         "cpu_build": build_march(),
+        "build_commit": build_commit(),
         "cpu_lanes": _core.cpu_lane_isa(),
         "python": sys.version.split()[0],
         "mpi": _mpi_versions(),
@@ -119,9 +122,10 @@ def _cmd_info(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(info, indent=2))
     else:
-        print(f"vesph {info['version']}")
+        print(f"vesph {info['version']} (core built from commit {info['build_commit']})")
         print(f"backends compiled in: {', '.join(info['backends_compiled'])}")
-        print(f"GPUs found: {', '.join(gpus) if gpus else 'none'}")
+        print(f"GPUs found: {', '.join(gpus) if gpus else 'none'}"
+              + (f"; {info['cuda_unavailable']}" if info["cuda_unavailable"] else ""))
         print(f"CPU threads (OpenMP): {info['cpu_threads']}")
         lanes = info["cpu_lanes"]
         print(f"CPU code: {info['cpu_build']}; " + (

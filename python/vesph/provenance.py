@@ -14,7 +14,7 @@ def git_commit() -> str:
     An installed copy inside a checkout (`make install`'s .venv) takes the checkout's commit
     only while its Python files are the checkout's: an install of an older commit, or of
     another project's checkout, gave that checkout's HEAD. (The compiled core cannot be
-    compared: it is the commit of the last install.)"""
+    compared: build_commit says which commit it was built from.)"""
     if os.environ.get("VESPH_COMMIT"):
         return os.environ["VESPH_COMMIT"]
     here = Path(__file__).resolve().parent
@@ -49,14 +49,25 @@ def _same_sources(installed: Path, tree: Path) -> bool:
         mine[k].read_bytes() == theirs[k].read_bytes() for k in mine)
 
 
-def build_march() -> str:
-    """The -march the CPU code was built with (vesph/_build.py, written by CMake; "unknown"
-    without it). Read without loading the extension module."""
+def _build_value(name: str) -> str:
+    """A value vesph/_build.py (written by CMake) holds; "unknown" without it or an older one
+    without the name. Read without loading the extension module."""
     try:
         from vesph import _build
     except ImportError:
         return "unknown"
-    return _build.MARCH
+    return getattr(_build, name, "unknown")
+
+
+def build_march() -> str:
+    """The -march the CPU code was built with."""
+    return _build_value("MARCH")
+
+
+def build_commit() -> str:
+    """The commit the compiled core was built from ("+dirty" with uncommitted changes): the
+    Python files' commit (git_commit) can be newer than the last build's."""
+    return _build_value("COMMIT")
 
 
 def cpu_build() -> dict:

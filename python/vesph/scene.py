@@ -516,7 +516,7 @@ def parse_override(text: str) -> tuple[str, Any]:
 def _apply_override(data: dict, key: str, value: Any, source: str) -> None:
     """Set one dotted key in the raw scene data, checking the key against the schema."""
     where = f"{source}: override '{key}'"
-    unknown = SceneError(f"{source}: unknown key '{key}' (override)")
+    unknown = SceneError(f"{source}: unknown key '{key}' (override){_key_hint(key)}")
     parts = key.split(".")
     node: Any = data
     model: type[BaseModel] | None = Scene

@@ -39,13 +39,25 @@ def _core():
     return core
 
 
-def available_backends() -> list[str]:
-    """Backends that can run here: "cpu" always, "cuda" when compiled in and a GPU is found."""
+def cuda_unavailable() -> str | None:
+    """Why the CUDA backend can't run here, in a few words (the runtime's own error where it
+    gave one: an old driver, a missing device); None when it can."""
     core = _core()
-    out = ["cpu"]
-    if core.cuda_compiled() and core.cuda_device_count() > 0:
-        out.append("cuda")
-    return out
+    if not core.cuda_compiled():
+        return "vesph was built without CUDA"
+    err = core.cuda_device_error()
+    return f"no usable CUDA GPU ({err})" if err else None
+
+
+def nvidia_driver_loaded() -> bool:
+    """Whether an NVIDIA kernel driver is loaded (Linux): a GPU is there, so CUDA failing is
+    worth saying, unlike on a machine that has none."""
+    return os.path.exists("/proc/driver/nvidia/version")
+
+
+def available_backends() -> list[str]:
+    """Backends that can run here: "cpu" always, "cuda" when compiled in and a GPU is usable."""
+    return ["cpu"] + (["cuda"] if cuda_unavailable() is None else [])
 
 
 def grid_reach(init: InitialState, backend: str) -> int:
@@ -80,12 +92,17 @@ def resolve_backend(backend: str) -> str:
     """ "auto" picks CUDA when a GPU is usable, else the CPU; explicit names are checked."""
     if backend not in BACKENDS:
         raise BackendError(f"unknown backend '{backend}' (expected one of {', '.join(BACKENDS)})")
-    avail = available_backends()
+    if backend == "cpu":
+        return backend
+    why = cuda_unavailable()
     if backend == "auto":
-        return "cuda" if "cuda" in avail else "cpu"
-    if backend == "cuda" and "cuda" not in avail:
-        core = _core()
-        why = "no CUDA GPU was found" if core.cuda_compiled() else "vesph was built without CUDA"
+        if why is None:
+            return "cuda"
+        if _core().cuda_compiled() and nvidia_driver_loaded():  # a GPU that CUDA can't use
+            warnings.warn(f"running on the CPU: the NVIDIA driver is loaded but {why}",
+                          VesphWarning, stacklevel=2)
+        return "cpu"
+    if why is not None:
         raise BackendError(f"backend 'cuda' is not available: {why}")
     return backend
 

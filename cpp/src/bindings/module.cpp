@@ -387,6 +387,7 @@ NB_MODULE(_core, m) {
   m.attr("max_boundary_connections") = kMaxBoundaryConnections;
   m.def("cuda_compiled", &cuda_compiled);
   m.def("cuda_device_count", &cuda_device_count);
+  m.def("cuda_device_error", &cuda_device_error);
   m.def("cuda_device_name", &cuda_device_name, "device"_a = 0);
   m.def("openmp_threads", &openmp_threads);
   m.def("cpu_lane_isa", [] { return std::string(cpu_lane_isa()); });
