@@ -130,3 +130,54 @@ def test_every_environment_variable_read_is_documented():
     assert {"VESPH_CPU_LANES", "VESPH_GRID_REACH", "VESPH_MPI"} <= read, read  # it finds them
     docs = "\n".join(p.read_text() for p in DOCS)
     assert not {v for v in read if v not in docs}, "undocumented: add them to ARCHITECTURE.md"
+
+
+def _documented_keys() -> dict[str, dict[str, str]]:
+    """docs/SCENE_KEYS.md's tables: {section heading: {key: its default column}}."""
+    tables: dict[str, dict[str, str]] = {}
+    section = None
+    for line in (ROOT / "docs/SCENE_KEYS.md").read_text().splitlines():
+        if line.startswith("## "):
+            section = tables.setdefault(line[3:].strip(), {})
+        elif (row := re.match(r"\| `(\w+)` \| ([^|]*) \|", line)) and section is not None:
+            section[row.group(1)] = row.group(2).strip()
+    return tables
+
+
+def test_scene_keys_doc_has_every_key_with_its_default():
+    """Every key of the scene model is in docs/SCENE_KEYS.md with the model's default, and
+    the page names no other. Read from the models' fields, not from the JSON schema that
+    scripts/scene_keys.py renders: a table or key the script leaves out fails here."""
+    tomllib = pytest.importorskip("tomllib")
+    from pydantic import BaseModel
+
+    from vesph.scene import _SHAPE_MODELS, Scene
+
+    def submodel(field) -> bool:
+        return isinstance(field.annotation, type) and issubclass(field.annotation, BaseModel)
+
+    # The heading of every table a scene can hold, in the page's order, and its model.
+    sections = {"Top level": Scene}
+    for name, field in Scene.model_fields.items():
+        if submodel(field):
+            sections[f"`[{name}]`"] = field.annotation
+        if name == "fluid":
+            for shape, model in _SHAPE_MODELS.items():
+                sections[f"`[fluid.shapes[] ({shape})]`"] = model
+    documented = _documented_keys()
+    assert list(documented) == list(sections)
+
+    for heading, model in sections.items():
+        fields = {k: f for k, f in model.model_fields.items()
+                  if k != "shapes" and not submodel(f)}  # the tables have their own headings
+        assert documented[heading].keys() == fields.keys(), heading
+        for key, field in fields.items():
+            text = documented[heading][key]
+            # A shape's type is its tag: the union needs it whatever the model's default.
+            if field.is_required() or (model in _SHAPE_MODELS.values() and key == "type"):
+                assert text == "required", f"{heading} {key}: {text}, expected required"
+                continue
+            want = field.default
+            want = list(want) if isinstance(want, tuple) else want
+            got = None if text == "unset" else tomllib.loads(f"v = {text.strip('`')}")["v"]
+            assert got == want, f"{heading} {key}: documented {text}, the model has {want!r}"

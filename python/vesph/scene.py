@@ -231,10 +231,14 @@ class _ShapeBase(_Model):
     merge: StrictBool | None = _f(None, "Per-shape merging on/off; unset = fluid.merge.")
 
 
+_TYPE_TEXT = ("The shape: 'sphere', 'box' or 'tetrahedron'; required in every "
+              "[[fluid.shapes]] table (it says which keys the shape takes).")
+
+
 class SphereShape(_ShapeBase):
     """A ball of fluid: every lattice point strictly inside it gets a particle."""
 
-    type: Literal["sphere"] = "sphere"
+    type: Literal["sphere"] = _f("sphere", _TYPE_TEXT)
     center: Vec3 = _f(..., "Centre of the sphere (m).")
     radius: Positive = _f(..., "Radius of the sphere (m).")
 
@@ -247,7 +251,7 @@ class SphereShape(_ShapeBase):
 class BoxShape(_ShapeBase):
     """An axis-aligned box of fluid."""
 
-    type: Literal["box"] = "box"
+    type: Literal["box"] = _f("box", _TYPE_TEXT)
     min: Vec3 = _f(..., "Lower corner (m).")
     max: Vec3 = _f(..., "Upper corner (m); greater than min in every component.")
 
@@ -265,7 +269,7 @@ class BoxShape(_ShapeBase):
 class TetrahedronShape(_ShapeBase):
     """A tetrahedron of fluid given by its 4 corner points (the paper's pyramid)."""
 
-    type: Literal["tetrahedron"] = "tetrahedron"
+    type: Literal["tetrahedron"] = _f("tetrahedron", _TYPE_TEXT)
     vertices: Annotated[tuple[Vec3, Vec3, Vec3, Vec3], BeforeValidator(_points4)] = _f(
         ..., "The 4 corner points (m); they must span a non-zero volume."
     )
@@ -356,14 +360,17 @@ class OutputConfig(_Model):
     format: Literal["vtp", "ply"] = _f("vtp", "Frame format: 'vtp' (ParaView) or 'ply'.")
     boundary: StrictBool = _f(True, "Write the boundary particles once, beside the frames.")
     checkpoint_every: integer(ge=0) = _f(
-        10, "Write a checkpoint (for `vesph run --resume`) every N frames; 0 = never.")
+        10, "Write a checkpoint (for `vesph run --resume`) every N frames; 0 = only when "
+        "Ctrl-C or SIGTERM stops the run.")
 
 
 class Scene(_Model):
     """A validated scene. ``source`` is the file it came from; ``to_dict()`` is JSON-able."""
 
     name: Annotated[str, Strict(), AfterValidator(_folder_name)] = _f(
-        "scene", "Scene name (default: the file name).")
+        "scene", "Scene name: the default output folder (`runs/<name>`) and the video's name. "
+        "A scene file without it takes its file name, without .toml; a scene made from a "
+        "dict, 'scene'.")
     simulation: SimulationConfig = Field(default_factory=SimulationConfig)
     fluid: FluidConfig
     domain: DomainConfig = Field(default_factory=DomainConfig)
