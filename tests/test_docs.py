@@ -4,6 +4,7 @@ the Python examples run."""
 
 from __future__ import annotations
 
+import argparse
 import re
 import shlex
 from pathlib import Path
@@ -181,3 +182,36 @@ def test_scene_keys_doc_has_every_key_with_its_default():
             want = list(want) if isinstance(want, tuple) else want
             got = None if text == "unset" else tomllib.loads(f"v = {text.strip('`')}")["v"]
             assert got == want, f"{heading} {key}: documented {text}, the model has {want!r}"
+
+
+# Options whose help is another audit's to mend (python/vesph/mesh.py): take each out of
+# here as it says its default.
+_HELP_WITHOUT_DEFAULT = {("mesh", "--format")}
+
+
+def _option_parsers():
+    """(command, parser) of `vesph` and each sub-command, `vesph validate`'s own included."""
+    from vesph.cli import build_parser
+    from vesph.validate.__main__ import build_parser as validate_parser
+
+    top = build_parser()
+    sub = next(a for a in top._actions if isinstance(a, argparse._SubParsersAction))
+    return [("vesph", top), *((name, p) for name, p in sub.choices.items() if name != "validate"),
+            ("validate", validate_parser())]
+
+
+def test_every_option_with_a_default_names_it_in_its_help():
+    """`vesph CMD --help` says what an option left out does: a help text naming its default
+    (`--steps` of vesph bench, 100, had 'timed steps per size'; `--warmup` no help at all)."""
+    missing = []
+    for command, parser in _option_parsers():
+        for action in parser._actions:
+            if not action.option_strings or action.nargs == 0:  # positionals, flags, --help
+                continue
+            if action.default in (None, []):  # not given: off, or the help says what then
+                continue
+            name = action.option_strings[-1]
+            if ("default" not in (action.help or "")
+                    and (command, name) not in _HELP_WITHOUT_DEFAULT):
+                missing.append(f"vesph {command} {name} (default {action.default!r})")
+    assert not missing, f"help without the default: {missing}"

@@ -186,15 +186,18 @@ def add_bench_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--backends", default=None,
                    help="cpu,cuda or auto (the GPU if found, else the CPU); default: all "
                         "available")
-    p.add_argument("--steps", type=positive_int, default=100, help="timed steps per size")
-    p.add_argument("--warmup", type=non_negative_int, default=10)
+    p.add_argument("--steps", type=positive_int, default=100,
+                   help="timed steps per size (default 100)")
+    p.add_argument("--warmup", type=non_negative_int, default=10,
+                   help="untimed steps before the timed ones (default 10)")
     p.add_argument("--cpu-steps", type=positive_int, default=None,
                    help="timed steps on the CPU backend (default: --steps)")
-    p.add_argument("--threads", type=positive_int, default=None, help="CPU threads")
+    p.add_argument("--threads", type=positive_int, default=None,
+                   help="CPU threads (default: OMP_NUM_THREADS, else all cores)")
     p.add_argument("--case", default="sphere", choices=["sphere", "control", "dambreak"],
                    help="sphere: the paper's Table 1; control: the same spheres with connection "
                         "control on (breaking, plasticity, merging); dambreak: the peer case "
-                        "(c = 0, h = 2dp)")
+                        "(c = 0, h = 2dp); default sphere")
     p.add_argument("--dambreak-particles", default=None,
                    help="particles of the dam break case, fluid and walls together (default "
                         "1.37M, DualSPHysics' published run)")

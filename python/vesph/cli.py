@@ -1,4 +1,5 @@
-"""The `vesph` command: run, bench, render, info. Bad input ends in one line and exit 2."""
+"""The `vesph` command: run, info, bench, render, validate, mesh. Bad input ends in one line
+and exit 2."""
 
 from __future__ import annotations
 
@@ -251,14 +252,19 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("scene", nargs="?",
                      help="scene TOML file, or a built-in scene's name (sphere, cube, pyramid, "
                           "dam_break, ...: vesph info lists them)")
-    run.add_argument("--backend", default="auto", choices=["auto", "cpu", "cuda"])
+    run.add_argument("--backend", default="auto", choices=["auto", "cpu", "cuda"],
+                     help="auto: CUDA when a GPU is found, else the CPU (default auto)")
     run.add_argument("--out", help="output directory (default runs/<scene name>)")
-    run.add_argument("--end-time", type=positive_float, help="simulated end time (s)")
+    run.add_argument("--end-time", type=positive_float,
+                     help="simulated end time (s) (default: the scene's simulation.end_time; "
+                          "with --resume, the run's)")
     run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                      help="override a scene key, e.g. fluid.correction=0.001 (repeatable)")
     run.add_argument("--format", choices=["vtp", "ply"],
                      help="frame format (default: the scene's output.format, vtp unless set)")
-    run.add_argument("--threads", type=positive_int, help="CPU threads (default: all cores)")
+    run.add_argument("--threads", type=positive_int,
+                     help="CPU threads (default: OMP_NUM_THREADS, else all cores; under MPI, "
+                          "per rank, the node's cores over its ranks)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.add_argument("--resume", metavar="RUN_DIR",
                      help="continue the run in RUN_DIR from its last checkpoint")
@@ -268,7 +274,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.set_defaults(func=_cmd_run)
 
     info = sub.add_parser("info", help="version, backends, GPUs, CPU threads")
-    info.add_argument("--json", action="store_true")
+    info.add_argument("--json", action="store_true", help="print the information as JSON")
     info.set_defaults(func=_cmd_info)
 
     bench = sub.add_parser("bench", help="the paper's Table 1 benchmark")

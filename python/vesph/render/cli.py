@@ -79,7 +79,7 @@ def add_render_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPa
         type=int,
         default=d.supersample,
         metavar="K",
-        help="render K times larger and filter down, for antialiasing",
+        help=f"render K times larger and filter down, for antialiasing (default {d.supersample})",
     )
     parser.add_argument("--no-video", action="store_true", help="PNG frames only, no MP4")
     parser.add_argument("--fps", type=float, help="video frame rate (default: real time)")

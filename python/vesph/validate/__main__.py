@@ -21,9 +21,11 @@ def build_parser(prog: str = "python -m vesph.validate") -> argparse.ArgumentPar
     p = _Parser(prog=prog, description=__doc__)
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--quick", dest="mode", action="store_const", const="quick",
-                      help="coarse resolutions, minutes on two CPU cores")
+                      help="coarse resolutions, minutes on two CPU cores (the default on "
+                           "the CPU backend)")
     mode.add_argument("--full", dest="mode", action="store_const", const="full",
-                      help="the paper's resolutions (meant for the CUDA backend)")
+                      help="the paper's resolutions (meant for the CUDA backend, and its "
+                           "default)")
     p.add_argument("--backend", default="auto", choices=["auto", "cpu", "cuda"],
                    help="auto: CUDA when a GPU is found (default)")
     p.add_argument("--threads", type=int, default=None, help="CPU threads (default: all)")
@@ -32,7 +34,7 @@ def build_parser(prog: str = "python -m vesph.validate") -> argparse.ArgumentPar
     p.add_argument("--doc", type=Path, default=None,
                    help="the generated report (default: OUT/../VALIDATION.md)")
     p.add_argument("--cases", default=",".join(CASES),
-                   help=f"comma-separated subset of {','.join(CASES)}")
+                   help=f"comma-separated subset of {','.join(CASES)} (default: all)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--replot", action="store_true",
                    help="redraw the PNG plots from the JSON files in OUT (results made where "
