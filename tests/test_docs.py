@@ -215,3 +215,16 @@ def test_every_option_with_a_default_names_it_in_its_help():
                     and (command, name) not in _HELP_WITHOUT_DEFAULT):
                 missing.append(f"vesph {command} {name} (default {action.default!r})")
     assert not missing, f"help without the default: {missing}"
+
+
+def test_rendering_lists_every_render_option():
+    """docs/RENDERING.md's "Options:" paragraph names each option of `vesph render` and no
+    other."""
+    parser = dict(_option_parsers())["render"]
+    options = {o for a in parser._actions for o in a.option_strings if o.startswith("--")}
+    options -= {"--help"}
+    text = (ROOT / "docs/RENDERING.md").read_text()
+    paragraph = text[text.index("Options: "):].split("\n\n")[0]
+    listed = set(re.findall(r"`(--[a-z][a-z-]*)", paragraph))
+    assert listed == options, (f"not in RENDERING.md: {sorted(options - listed)}; not an "
+                               f"option: {sorted(listed - options)}")
