@@ -184,6 +184,27 @@ def test_damaged_checkpoint_is_named(tmp_path):
     assert r.returncode == 2 and "no checkpoint" in r.stderr
 
 
+def _zip_directory_damaged(raw: bytes) -> bytes:
+    """The first central-directory entry's 'version needed to extract' made 25.5."""
+    at = raw.index(b"PK\x01\x02") + 6
+    return raw[:at] + b"\xff" + raw[at + 1:]
+
+
+@pytest.mark.parametrize("damage", [
+    lambda raw: b"",  # an empty file (EOFError)
+    _zip_directory_damaged,  # (NotImplementedError: zip file version 25.5)
+    lambda raw: None,  # a header that is JSON but not an object (AttributeError)
+])
+def test_any_damage_to_a_checkpoint_is_one_error_naming_it(tmp_path, damage):
+    path = tmp_path / "checkpoint.npz"
+    np.savez(path, header=np.frombuffer(b"[1, 2]", np.uint8))
+    raw = damage(path.read_bytes())
+    if raw is not None:
+        path.write_bytes(raw)
+    with pytest.raises(CheckpointError, match=r"checkpoint\.npz: damaged checkpoint \(.+\)"):
+        read_checkpoint(path)
+
+
 def test_scene_too_big_for_memory_is_refused(tmp_path):
     p = scene_file(tmp_path).read_text().replace("dp = 0.03", "dp = 0.0002")
     (tmp_path / "huge.toml").write_text(p)

@@ -63,6 +63,8 @@ def read_checkpoint(path: str | Path) -> tuple[dict, dict]:
     try:
         with np.load(path, allow_pickle=False) as z:
             header = json.loads(bytes(z["header"]).decode())
+            if not isinstance(header, dict):
+                raise ValueError(f"its header is {type(header).__name__}, not an object")
             version = header.get("checkpoint_format")
             if version not in (FORMAT, BY_ID_FORMAT):
                 raise CheckpointError(f"{path}: unknown checkpoint format {version!r}")
@@ -71,6 +73,10 @@ def read_checkpoint(path: str | Path) -> tuple[dict, dict]:
             state = {k: z[k] for k in names}
             state.update({k: z[k] for k in _OPTIONAL_ARRAYS if k in z.files})
             state.update({k: z[k].item() for k in scalar_names})
-    except (OSError, ValueError, KeyError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
-        raise CheckpointError(f"{path}: damaged checkpoint ({exc})") from exc
+    # (An empty file raised numpy's EOFError, a damaged zip directory zipfile's
+    # NotImplementedError: tracebacks.)
+    except (OSError, ValueError, KeyError, EOFError, NotImplementedError, zipfile.BadZipFile,
+            json.JSONDecodeError) as exc:
+        raise CheckpointError(f"{path}: damaged checkpoint ({exc or type(exc).__name__})"
+                              ) from exc
     return state, header
