@@ -205,6 +205,26 @@ def test_any_damage_to_a_checkpoint_is_one_error_naming_it(tmp_path, damage):
         read_checkpoint(path)
 
 
+def test_a_checkpoint_is_written_without_a_copy_of_it_in_memory(tmp_path):
+    import tracemalloc
+
+    from vesph.checkpoint import _ARRAYS, _SCALARS, write_checkpoint
+
+    state = {**{k: np.full(1_000_000, 1.5, np.float32) for k in _ARRAYS},
+             **{k: 0 for k in _SCALARS}}
+    size = 4_000_000 * len(_ARRAYS)
+    tracemalloc.start()
+    try:
+        write_checkpoint(tmp_path / "checkpoint.npz", state, {"scene": {}})
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 0.25 * size, (peak, size)  # measured: 1.1 x size in a BytesIO, 0.1 x now
+    loaded, header = read_checkpoint(tmp_path / "checkpoint.npz")
+    assert header["scene"] == {} and set(loaded) == set(state)
+    np.testing.assert_array_equal(loaded["pos"], state["pos"])
+
+
 def test_scene_too_big_for_memory_is_refused(tmp_path):
     p = scene_file(tmp_path).read_text().replace("dp = 0.03", "dp = 0.0002")
     (tmp_path / "huge.toml").write_text(p)

@@ -9,7 +9,6 @@ any number of ranks resumes.
 
 from __future__ import annotations
 
-import io as _io
 import json
 import zipfile
 from pathlib import Path
@@ -41,16 +40,16 @@ class CheckpointError(VesphError):
 def write_checkpoint(path: str | Path, state: dict, header: dict, by_id: bool = False) -> None:
     """Writes `state` (Simulation.save_state(), or with `by_id` a decomposed run's global
     state, DistributedSimulation.save_state()) and a JSON header atomically to `path`."""
-    buf = _io.BytesIO()
     names, scalar_names = (_BY_ID_ARRAYS, _BY_ID_SCALARS) if by_id else (_ARRAYS, _SCALARS)
     arrays = {k: np.asarray(state[k]) for k in names}
     arrays.update({k: np.asarray(state[k]) for k in _OPTIONAL_ARRAYS if k in state})
     scalars = {k: np.asarray(state[k]) for k in scalar_names}
     head = {**header, "checkpoint_format": BY_ID_FORMAT if by_id else FORMAT}
-    np.savez(buf, header=np.frombuffer(json.dumps(head).encode(), dtype=np.uint8),
-             **arrays, **scalars)
+    # Straight into the file: a copy of the whole checkpoint in memory (the state's size
+    # again, tens of GB at 10^8 particles) could run a run that fits out of RAM.
     with atomic_open(Path(path)) as f:
-        f.write(buf.getvalue())
+        np.savez(f, header=np.frombuffer(json.dumps(head).encode(), dtype=np.uint8),
+                 **arrays, **scalars)
 
 
 def read_checkpoint(path: str | Path) -> tuple[dict, dict]:
