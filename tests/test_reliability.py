@@ -225,6 +225,48 @@ def test_a_checkpoint_is_written_without_a_copy_of_it_in_memory(tmp_path):
     np.testing.assert_array_equal(loaded["pos"], state["pos"])
 
 
+# What a checkpoint must carry beyond positions and velocities: connections and their rest
+# lengths (plasticity), wall connections of stuck particles, merging; Verlet's previous step.
+RESUMED = {
+    "connections": ("sphere", {"domain.stick": True, "fluid.yield_ratio": 0.02,
+                               "fluid.plasticity_rate": 50.0, "fluid.break_stretch": 1.3,
+                               "fluid.merge": True}),
+    "verlet": ("dam_break", {"simulation.dp": 0.03, "simulation.integrator": "verlet",
+                             "simulation.density_update": "seed", "fluid.xsph_eps": 0.0,
+                             "fluid.correction": 0.0}),
+}
+
+
+@pytest.mark.parametrize("case", RESUMED)
+def test_resume_continues_the_whole_state_bitwise(tmp_path, case):
+    from vesph.run import run_scene
+    from vesph.scene import builtin_scene_path, load_scene
+
+    name, overrides = RESUMED[case]
+    scene = load_scene(builtin_scene_path(name), overrides={
+        "simulation.dp": 0.05, "simulation.output_interval": 0.05,
+        "output.checkpoint_every": 1, "output.boundary": False, **overrides})
+    kw = {"backend": "cpu", "progress": False}
+    straight = run_scene(scene, tmp_path / "a", end_time=0.25, **kw)
+    run_scene(scene, tmp_path / "b", end_time=0.1, **kw)
+    _, stopped = read_checkpoint(tmp_path / "b" / "checkpoint.npz")
+    resumed = run_scene(None, tmp_path / "b", end_time=0.25, resume=True, **kw)
+    assert resumed["resumed"] == 1 and resumed["steps"] == straight["steps"]
+    a, _ = read_checkpoint(tmp_path / "a" / "checkpoint.npz")
+    b, header = read_checkpoint(tmp_path / "b" / "checkpoint.npz")
+    assert header["step"] == straight["steps"] > stopped["step"] > 0
+    assert set(b) == set(a)
+    for key in a:
+        np.testing.assert_array_equal(b[key], a[key], err_msg=key)
+    if case == "connections":  # the run has what the test is about
+        assert straight["connections"]["stuck_particles"] > 0
+        rest = a["conn_rest"][a["conn_rest"] > 0]
+        lattice = np.array([1.0, np.sqrt(2.0)]) * 0.05
+        assert np.abs(rest[:, None] - lattice[None]).min(axis=1).max() > 0.01 * 0.05
+    else:  # stopped between two of the Euler steps (every 40th), where the leap needs prev
+        assert "prev" in a and stopped["step"] % 40 != 0
+
+
 def test_scene_too_big_for_memory_is_refused(tmp_path):
     p = scene_file(tmp_path).read_text().replace("dp = 0.03", "dp = 0.0002")
     (tmp_path / "huge.toml").write_text(p)
