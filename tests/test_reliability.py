@@ -267,6 +267,31 @@ def test_resume_continues_the_whole_state_bitwise(tmp_path, case):
         assert "prev" in a and stopped["step"] % 40 != 0
 
 
+@pytest.mark.parametrize("change, message", [
+    ({"gid": lambda g: g + 10**6}, "fluid ids outside the scene's"),
+    ({"pos": lambda p: p[:5]}, "out of bounds"),
+])
+def test_a_by_id_checkpoint_that_does_not_fit_is_named(tmp_path, change, message):
+    # A decomposed run's checkpoint resumed on one rank: its errors named no file, as the
+    # single-rank checkpoint's do.
+    from vesph.checkpoint import write_checkpoint
+    from vesph.distributed import DistributedSimulation, SerialRanks
+    from vesph.run import run_scene
+    from vesph.scene import load_scene
+
+    out = tmp_path / "out"
+    scene = load_scene(scene_file(tmp_path, end=0.02))
+    run_scene(scene, out, backend="cpu", progress=False)
+    _, header = read_checkpoint(out / "checkpoint.npz")
+    sim = DistributedSimulation(scene, backend="cpu", ranks=SerialRanks())
+    state = sim.save_state()
+    write_checkpoint(out / "checkpoint.npz", {**state, **{k: f(state[k])
+                                                          for k, f in change.items()}},
+                     header, by_id=True)
+    with pytest.raises(CheckpointError, match=rf"checkpoint\.npz: .*{message}"):
+        run_scene(None, out, backend="cpu", end_time=0.04, progress=False, resume=True)
+
+
 def test_scene_too_big_for_memory_is_refused(tmp_path):
     p = scene_file(tmp_path).read_text().replace("dp = 0.03", "dp = 0.0002")
     (tmp_path / "huge.toml").write_text(p)

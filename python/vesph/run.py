@@ -32,7 +32,7 @@ import numpy as np
 
 from vesph import io
 from vesph.checkpoint import BY_ID_FORMAT, CheckpointError, read_checkpoint, write_checkpoint
-from vesph.distributed import DistributedSimulation, SerialRanks
+from vesph.distributed import DistributedError, DistributedSimulation, SerialRanks
 from vesph.errors import VesphError, VesphWarning
 from vesph.provenance import cpu_build
 from vesph.scene import Scene, scene_from_dict
@@ -247,8 +247,15 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
     by_id = ranks.size > 1 or (resume and header.get("checkpoint_format") == BY_ID_FORMAT)
     if by_id:  # (a Simulation checks the memory itself)
         ranks.root_call(lambda: check_memory(scene, backend))
-        sim = DistributedSimulation(scene, backend=backend, threads=threads, ranks=ranks,
-                                    state=state if resume else None)
+        try:
+            sim = DistributedSimulation(scene, backend=backend, threads=threads, ranks=ranks,
+                                        state=state if resume else None)
+        except DistributedError as exc:  # the checkpoint's state does not fit: name the file
+            if not resume:
+                raise
+            error = CheckpointError(f"{out / CHECKPOINT}: {exc}")
+            error.all_ranks = getattr(exc, "all_ranks", False)  # raised on every rank alike
+            raise error from exc
     else:
         sim = Simulation(scene, backend=backend, threads=threads)
     if not resume:  # only now: a run refused above (backend, memory) leaves the old one whole
