@@ -292,6 +292,32 @@ def test_a_by_id_checkpoint_that_does_not_fit_is_named(tmp_path, change, message
         run_scene(None, out, backend="cpu", end_time=0.04, progress=False, resume=True)
 
 
+def test_a_frame_that_could_not_be_written_is_not_listed(tmp_path, monkeypatch):
+    # (run.json of the failed run listed it: vesph render / mesh then stopped at it, "frame
+    # file not found".)
+    from vesph.errors import FrameError
+    from vesph.run import run_scene
+    from vesph.scene import load_scene
+
+    write_frame = io.write_frame
+
+    def disk_full_at_frame_2(path, *args, **kwargs):
+        if Path(path).name.startswith("fluid_000002."):
+            raise FrameError(f"{path}: cannot write (No space left on device)")
+        return write_frame(path, *args, **kwargs)
+
+    monkeypatch.setattr(io, "write_frame", disk_full_at_frame_2)
+    out = tmp_path / "out"
+    with pytest.raises(FrameError, match="No space left"):
+        run_scene(load_scene(scene_file(tmp_path, end=0.1)), out, backend="cpu",
+                  progress=False)
+    meta = json.loads((out / "run.json").read_text())
+    assert meta["status"] == "failed" and "fluid_000002" in meta["error"]
+    assert [f["index"] for f in meta["frames"]] == [0, 1]
+    for entry in io.read_run(out).frames:
+        io.read_frame(entry.file)
+
+
 def test_scene_too_big_for_memory_is_refused(tmp_path):
     p = scene_file(tmp_path).read_text().replace("dp = 0.03", "dp = 0.0002")
     (tmp_path / "huge.toml").write_text(p)

@@ -308,6 +308,7 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
 
     writer = ThreadPoolExecutor(max_workers=1)
     pending: list[Future] = []
+    unwritten: set[int] = set()  # frames whose write failed: not listed in run.json
     bar = _Progress(sim.time, t_end, progress and root, scene.name)
 
     def wait_writes() -> None:
@@ -347,7 +348,11 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
         record = {**meta, "frames": list(meta["frames"])}
 
         def write() -> None:
-            io.write_frame(out / name, positions, fields, fmt)
+            try:
+                io.write_frame(out / name, positions, fields, fmt)
+            except BaseException:
+                unwritten.add(index)
+                raise
             io.write_json_atomic(out / "run.json", record)
 
         if root:
@@ -426,6 +431,7 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
         for future in pending:
             future.exception()  # let the writer finish; its error is the one raised below
         pending.clear()
+        meta["frames"] = [f for f in meta["frames"] if f["index"] not in unwritten]
         meta["status"] = "failed"
         meta["error"] = " ".join(str(exc).split()) or type(exc).__name__
         try:
