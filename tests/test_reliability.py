@@ -318,6 +318,24 @@ def test_a_frame_that_could_not_be_written_is_not_listed(tmp_path, monkeypatch):
         io.read_frame(entry.file)
 
 
+def test_a_resume_to_an_earlier_end_leaves_no_frames_of_the_killed_run(tmp_path):
+    # Killed at t = 0.1 with its checkpoint at frame 3 (t = 0.06), resumed to 0.07: frame 5
+    # of the killed run stayed in frames/ (ParaView's series jumped back to t = 0.1).
+    from vesph.run import run_scene
+    from vesph.scene import load_scene
+
+    out = tmp_path / "out"
+    scene = load_scene(scene_file(tmp_path, end=0.1), overrides={"output.checkpoint_every": 3})
+    run_scene(scene, out, backend="cpu", progress=False)
+    meta = json.loads((out / "run.json").read_text())
+    assert len(meta["frames"]) == 6 and meta["checkpoint"]["step"] == meta["frames"][3]["step"]
+    io.write_json_atomic(out / "run.json", {**meta, "status": "running"})  # as a kill left it
+    meta = run_scene(None, out, backend="cpu", end_time=0.07, progress=False, resume=True)
+    assert [f["index"] for f in meta["frames"]] == [0, 1, 2, 3, 4]
+    assert sorted(p.name for p in (out / "frames").glob("fluid_*")) == [
+        f"fluid_00000{i}.vtp" for i in range(5)]
+
+
 def test_scene_too_big_for_memory_is_refused(tmp_path):
     p = scene_file(tmp_path).read_text().replace("dp = 0.03", "dp = 0.0002")
     (tmp_path / "huge.toml").write_text(p)

@@ -457,6 +457,9 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
     })
     if by_id:
         meta["decomposition"] = sim.decomposition_stats()
+    if root:  # frames a killed run wrote past its checkpoint that this resume did not reach
+        io.remove_unwritten(out / "frames", r"fluid_\d+\.(vtp|ply)",
+                            [out / f["file"] for f in meta["frames"]])
     write_json(meta)
     meta["out_dir"] = str(out)
     return meta
