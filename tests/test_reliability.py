@@ -205,6 +205,20 @@ def test_any_damage_to_a_checkpoint_is_one_error_naming_it(tmp_path, damage):
         read_checkpoint(path)
 
 
+def test_a_checkpoint_header_without_its_scene_is_named(tmp_path):
+    from vesph.checkpoint import write_checkpoint
+
+    out = tmp_path / "out"
+    r = run("run", scene_file(tmp_path, end=0.02), "--out", out, "--quiet", "--backend", "cpu")
+    assert r.returncode == 0, r.stderr
+    state, header = read_checkpoint(out / "checkpoint.npz")
+    del header["scene"]
+    write_checkpoint(out / "checkpoint.npz", state, header)
+    r = run("run", "--resume", out, "--end-time", 0.04, "--quiet")
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "checkpoint.npz: damaged checkpoint (its header holds no scene)" in r.stderr
+
+
 def test_a_checkpoint_is_written_without_a_copy_of_it_in_memory(tmp_path):
     import tracemalloc
 

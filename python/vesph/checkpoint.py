@@ -67,6 +67,8 @@ def read_checkpoint(path: str | Path) -> tuple[dict, dict]:
             version = header.get("checkpoint_format")
             if version not in (FORMAT, BY_ID_FORMAT):
                 raise CheckpointError(f"{path}: unknown checkpoint format {version!r}")
+            if not isinstance(header.get("scene"), dict):  # (a resume's KeyError traceback)
+                raise CheckpointError(f"{path}: damaged checkpoint (its header holds no scene)")
             names, scalar_names = ((_BY_ID_ARRAYS, _BY_ID_SCALARS) if version == BY_ID_FORMAT
                                    else (_ARRAYS, _SCALARS))
             state = {k: z[k] for k in names}
