@@ -423,11 +423,13 @@ def test_resume_counts_resumes_and_keeps_the_format(run_dir, capsys):
 
 def test_resume_to_an_end_time_before_the_checkpoint_is_refused(run_dir, capsys):
     meta = json.loads((run_dir / "run.json").read_text())
-    meta["status"] = "interrupted"  # as a Ctrl-C leaves it; its checkpoint is at t = 0.08
+    meta["status"] = "interrupted"  # as a Ctrl-C leaves it
     (run_dir / "run.json").write_text(json.dumps(meta))
+    _, header = read_checkpoint(run_dir / "checkpoint.npz")
     before = (run_dir / "run.json").read_text(), digests(run_dir)
     code = main(["run", "--resume", str(run_dir), "--end-time", "0.02", "--quiet"])
-    assert "--end-time 0.02 s is before the checkpoint at t=0.08" in one_line_error(capsys, code)
+    assert (f"--end-time 0.02 s is before the checkpoint at t={header['time']:.6g}"
+            in one_line_error(capsys, code))
     assert ((run_dir / "run.json").read_text(), digests(run_dir)) == before
 
 

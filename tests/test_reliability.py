@@ -339,11 +339,16 @@ def test_a_resume_to_an_earlier_end_leaves_no_frames_of_the_killed_run(tmp_path)
     from vesph.scene import load_scene
 
     out = tmp_path / "out"
-    scene = load_scene(scene_file(tmp_path, end=0.1), overrides={"output.checkpoint_every": 3})
+    scene = load_scene(scene_file(tmp_path, end=0.06), overrides={"output.checkpoint_every": 3})
     run_scene(scene, out, backend="cpu", progress=False)
+    at_frame_3 = (out / "checkpoint.npz").read_bytes()  # the run's end: its last checkpoint
+    run_scene(None, out, backend="cpu", end_time=0.1, progress=False, resume=True)
     meta = json.loads((out / "run.json").read_text())
-    assert len(meta["frames"]) == 6 and meta["checkpoint"]["step"] == meta["frames"][3]["step"]
-    io.write_json_atomic(out / "run.json", {**meta, "status": "running"})  # as a kill left it
+    # As a kill after frame 5 left it: frames 0-5 on disk, the checkpoint at frame 3.
+    (out / "checkpoint.npz").write_bytes(at_frame_3)
+    _, header = read_checkpoint(out / "checkpoint.npz")
+    assert len(meta["frames"]) == 6 and header["step"] == meta["frames"][3]["step"]
+    io.write_json_atomic(out / "run.json", {**meta, "status": "running"})
     meta = run_scene(None, out, backend="cpu", end_time=0.07, progress=False, resume=True)
     assert [f["index"] for f in meta["frames"]] == [0, 1, 2, 3, 4]
     assert sorted(p.name for p in (out / "frames").glob("fluid_*")) == [
@@ -425,3 +430,31 @@ def test_run_without_frames_stops_when_every_particle_has_left(tmp_path):
     meta = run_scene(load_scene(p), tmp_path / "out", backend="cpu", progress=False, threads=1)
     # Checked once per slice (~0.3 s of wall time): before the end time, not at a given t.
     assert meta["fluid_count"] == 0 and meta["time"] < 5.0 and "stopped_early" in meta
+
+
+def test_a_finished_run_taken_on_starts_from_its_end(tmp_path):
+    """A finished run writes a checkpoint at its end: `--resume --end-time T` went on from
+    the last periodic one (with the default every 10 frames and 4 frames, t = 0) and wrote
+    the run's frames again. Its frames stay the files they were; the run goes on to T as
+    one run straight to T does (bitwise on the CPU)."""
+    from vesph.run import run_scene
+    from vesph.scene import load_scene
+
+    scene = load_scene(scene_file(tmp_path, end=0.06), overrides={"output.checkpoint_every": 10})
+    out, straight = tmp_path / "out", tmp_path / "straight"
+    meta = run_scene(scene, out, backend="cpu", progress=False)
+    assert len(meta["frames"]) == 4 and meta["checkpoint"]["step"] == meta["steps"]
+    files = {f["file"]: (out / f["file"]).stat().st_ino for f in meta["frames"]}
+    taken_on = run_scene(None, out, backend="cpu", end_time=0.1, progress=False, resume=True)
+    assert {f: (out / f).stat().st_ino for f in files} == files  # not written again
+    ref = run_scene(load_scene(scene_file(tmp_path, end=0.1),
+                               overrides={"output.checkpoint_every": 10}),
+                    straight, backend="cpu", progress=False)
+    assert [f["step"] for f in taken_on["frames"]] == [f["step"] for f in ref["frames"]]
+    _, a = last_frame(out)
+    _, b = last_frame(straight)
+    assert np.array_equal(a.positions, b.positions)
+    # checkpoint_every = 0 (no checkpoints but a signal's) writes none at the end either.
+    scene = load_scene(scene_file(tmp_path, end=0.06), overrides={"output.checkpoint_every": 0})
+    assert "checkpoint" not in run_scene(scene, tmp_path / "none", backend="cpu", progress=False)
+    assert not (tmp_path / "none" / "checkpoint.npz").exists()

@@ -239,8 +239,11 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
             _reached(meta.get("time"), end_time) or meta.get("stopped_early")):
         return {**meta, "out_dir": str(out), "already_finished": True}
     t_checkpoint = header.get("time") if resume else None
+    # Refused: an end before the checkpoint, unless the checkpoint is its run's end (written
+    # by the step that passed it) and the end asked for is that run's (nothing left to do).
     if isinstance(t_checkpoint, (int, float)) and end_time is not None and not _reached(
-            end_time, t_checkpoint):
+            end_time, t_checkpoint) and not (_reached(t_checkpoint, header.get("end_time"))
+                                             and _reached(end_time, header.get("end_time"))):
         raise ResumeError(f"{out}: --end-time {end_time:g} s is before the checkpoint at "
                           f"t={t_checkpoint:.6g} s, where the resume would start (give a "
                           f"later --end-time)")
@@ -419,6 +422,11 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
                     break
             if interval > 0 and meta["frames"][-1]["step"] != sim.step_count:
                 emit_frame()
+            # A checkpoint at the end, so `--resume --end-time T` takes the run on from where
+            # it ended: the last one could be up to checkpoint_every frames back (with the
+            # default 10 and fewer frames, at t = 0), whose frames the resume made again.
+            if every > 0 and meta.get("checkpoint", {}).get("step") != sim.step_count:
+                save_checkpoint()
             wait_writes()
     except InstabilityError:
         meta["status"] = "unstable"
