@@ -630,3 +630,18 @@ walls = []
     assert info.meta["status"] == "finished" and info.meta["ranks"] == 2
     assert info.meta["time"] < 0.5 and info.meta["fluid_count"] == 0
     assert io.read_frame(info.frames[-1].file).count == 0
+
+
+def test_mpi4py_missing_is_said_once_not_per_rank(tmp_path):
+    # Under mpiexec -n 2 without mpi4py each rank printed the same line.
+    fake = tmp_path / "site" / "mpi4py"
+    fake.mkdir(parents=True)
+    (fake / "__init__.py").write_text("raise ImportError(\"No module named 'mpi4py'\")\n")
+    env = _env()
+    env["PYTHONPATH"] = f"{tmp_path / 'site'}{os.pathsep}{env['PYTHONPATH']}"
+    r = subprocess.run([MPIEXEC, "-n", "2", sys.executable, "-m", "vesph.cli", "run", "sphere",
+                        "--set", "simulation.dp=0.05", "--out", str(tmp_path / "out"),
+                        "--quiet"], capture_output=True, text=True, env=env, timeout=120)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert r.stderr.count("launched on 2 MPI ranks but mpi4py is missing") == 1, r.stderr
+    assert r.stderr.count("\n") == 1, r.stderr

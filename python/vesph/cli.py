@@ -14,13 +14,18 @@ from vesph.errors import VesphError, VesphWarning
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from vesph.distributed import make_ranks
+    from vesph.distributed import DistributedError, make_ranks
     from vesph.run import run_scene
     from vesph.scene import load_scene, split_override
 
     # Under mpirun -n K (or with --mpi) the run is decomposed over the ranks; mpi4py is
     # imported only then.
-    ranks = make_ranks(force_mpi=args.mpi)
+    try:
+        ranks = make_ranks(force_mpi=args.mpi)
+    except DistributedError as exc:  # no MPI to agree through: each rank knows its number
+        if getattr(exc, "rank", 0) != 0:
+            return 2
+        raise
     try:
         _no_empty_folders(("--resume", args.resume), ("--out", args.out))
         if args.resume is not None:

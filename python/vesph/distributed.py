@@ -42,6 +42,7 @@ HISTOGRAM_BINS = 4096
 # the number of ranks.
 _LAUNCH_SIZE_VARS = ("PMI_SIZE", "OMPI_COMM_WORLD_SIZE", "MV2_COMM_WORLD_SIZE",
                      "MPI_LOCALNRANKS")
+_LAUNCH_RANK_VARS = ("PMI_RANK", "OMPI_COMM_WORLD_RANK", "MV2_COMM_WORLD_RANK", "PMIX_RANK")
 
 
 class DistributedError(VesphError):
@@ -64,6 +65,17 @@ def launched_world_size() -> int:
         except ValueError:
             continue
     return size
+
+
+def launched_rank() -> int:
+    """This process's rank as the MPI launcher announced it (0 if none): who speaks for all
+    ranks before MPI is up (mpi4py missing)."""
+    for var in _LAUNCH_RANK_VARS:
+        try:
+            return int(os.environ[var])
+        except (KeyError, ValueError):
+            continue
+    return 0
 
 
 class SerialRanks:
@@ -230,9 +242,11 @@ def make_ranks(force_mpi: bool = False) -> SerialRanks:
     try:
         ranks = MpiRanks()
     except ImportError as exc:
-        raise DistributedError(
+        error = DistributedError(
             f"launched on {launched_world_size()} MPI ranks but mpi4py is missing ({exc}); "
-            "install it with: pip install 'vesph[mpi]'") from exc
+            "install it with: pip install 'vesph[mpi]'")
+        error.rank = launched_rank()  # every rank finds it alike: rank 0 alone says why
+        raise error from exc
     return ranks if ranks.size > 1 or force_mpi else SerialRanks()
 
 
