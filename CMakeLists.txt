@@ -108,29 +108,8 @@ if(VESPH_PYTHON)
       endif()
     endforeach()
   endif()
-  # The commit the compiled core is built from ("+dirty" with uncommitted changes):
-  # VESPH_COMMIT where set (a copied tree without .git, as on the GPU machine), else git's.
-  set(VESPH_BUILD_COMMIT "$ENV{VESPH_COMMIT}")
-  find_package(Git QUIET)
-  if(VESPH_BUILD_COMMIT STREQUAL "" AND GIT_FOUND)
-    execute_process(COMMAND ${GIT_EXECUTABLE} rev-parse --short HEAD
-                    WORKING_DIRECTORY ${CMAKE_CURRENT_SOURCE_DIR} RESULT_VARIABLE _vesph_git_rc
-                    OUTPUT_VARIABLE VESPH_BUILD_COMMIT OUTPUT_STRIP_TRAILING_WHITESPACE
-                    ERROR_QUIET)
-    if(_vesph_git_rc EQUAL 0)
-      execute_process(COMMAND ${GIT_EXECUTABLE} status --porcelain --untracked-files=no
-                      WORKING_DIRECTORY ${CMAKE_CURRENT_SOURCE_DIR}
-                      OUTPUT_VARIABLE _vesph_dirty OUTPUT_STRIP_TRAILING_WHITESPACE ERROR_QUIET)
-      if(NOT _vesph_dirty STREQUAL "")
-        string(APPEND VESPH_BUILD_COMMIT "+dirty")
-      endif()
-    else()
-      set(VESPH_BUILD_COMMIT "")
-    endif()
-  endif()
-  if(VESPH_BUILD_COMMIT STREQUAL "")
-    set(VESPH_BUILD_COMMIT "unknown")
-  endif()
+  include(cmake/build_commit.cmake)
+  vesph_build_commit(VESPH_BUILD_COMMIT "${CMAKE_CURRENT_SOURCE_DIR}")
   file(CONFIGURE OUTPUT ${CMAKE_CURRENT_BINARY_DIR}/_build.py CONTENT
 "\"\"\"Written at build time (CMakeLists.txt): what vesph's CPU code was compiled for, and
 the commit the compiled core was built from.\"\"\"

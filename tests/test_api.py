@@ -321,17 +321,23 @@ def test_load_scene_overrides_take_numpy_values():
                          overrides={"output.checkpoint_every": np.float64(2.5)})
 
 
-@pytest.mark.parametrize("driver_loaded", [True, False])
-def test_cuda_that_cannot_run_is_named(monkeypatch, driver_loaded):
-    """A CUDA build on a machine whose GPU the runtime can't use (an old driver): `cuda`
-    is refused with the runtime's error, and `auto` runs on the CPU — saying so where an
-    NVIDIA driver is loaded (a GPU is there), silently where none is (a laptop, CI)."""
+@pytest.mark.parametrize("err, warned", [
+    ("cudaErrorInsufficientDriver: CUDA driver version is insufficient for CUDA runtime "
+     "version", True),  # a driver older than the runtime: a GPU the user meant to use
+    ("cudaErrorSystemDriverMismatch: system has unsupported display driver / cuda driver "
+     "combination", True),
+    ("no NVIDIA driver found", False),  # a laptop, CI, a CPU-only container
+    ("cudaErrorNoDevice: no CUDA-capable device is detected", False),  # CUDA_VISIBLE_DEVICES=
+])
+def test_cuda_that_cannot_run_is_named(monkeypatch, err, warned):
+    """A CUDA build where the runtime gives no GPU: `cuda` is refused with the runtime's
+    error, and `auto` runs on the CPU — saying so, once and on rank 0 only, where a driver
+    is there but fails; silently where there is no GPU or no driver."""
     import warnings
 
+    import vesph.distributed  # noqa: F401  (imported with the real core: it reads it)
     import vesph.simulation as simulation
     from vesph.errors import BackendError, VesphWarning
-
-    err = "cudaErrorInsufficientDriver: CUDA driver version is insufficient for CUDA runtime"
 
     class Core:
         @staticmethod
@@ -343,16 +349,24 @@ def test_cuda_that_cannot_run_is_named(monkeypatch, driver_loaded):
             return err
 
     monkeypatch.setattr(simulation, "_core", lambda: Core)
-    monkeypatch.setattr(simulation, "nvidia_driver_loaded", lambda: driver_loaded)
+    monkeypatch.setattr(simulation, "_warned_fallback", False)
+    for var in ("PMI_RANK", "OMPI_COMM_WORLD_RANK", "MV2_COMM_WORLD_RANK", "PMIX_RANK"):
+        monkeypatch.delenv(var, raising=False)
     assert simulation.available_backends() == ["cpu"]
-    with pytest.raises(BackendError, match="backend 'cuda' is not available: no usable CUDA "
-                       "GPU \\(cudaErrorInsufficientDriver"):
+    with pytest.raises(BackendError) as info:
         simulation.resolve_backend("cuda")
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        assert simulation.resolve_backend("auto") == "cpu"
-    said = [str(w.message) for w in caught if issubclass(w.category, VesphWarning)]
-    assert said == ([f"running on the CPU: the NVIDIA driver is loaded but no usable CUDA GPU "
-                     f"({err})"] if driver_loaded else [])
+    assert str(info.value) == f"backend 'cuda' is not available: no usable CUDA GPU ({err})"
+
+    def said(rank: str) -> list[str]:
+        monkeypatch.setattr(simulation, "_warned_fallback", False)
+        monkeypatch.setenv("PMI_RANK", rank)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            assert simulation.resolve_backend("auto") == "cpu"
+            assert simulation.resolve_backend("auto") == "cpu"  # a second time: no repeat
+        return [str(w.message) for w in caught if issubclass(w.category, VesphWarning)]
+
+    assert said("0") == ([f"running on the CPU: no usable CUDA GPU ({err})"] if warned else [])
+    assert said("1") == []  # the other ranks of mpirun leave it to rank 0
     Core.cuda_device_error = staticmethod(lambda: "")
     assert simulation.resolve_backend("auto") == "cuda" == simulation.resolve_backend("cuda")

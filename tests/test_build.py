@@ -19,14 +19,6 @@ def test_cpu_only_build_works(tmp_path):
     target = tmp_path / "site"
     env = {**{k: v for k, v in os.environ.items() if k != "VESPH_COMMIT"}, "VESPH_CUDA": "OFF",
            "CMAKE_BUILD_PARALLEL_LEVEL": str(os.cpu_count() or 2)}
-    # The build records the commit it was built from (vesph info, bench records): the
-    # checkout's, "+dirty" with uncommitted changes.
-    def git(*args):
-        return subprocess.run(["git", *args], capture_output=True, text=True, cwd=ROOT,
-                              check=True).stdout.strip()
-
-    commit = git("rev-parse", "--short", "HEAD") + (
-        "+dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
     build = subprocess.run(
         [sys.executable, "-m", "pip", "install", "-q", "--no-build-isolation", "--no-deps",
          "--target", str(target), "-C", f"build-dir={tmp_path / 'build'}", str(ROOT)],
@@ -39,7 +31,7 @@ from vesph.errors import BackendError
 from vesph.scene import builtin_scene_path
 assert available_backends() == ["cpu"], available_backends()
 from vesph.provenance import build_commit
-assert build_commit() == COMMIT, (build_commit(), COMMIT)
+assert build_commit() == os.environ["EXPECTED_COMMIT"], build_commit()
 scene = vesph.load_scene(builtin_scene_path("sphere"), overrides={"simulation.dp": 0.05})
 sim = vesph.Simulation(scene)  # auto: the CPU
 sim.step(5)
@@ -52,7 +44,48 @@ else:
     raise AssertionError("a CPU-only build ran the cuda backend")
 print("ok", sim.fluid_count)
 """
-    run = subprocess.run([sys.executable, "-c", check.replace("COMMIT", repr(commit))], capture_output=True, text=True,
-                         env={**os.environ, "PYTHONPATH": str(target)}, cwd=tmp_path,
+    # The build records the commit it was built from (vesph info, bench records).
+    run = subprocess.run([sys.executable, "-c", "import os\n" + check],
+                         capture_output=True, text=True,
+                         env={**os.environ, "PYTHONPATH": str(target),
+                              "EXPECTED_COMMIT": build_commit_of(ROOT, env)}, cwd=tmp_path,
                          timeout=600)
     assert run.returncode == 0 and run.stdout.startswith("ok"), run.stdout + run.stderr
+
+
+def build_commit_of(source: Path, env: dict | None = None) -> str:
+    """What cmake/build_commit.cmake makes of `source` (CMake's script mode)."""
+    r = subprocess.run(["cmake", f"-DSOURCE_DIR={source}", "-P",
+                        str(ROOT / "cmake" / "build_commit.cmake")],
+                       capture_output=True, text=True, env=env, timeout=60, check=True)
+    return r.stderr.strip()
+
+
+def test_build_commit(tmp_path):
+    """The commit a build records: git's where the source is a checkout's top ("+dirty"
+    with changes), VESPH_COMMIT where set, else "unknown" — also for a vesph tarball
+    unpacked inside another project's checkout (it took that project's HEAD)."""
+    env = {k: v for k, v in os.environ.items() if k != "VESPH_COMMIT"}
+
+    def git(where: Path, *args: str) -> str:
+        return subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *args],
+                              cwd=where, capture_output=True, text=True, check=True,
+                              env=env).stdout.strip()
+
+    outer, inner = tmp_path / "other_project", tmp_path / "other_project" / "vesph-0.1.0"
+    inner.mkdir(parents=True)
+    (inner / "CMakeLists.txt").write_text("# a tarball's\n")
+    assert build_commit_of(inner, env) == "unknown"  # no git around it
+    git(outer, "init", "-q")
+    (outer / "README").write_text("another project\n")
+    git(outer, "add", "README")
+    git(outer, "commit", "-qm", "theirs")
+    assert build_commit_of(inner, env) == "unknown"  # not the other project's HEAD
+    git(inner, "init", "-q")
+    git(inner, "add", "CMakeLists.txt")
+    git(inner, "commit", "-qm", "ours")
+    head = git(inner, "rev-parse", "--short", "HEAD")
+    assert build_commit_of(inner, env) == head
+    (inner / "CMakeLists.txt").write_text("# changed\n")
+    assert build_commit_of(inner, env) == head + "+dirty"
+    assert build_commit_of(inner, {**env, "VESPH_COMMIT": "abc1234"}) == "abc1234"

@@ -136,10 +136,11 @@ def test_info():
     assert r.returncode == 0
     info = json.loads(r.stdout)
     assert "cpu" in info["backends_compiled"] and info["cpu_threads"] >= 1
-    # Why there is no CUDA backend, in the runtime's words (none where it runs).
-    from vesph.simulation import available_backends
+    # Why there is no CUDA backend, in the runtime's words (none where it runs): the same
+    # answer as the device count's.
+    from vesph.simulation import _core
 
-    assert (info["cuda_unavailable"] is None) == ("cuda" in available_backends())
+    assert (info["cuda_unavailable"] is None) == (_core().cuda_device_count() > 0)
     if info["cuda_unavailable"]:
         assert f"GPUs found: none; {info['cuda_unavailable']}" in vesph("info").stdout
     # make installs the MPI wheels, and vesph reports them without starting MPI.

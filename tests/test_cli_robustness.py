@@ -33,7 +33,8 @@ def tiny_scene(**extra):
 
 @pytest.fixture(scope="module")
 def base_run(tmp_path_factory) -> Path:
-    """The sphere at dp = 0.04 to t = 0.1: frames 0..5, checkpoints at frames 0, 2, 4."""
+    """The sphere at dp = 0.04 to t = 0.1: frames 0..5, checkpoints at frames 0, 2, 4 and
+    at its end (the file holds the last: frame 5)."""
     out = tmp_path_factory.mktemp("base") / "run"
     run_scene(tiny_scene(), out_dir=out, backend="cpu", end_time=0.1, progress=False)
     return out
@@ -380,8 +381,13 @@ def test_bench_peer_case_integrator(tmp_path, flags, expected):
 
 
 @pytest.mark.parametrize("damage", ["damaged", "missing", "old checkpoint"])
-def test_resume_without_run_json_keeps_every_frame(run_dir, damage):
-    before = digests(run_dir)
+def test_resume_without_run_json_keeps_every_frame(run_dir, damage, tmp_path):
+    # From the checkpoint at frame 4, as a kill after frame 5 leaves it (the same steps as
+    # a run to 0.08 s): frame 5 is made again.
+    run_scene(tiny_scene(), out_dir=tmp_path / "to4", backend="cpu", end_time=0.08,
+              progress=False)
+    shutil.copy(tmp_path / "to4" / "checkpoint.npz", run_dir / "checkpoint.npz")
+    before, frame5 = digests(run_dir), (run_dir / "frames" / "fluid_000005.vtp").stat().st_ino
     if damage == "damaged":
         (run_dir / "run.json").write_text("{")
     else:
@@ -394,6 +400,8 @@ def test_resume_without_run_json_keeps_every_frame(run_dir, damage):
     meta = run_scene(out_dir=run_dir, backend="cpu", end_time=0.14, progress=False, resume=True)
     after = digests(run_dir)
     assert {k: after[k] for k in before} == before  # nothing overwritten (CPU: bitwise)
+    if damage != "old checkpoint":  # (that one keeps frame 5 as found on disk, step unknown)
+        assert (run_dir / "frames" / "fluid_000005.vtp").stat().st_ino != frame5  # made again
     indices = [f["index"] for f in meta["frames"]]
     assert indices == list(range(len(indices))) and len(indices) > len(before) - 1
     assert all(f"fluid_{i:06d}.vtp" in after for i in indices)

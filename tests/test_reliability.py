@@ -205,6 +205,21 @@ def test_any_damage_to_a_checkpoint_is_one_error_naming_it(tmp_path, damage):
         read_checkpoint(path)
 
 
+def test_a_damaged_checkpoint_with_a_wordless_error_names_the_error(tmp_path, monkeypatch):
+    # zipfile's short reads raise a bare EOFError(): "damaged checkpoint ()".
+    import vesph.checkpoint
+
+    path = tmp_path / "checkpoint.npz"
+    path.write_bytes(b"PK")
+
+    def short_read(*args, **kwargs):
+        raise EOFError()
+
+    monkeypatch.setattr(vesph.checkpoint.np, "load", short_read)
+    with pytest.raises(CheckpointError, match=r"checkpoint\.npz: damaged checkpoint \(EOFError\)$"):
+        read_checkpoint(path)
+
+
 def test_a_checkpoint_header_without_its_scene_is_named(tmp_path):
     from vesph.checkpoint import write_checkpoint
 
@@ -432,28 +447,35 @@ def test_run_without_frames_stops_when_every_particle_has_left(tmp_path):
     assert meta["fluid_count"] == 0 and meta["time"] < 5.0 and "stopped_early" in meta
 
 
-def test_a_finished_run_taken_on_starts_from_its_end(tmp_path):
+@pytest.mark.parametrize("end", [0.06, 0.05])  # on the output times (every 0.02), off them
+def test_a_finished_run_taken_on_starts_from_its_end(tmp_path, end):
     """A finished run writes a checkpoint at its end: `--resume --end-time T` went on from
     the last periodic one (with the default every 10 frames and 4 frames, t = 0) and wrote
-    the run's frames again. Its frames stay the files they were; the run goes on to T as
-    one run straight to T does (bitwise on the CPU)."""
+    the run's frames again. Its frames on the output times stay the files they were; one
+    at an end off them is replaced by the next frame on them; the run goes on to T as one
+    run straight to T does (the same frames, bitwise on the CPU)."""
     from vesph.run import run_scene
     from vesph.scene import load_scene
 
-    scene = load_scene(scene_file(tmp_path, end=0.06), overrides={"output.checkpoint_every": 10})
+    scene = load_scene(scene_file(tmp_path, end=end), overrides={"output.checkpoint_every": 10})
     out, straight = tmp_path / "out", tmp_path / "straight"
     meta = run_scene(scene, out, backend="cpu", progress=False)
     assert len(meta["frames"]) == 4 and meta["checkpoint"]["step"] == meta["steps"]
-    files = {f["file"]: (out / f["file"]).stat().st_ino for f in meta["frames"]}
+    assert [bool(f.get("end")) for f in meta["frames"]] == [False] * 3 + [end == 0.05]
+    files = {f["file"]: (out / f["file"]).stat().st_ino for f in meta["frames"]
+             if not f.get("end")}
     taken_on = run_scene(None, out, backend="cpu", end_time=0.1, progress=False, resume=True)
     assert {f: (out / f).stat().st_ino for f in files} == files  # not written again
     ref = run_scene(load_scene(scene_file(tmp_path, end=0.1),
                                overrides={"output.checkpoint_every": 10}),
                     straight, backend="cpu", progress=False)
-    assert [f["step"] for f in taken_on["frames"]] == [f["step"] for f in ref["frames"]]
-    _, a = last_frame(out)
-    _, b = last_frame(straight)
-    assert np.array_equal(a.positions, b.positions)
+    assert [(f["index"], f["step"]) for f in taken_on["frames"]] == [
+        (f["index"], f["step"]) for f in ref["frames"]]
+    assert sorted(p.name for p in (out / "frames").glob("fluid_*")) == sorted(
+        p.name for p in (straight / "frames").glob("fluid_*"))
+    for f in ref["frames"]:
+        assert np.array_equal(io.read_frame(out / f["file"]).positions,
+                              io.read_frame(straight / f["file"]).positions)
     # checkpoint_every = 0 (no checkpoints but a signal's) writes none at the end either.
     scene = load_scene(scene_file(tmp_path, end=0.06), overrides={"output.checkpoint_every": 0})
     assert "checkpoint" not in run_scene(scene, tmp_path / "none", backend="cpu", progress=False)

@@ -78,6 +78,6 @@ def read_checkpoint(path: str | Path) -> tuple[dict, dict]:
     # NotImplementedError: tracebacks.)
     except (OSError, ValueError, KeyError, EOFError, NotImplementedError, zipfile.BadZipFile,
             json.JSONDecodeError) as exc:
-        raise CheckpointError(f"{path}: damaged checkpoint ({exc or type(exc).__name__})"
+        raise CheckpointError(f"{path}: damaged checkpoint ({str(exc) or type(exc).__name__})"
                               ) from exc
     return state, header

@@ -279,11 +279,12 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
                 raise CheckpointError(f"{out / CHECKPOINT}: {exc}") from exc
         # Frames past the checkpoint are made again; those of unknown step (found on disk)
         # are kept, and the numbering goes on after them. The frame an interruption wrote
-        # off the output times goes: its number is the next frame's, so the frames are those
+        # off the output times goes, as does a finished run's frame at an end time off them
+        # when the run is taken on: its number is the next frame's, so the frames are those
         # of a run never stopped.
         frames = [f for f in meta.get("frames", [])
                   if (f.get("step") is None or f["step"] <= sim.step_count)
-                  and not f.get("interrupted")]
+                  and not f.get("interrupted") and not f.get("end")]
         resumed = int(meta.get("resumed") or 0) + 1
         meta = {**run_metadata(sim), **{k: v for k, v in meta.items() if k in ("boundary_file",)}}
         meta["frames"] = frames
@@ -330,7 +331,8 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
         meta["checkpoint"] = {"file": CHECKPOINT, "time": sim.time, "step": sim.step_count}
         write_json(meta)
 
-    def emit_frame(force_checkpoint: bool = False, interrupted: bool = False) -> None:
+    def emit_frame(force_checkpoint: bool = False, interrupted: bool = False,
+                   end: bool = False) -> None:
         problem = sim.health()
         if problem:
             good = meta["frames"][-1]["file"] if meta["frames"] else "none"
@@ -347,7 +349,8 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
         wait_writes()  # one frame in flight at a time
         meta["frames"].append({"index": index, "time": sim.time, "step": sim.step_count,
                                "file": name, "fluid_count": int(sim.fluid_count),
-                               **({"interrupted": True} if interrupted else {})})
+                               **({"interrupted": True} if interrupted else {}),
+                               **({"end": True} if end else {})})
         record = {**meta, "frames": list(meta["frames"])}
 
         def write() -> None:
@@ -421,7 +424,7 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
                 if emptied:
                     break
             if interval > 0 and meta["frames"][-1]["step"] != sim.step_count:
-                emit_frame()
+                emit_frame(end=True)  # off the output times: the end time is not on them
             # A checkpoint at the end, so `--resume --end-time T` takes the run on from where
             # it ended: the last one could be up to checkpoint_every frames back (with the
             # default 10 and fewer frames, at t = 0), whose frames the resume made again.

@@ -49,10 +49,19 @@ def cuda_unavailable() -> str | None:
     return f"no usable CUDA GPU ({err})" if err else None
 
 
-def nvidia_driver_loaded() -> bool:
-    """Whether an NVIDIA kernel driver is loaded (Linux): a GPU is there, so CUDA failing is
-    worth saying, unlike on a machine that has none."""
-    return os.path.exists("/proc/driver/nvidia/version")
+# CUDA's answers that mean "no GPU here" (none, none visible, no driver at all): the CPU is
+# then the expected backend. Any other error has a driver that fails (too old, a mismatch
+# with the kernel module, an initialisation error): a GPU the user likely meant to use.
+_NO_GPU_ERRORS = ("cudaErrorNoDevice", "no NVIDIA driver found", "no CUDA device")
+_warned_fallback = False
+
+
+def cuda_failing() -> str | None:
+    """Why CUDA fails where a GPU and its driver seem to be there; None otherwise."""
+    why = cuda_unavailable()
+    if why is None or not _core().cuda_compiled():
+        return None
+    return None if any(e in why for e in _NO_GPU_ERRORS) else why
 
 
 def available_backends() -> list[str]:
@@ -88,6 +97,12 @@ def solver_parameters(init: InitialState, backend: str, threads: int | None,
         symplectic_density=bool(init.symplectic_density), verlet_steps=int(init.verlet_steps))
 
 
+def _launched_rank() -> int:
+    from vesph.distributed import launched_rank
+
+    return launched_rank()
+
+
 def resolve_backend(backend: str) -> str:
     """ "auto" picks CUDA when a GPU is usable, else the CPU; explicit names are checked."""
     if backend not in BACKENDS:
@@ -98,9 +113,11 @@ def resolve_backend(backend: str) -> str:
     if backend == "auto":
         if why is None:
             return "cuda"
-        if _core().cuda_compiled() and nvidia_driver_loaded():  # a GPU that CUDA can't use
-            warnings.warn(f"running on the CPU: the NVIDIA driver is loaded but {why}",
-                          VesphWarning, stacklevel=2)
+        global _warned_fallback  # noqa: PLW0603  (one warning a process)
+        failing = cuda_failing()
+        if failing and not _warned_fallback and _launched_rank() == 0:  # once, by rank 0
+            _warned_fallback = True
+            warnings.warn(f"running on the CPU: {failing}", VesphWarning, stacklevel=2)
         return "cpu"
     if why is not None:
         raise BackendError(f"backend 'cuda' is not available: {why}")

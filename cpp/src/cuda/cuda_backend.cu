@@ -665,6 +665,13 @@ std::string cuda_device_error() {
   const cudaError_t err = cudaGetDeviceCount(&n);
   if (err == cudaSuccess) return n > 0 ? "" : "no CUDA device";
   cudaGetLastError();
+  // Without libcuda at all (a machine with no NVIDIA driver) the runtime says its driver is
+  // "insufficient", which would send the user to upgrade a driver they do not have.
+  int driver = 0;
+  if (err == cudaErrorInsufficientDriver && cudaDriverGetVersion(&driver) == cudaSuccess &&
+      driver == 0) {
+    return "no NVIDIA driver found";
+  }
   return std::string(cudaGetErrorName(err)) + ": " + cudaGetErrorString(err);
 }
 

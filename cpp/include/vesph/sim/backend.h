@@ -121,7 +121,7 @@ const char* cpu_lane_isa();
 bool cuda_compiled();
 int cuda_device_count();  // 0 when not compiled or no GPU
 // Why no CUDA device is usable, as the runtime names it ("cudaErrorNoDevice: no CUDA-capable
-// device is detected"); "" when at least one is.
+// device is detected"), or "no NVIDIA driver found"; "" when at least one is.
 std::string cuda_device_error();
 std::string cuda_device_name(int device);
 std::unique_ptr<Backend> make_cuda_backend(const InitialState& init, int device);
