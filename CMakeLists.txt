@@ -127,7 +127,8 @@ if(VESPH_BUILD_TESTS)
   enable_testing()
   find_package(GTest REQUIRED)
   add_executable(vesph_cpp_tests tests/cpp/test_physics.cpp tests/cpp/test_grid.cpp
-               tests/cpp/test_lanes.cpp tests/cpp/test_physics_mutants.cpp)
+               tests/cpp/test_lanes.cpp tests/cpp/test_physics_mutants.cpp
+               tests/cpp/test_sizes.cpp)
   target_link_libraries(vesph_cpp_tests PRIVATE vesph_core GTest::gtest_main)
   target_include_directories(vesph_cpp_tests PRIVATE cpp/src)
   # The header-only CPU paths (the grid's candidate test) as the core compiles them.

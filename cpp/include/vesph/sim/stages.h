@@ -282,8 +282,9 @@ VESPH_HD VESPH_INLINE void rebuild_boundary_connections(uint32_t i, const SphPar
   grids.boundary.for_each_neighbor(i, x_i, s.pos, conn_r2,
                                    [&](uint32_t j, const Vec4&, const Vec3&, float r2) {
                                      if (n >= kMaxBoundaryConnections) return;
-                                     s.bconn.partner[id_i * kMaxBoundaryConnections + n] = s.id[j];
-                                     s.bconn.rest[id_i * kMaxBoundaryConnections + n] = sqrtf(r2);
+                                     const size_t slot = size_t(id_i) * kMaxBoundaryConnections + n;
+                                     s.bconn.partner[slot] = s.id[j];
+                                     s.bconn.rest[slot] = sqrtf(r2);
                                      ++n;
                                    });
   s.bconn.count[id_i] = static_cast<uint8_t>(n);
@@ -374,7 +375,8 @@ VESPH_HD VESPH_INLINE void correct_particle(uint32_t i, const SphParams& p, cons
   const float conn_r2 = p.connection_radius * p.connection_radius;
   uint32_t near_connected = 0;
   for (uint32_t c = 0; c < n_conn; ++c) {
-    const uint32_t slot = id_i * s.conn.stride + c;
+    // size_t: id * stride passes 2^32 from 143M particles at 30 slots (walls: 268M at 16).
+    const size_t slot = size_t(id_i) * s.conn.stride + c;
     float r0 = s.conn.rest[slot];
     if (r0 < 0.0f) {  // broken earlier: a free slot
       ++free_slots;
@@ -422,7 +424,7 @@ VESPH_HD VESPH_INLINE void correct_particle(uint32_t i, const SphParams& p, cons
   if (p.stick) {
     const uint32_t n_b = s.bconn.count[id_i];
     for (uint32_t c = 0; c < n_b; ++c) {
-      const uint32_t slot = id_i * kMaxBoundaryConnections + c;
+      const size_t slot = size_t(id_i) * kMaxBoundaryConnections + c;
       const Vec3 x_k = xyz(s.pos[s.index_of_id[s.bconn.partner[slot]]]);
       // A wall has infinite mass (factor 1) and takes the fluid's coefficient: c_k = c_i.
       dv += connection_correction(pred_i - x_k, s.bconn.rest[slot], c_i, inv_dt);
