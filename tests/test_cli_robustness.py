@@ -649,6 +649,30 @@ def test_simulation_refuses_a_scene_that_does_not_fit_in_ram(monkeypatch):
         Simulation(tiny_scene(**{"simulation.dp": 0.05}), backend="cpu")
 
 
+def test_a_huge_domain_of_few_particles_is_refused_for_its_grid(monkeypatch):
+    """A 60 m domain at dp = 4 cm holds 1e9 grid cells, 9 GB on the CPU, for its 500
+    particles: the memory check counted particles only and let it through to allocate."""
+    import vesph.simulation
+    from vesph.simulation import grid_cells
+
+    big = tiny_scene(**{"domain.max": [60, 60, 60], "domain.walls": []})
+    assert grid_cells(big, "cpu")[0] > 1e9
+    monkeypatch.setattr(vesph.simulation, "_available_ram", lambda: 4 * 2**30)
+    with pytest.raises(VesphError, match="grid cells need"):
+        vesph.simulation.check_memory(big, "cpu")
+    vesph.simulation.check_memory(tiny_scene(), "cpu")  # the sphere fits in 4 GiB
+
+    # grid_cells counts what the core allocates: 9 B a cell (fluid and wall offsets, flags).
+    def grid_bytes(size):
+        scene = tiny_scene(**{"domain.max": [size] * 3, "domain.walls": []})
+        sim = Simulation(scene, backend="cpu", threads=1)
+        sim.step()
+        return sim.bytes_allocated, grid_cells(scene, "cpu")[0]
+
+    (b1, c1), (b2, c2) = grid_bytes(0.6), grid_bytes(3.0)
+    assert b2 - b1 == 9 * (c2 - c1)
+
+
 def test_health_of_a_huge_finite_speed_is_one_message_without_numpy_warnings():
     """|v|^2 of a float32 speed of 1e20 m/s overflows float32: health() measures in float64."""
     sim = Simulation(tiny_scene(**{"simulation.dp": 0.05,

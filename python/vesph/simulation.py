@@ -13,6 +13,7 @@ import os
 import warnings
 from collections.abc import Mapping
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -221,6 +222,28 @@ def _is_int32(n) -> bool:
     return not isinstance(n, bool) and isinstance(n, numbers.Integral) and 0 <= n < 2**31
 
 
+def grid_cells(scene: Scene, backend: str) -> tuple[int, int]:
+    """Cells of the neighbour grid the core builds over the box (the domain and its walls),
+    2h / reach wide as for `backend` ("cpu" or "cuda"), and of the grid it bins the fluid in
+    to find the initial connections (cells of the connection radius; 0 without connections):
+    per axis ceil(extent / cell) + 2, as make_grid (cpp/src/common.cpp) counts them."""
+    from vesph.initial import _materials, wall_layers
+
+    sim, dp = scene.simulation, scene.simulation.dp
+    h = sim.h_factor * dp
+    pad = wall_layers(sim.h_factor) * dp
+    extent = [b - a + pad * ((f"{x}-" in scene.domain.walls) + (f"{x}+" in scene.domain.walls))
+              for x, a, b in zip("xyz", scene.domain.min, scene.domain.max)]
+
+    def cells(width: float) -> int:
+        return math.prod(math.ceil(e / width) + 2 for e in extent)
+
+    reach = grid_reach(SimpleNamespace(h=h, dp=dp), backend)  # (it reads only h and dp)
+    connected = any(m.correction > 0 or m.merge for m in _materials(scene)[0])
+    radius = scene.fluid.connection_radius or h
+    return cells(2.0 * h / reach), cells(radius) if connected else 0
+
+
 def check_memory(scene: Scene, backend: str) -> None:
     """Refuses, before allocating, a CPU run that would not fit in the available RAM
     (`Simulation()`, `vesph run` and `vesph bench` call it). `backend` may be "auto".
@@ -228,16 +251,25 @@ def check_memory(scene: Scene, backend: str) -> None:
     checks the GPU's free memory itself before allocating."""
     from vesph.initial import estimate_counts
 
-    cuda = resolve_backend(backend) == "cuda"
+    name = resolve_backend(backend)
+    cuda = name == "cuda"
     n_fluid, n_boundary = estimate_counts(scene)
     # Solver arrays (~330 B per particle with connections, measured) + the initial state.
     need = 0 if cuda else 330 * n_fluid + 120 * n_boundary
     need += 100 * (n_fluid + n_boundary)
+    # Grid cells, which a huge domain holds even with few particles (measured 9 B a cell on
+    # the CPU): its fluid and wall offsets (4 + 4 B) and wall flags (1 B); on the host of a
+    # CUDA run the walls' offsets and their sort's counts (4 + 4 B; the GPU checks its own).
+    # Before those, the grid of the initial connections: 4 B a cell (offsets). A grid of
+    # more than 2e9 cells the core refuses itself, with the domain and dp named.
+    cells, connection_cells = grid_cells(scene, name)
+    if max(cells, connection_cells) <= 2e9:
+        need += max((8 if cuda else 9) * cells, 4 * connection_cells)
     avail = _available_ram()
     if avail is not None and need > avail:
         raise VesphError(
-            f"{scene.source}: about {n_fluid + n_boundary:,} particles need "
-            f"{need / 2**30:.1f} GiB of memory; {avail / 2**30:.1f} GiB available")
+            f"{scene.source}: about {n_fluid + n_boundary:,} particles and {cells:,} grid "
+            f"cells need {need / 2**30:.1f} GiB of memory; {avail / 2**30:.1f} GiB available")
 
 
 def _available_ram() -> int | None:
