@@ -673,6 +673,30 @@ def test_a_huge_domain_of_few_particles_is_refused_for_its_grid(monkeypatch):
     assert b2 - b1 == 9 * (c2 - c1)
 
 
+@pytest.mark.parametrize("radius, merge", [(0.0, False), (0.04, False), (0.06, True)])
+def test_the_memory_check_counts_the_connection_slots(monkeypatch, radius, merge):
+    """Connections cost 16 B a slot on the host: at a connection radius of 2h = 3 dp, 122
+    slots, about 2.2 KB per fluid particle, where the check counted 430 B whatever the
+    radius (a run 5x its estimate passed it, to be killed for memory)."""
+    import vesph.simulation
+    from vesph.initial import estimate_connection_slots, estimate_counts
+
+    scene = tiny_scene(**{"simulation.dp": 0.02, "fluid.connection_radius": radius,
+                          "fluid.merge": merge})
+    slots = estimate_connection_slots(scene)
+    core = Simulation(scene, backend="cpu", threads=1)._solver.connection_stats()
+    # At most the lattice's count, those at the radius included (float32 rounds some out).
+    assert 0.75 * slots <= core["connections_per_particle"] <= slots
+    n_fluid, n_boundary = estimate_counts(scene)
+    monkeypatch.setattr(vesph.simulation, "_available_ram",
+                        lambda: 1.5 * (430 * n_fluid + 220 * n_boundary))  # the old estimate
+    if slots > 100:
+        with pytest.raises(VesphError, match="GiB available"):
+            vesph.simulation.check_memory(scene, "cpu")
+    else:
+        vesph.simulation.check_memory(scene, "cpu")
+
+
 def test_health_of_a_huge_finite_speed_is_one_message_without_numpy_warnings():
     """|v|^2 of a float32 speed of 1e20 m/s overflows float32: health() measures in float64."""
     sim = Simulation(tiny_scene(**{"simulation.dp": 0.05,

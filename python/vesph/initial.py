@@ -389,3 +389,22 @@ def estimate_counts(scene: Scene) -> tuple[int, int]:
     extent = lattice.ext_hi - lattice.ext_lo + 1
     n_boundary = math.prod(map(int, extent)) - math.prod(map(int, lattice.n))  # (no overflow)
     return round(n_fluid), n_boundary
+
+
+MERGE_SPARE_SLOTS = 12  # the core's kMergeSpareSlots (cpp/include/vesph/physics/sph_params.h)
+
+
+def estimate_connection_slots(scene: Scene) -> int:
+    """Connection slots per fluid particle (the core's stride) without building them: the
+    lattice neighbours of an inside particle within the connection radius (those at the
+    radius too: float32 positions put some of them just inside), plus merging's spare slots;
+    0 when no material has connections."""
+    materials, _ = _materials(scene)
+    if not any(m.correction > 0 or m.merge for m in materials):
+        return 0
+    dp = scene.simulation.dp
+    q = (scene.fluid.connection_radius or scene.simulation.h_factor * dp) / dp
+    i = np.arange(-math.floor(q), math.floor(q) + 1)
+    d2 = i[:, None, None] ** 2 + i[None, :, None] ** 2 + i[None, None, :] ** 2
+    slots = int(np.count_nonzero(d2 <= q * q * (1.0 + 1e-6))) - 1  # (not itself)
+    return slots + (MERGE_SPARE_SLOTS if any(m.merge for m in materials) else 0)

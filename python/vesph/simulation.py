@@ -249,14 +249,20 @@ def check_memory(scene: Scene, backend: str) -> None:
     (`Simulation()`, `vesph run` and `vesph bench` call it). `backend` may be "auto".
     A CUDA run is checked for its initial state only, built in RAM: the CUDA backend
     checks the GPU's free memory itself before allocating."""
-    from vesph.initial import estimate_counts
+    from vesph.initial import estimate_connection_slots, estimate_counts
 
     name = resolve_backend(backend)
     cuda = name == "cuda"
     n_fluid, n_boundary = estimate_counts(scene)
-    # Solver arrays (~330 B per particle with connections, measured) + the initial state.
-    need = 0 if cuda else 330 * n_fluid + 120 * n_boundary
+    # Solver arrays (~180 B per fluid particle without connections, measured) + the initial
+    # state. Connections: 16 B a slot (partner and rest length, held twice on the host, by
+    # the solver and its backend, whichever the backend) and ~32 B more per fluid particle
+    # (measured: 597, 815 and 2255 B in all at 18, 32 and 122 slots, 278 B without).
+    need = 0 if cuda else 180 * n_fluid + 120 * n_boundary
     need += 100 * (n_fluid + n_boundary)
+    slots = estimate_connection_slots(scene)
+    if slots:
+        need += (16 * slots + 32) * n_fluid
     # Grid cells, which a huge domain holds even with few particles (measured 9 B a cell on
     # the CPU): its fluid and wall offsets (4 + 4 B) and wall flags (1 B); on the host of a
     # CUDA run the walls' offsets and their sort's counts (4 + 4 B; the GPU checks its own).
