@@ -673,6 +673,17 @@ def test_a_huge_domain_of_few_particles_is_refused_for_its_grid(monkeypatch):
     assert b2 - b1 == 9 * (c2 - c1)
 
 
+def test_more_than_2_31_particles_are_refused_before_they_are_built(monkeypatch):
+    """The core refuses 2^31 particles or more, but only once Python had built them (on a
+    host with the RAM for them: at dp = 0.2 mm the sphere has 4.3e9, some 2 TB)."""
+    import vesph.simulation
+
+    monkeypatch.setattr(vesph.simulation, "_available_ram", lambda: 2**62)
+    with pytest.raises(VesphError, match="at most 2,147,483,647"):
+        vesph.simulation.check_memory(tiny_scene(**{"simulation.dp": 2e-4}), "cpu")
+    vesph.simulation.check_memory(tiny_scene(**{"simulation.dp": 4e-4}), "cpu")  # 0.56e9
+
+
 @pytest.mark.parametrize("radius, merge", [(0.0, False), (0.04, False), (0.06, True)])
 def test_the_memory_check_counts_the_connection_slots(monkeypatch, radius, merge):
     """Connections cost 16 B a slot on the host: at a connection radius of 2h = 3 dp, 122

@@ -246,7 +246,8 @@ def grid_cells(scene: Scene, backend: str) -> tuple[int, int]:
 
 def check_memory(scene: Scene, backend: str) -> None:
     """Refuses, before allocating, a CPU run that would not fit in the available RAM
-    (`Simulation()`, `vesph run` and `vesph bench` call it). `backend` may be "auto".
+    (`Simulation()`, `vesph run` and `vesph bench` call it), or of more particles than the
+    core takes (2^31 - 1). `backend` may be "auto".
     A CUDA run is checked for its initial state only, built in RAM: the CUDA backend
     checks the GPU's free memory itself before allocating."""
     from vesph.initial import estimate_connection_slots, estimate_counts
@@ -276,6 +277,11 @@ def check_memory(scene: Scene, backend: str) -> None:
         raise VesphError(
             f"{scene.source}: about {n_fluid + n_boundary:,} particles and {cells:,} grid "
             f"cells need {need / 2**30:.1f} GiB of memory; {avail / 2**30:.1f} GiB available")
+    # Where the RAM would hold more, the core would refuse them once built.
+    if n_fluid + n_boundary > 1.001 * 2**31:  # (past the estimate's rounding of spheres)
+        raise VesphError(
+            f"{scene.source}: about {n_fluid + n_boundary:,} particles; the core indexes "
+            f"particles in int32, at most 2,147,483,647 (a larger simulation.dp)")
 
 
 def _available_ram() -> int | None:
