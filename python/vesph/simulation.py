@@ -542,7 +542,10 @@ class Simulation:
         return None
 
     def connection_stats(self) -> dict:
-        """Connections in use: fluid-fluid slots, fluid-boundary, stuck particles."""
+        """Connections in use: `fluid_connections` (fluid-fluid, counted in both particles'
+        rows), `boundary_connections` (fluid-wall), `stuck_particles`; and
+        `connections_per_particle`, the slots each particle's row has (the table's stride,
+        not a mean of those in use)."""
         # The core leaves out the fluid this step moved out of the box, as fluid_count and
         # the accessors do (it leaves the run at the next step's sort).
         return dict(self._solver.connection_stats())
