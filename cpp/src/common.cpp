@@ -100,8 +100,11 @@ void build_connections(InitialState& init, float radius) {
   init.conn_count.assign(any ? n_fluid : 0, 0);
   if (!any || n_fluid == 0) return;
 
-  // Bin the fluid by cells `radius` wide and gather the 27-cell neighbourhood.
-  const GridGeometry geo = make_grid(p.box_min, p.box_max, radius);
+  // Bin the fluid by cells at least `radius` wide and gather the 27-cell neighbourhood. At
+  // least h wide: cells of a radius under h (down to dp) had up to 8x the step grid's cells
+  // (cells of h at reach 2), so a domain whose step grid fits was refused here. The rows
+  // are the same whatever the cells (sorted by partner below).
+  const GridGeometry geo = make_grid(p.box_min, p.box_max, std::max(radius, p.h));
   std::vector<uint32_t> keys(n_fluid), perm, start;
   std::vector<Vec4> sorted(n_fluid);
   for (uint32_t i = 0; i < n_fluid; ++i) {

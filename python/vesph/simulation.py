@@ -225,7 +225,8 @@ def _is_int32(n) -> bool:
 def grid_cells(scene: Scene, backend: str) -> tuple[int, int]:
     """Cells of the neighbour grid the core builds over the box (the domain and its walls),
     2h / reach wide as for `backend` ("cpu" or "cuda"), and of the grid it bins the fluid in
-    to find the initial connections (cells of the connection radius; 0 without connections):
+    to find the initial connections (cells of the connection radius, at least h; 0 without
+    connections):
     per axis ceil(extent / cell) + 2, as make_grid (cpp/src/common.cpp) counts them."""
     from vesph.initial import _materials, wall_layers
 
@@ -241,7 +242,7 @@ def grid_cells(scene: Scene, backend: str) -> tuple[int, int]:
     reach = grid_reach(SimpleNamespace(h=h, dp=dp), backend)  # (it reads only h and dp)
     connected = any(m.correction > 0 or m.merge for m in _materials(scene)[0])
     radius = scene.fluid.connection_radius or h
-    return cells(2.0 * h / reach), cells(radius) if connected else 0
+    return cells(2.0 * h / reach), cells(max(radius, h)) if connected else 0
 
 
 def check_memory(scene: Scene, backend: str) -> None:

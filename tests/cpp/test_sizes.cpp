@@ -165,3 +165,32 @@ TEST(Sizes, BoundaryRowsPastSlot2To32) {
   EXPECT_EQ(big.bpartner[size_t(big.a) * kMaxBoundaryConnections], big.a + 2);
   EXPECT_EQ(big.bpartner[0], 0u);  // the row a 32-bit slot wraps to
 }
+
+// The initial connections' grid on a domain whose step grid fits: a box 1400 dp wide with
+// h = 4 dp and connections within 1.05 dp. Cells of the radius would be 1336^3 = 2.4e9 (over
+// the 2e9 cells make_grid takes: refused, though the step grid of h-wide cells has 4.4e7);
+// cells of h find the same connections.
+TEST(Sizes, InitialConnectionsOnAHugeDomainWithASmallRadius) {
+  const float dp = 0.01f;
+  InitialState s;
+  s.params = water(dp);
+  SphParams& p = s.params;
+  p.h = 4.0f * dp;
+  p.connection_radius = 1.05f * dp;
+  p.box_min = Vec3{0.0f, 0.0f, 0.0f};
+  p.box_max = Vec3{1400.0f * dp, 1400.0f * dp, 1400.0f * dp};
+  // Three particles on a line dp apart, and one far away alone.
+  s.pos = {Vec4{0.5f, 0.5f, 0.5f, 0.0f}, Vec4{0.5f + dp, 0.5f, 0.5f, 0.0f},
+           Vec4{0.5f + 2.0f * dp, 0.5f, 0.5f, 0.0f}, Vec4{12.0f, 12.0f, 12.0f, 0.0f}};
+  p.n_fluid = static_cast<uint32_t>(s.pos.size());
+  set_material_flags(p);
+  ASSERT_NO_THROW(build_connections(s, p.connection_radius));
+  ASSERT_EQ(s.conn_count.size(), 4u);
+  EXPECT_EQ(s.conn_count[0], 1);
+  EXPECT_EQ(s.conn_count[1], 2);
+  EXPECT_EQ(s.conn_count[2], 1);
+  EXPECT_EQ(s.conn_count[3], 0);
+  EXPECT_EQ(s.conn_partner[size_t(1) * s.conn_stride], 0u);
+  EXPECT_EQ(s.conn_partner[size_t(1) * s.conn_stride + 1], 2u);
+  EXPECT_NEAR(s.conn_rest[0], dp, 1e-6f);
+}
