@@ -261,6 +261,28 @@ def test_hydrostatic_densities():
     assert state.fluid_densities.max() > state.fluid_densities.min() > 1000
 
 
+def test_hydrostatic_depth_is_from_each_columns_own_surface():
+    """A drop above a pool, or a lower column beside a higher one, does not press on the
+    pool: its depth was measured from the highest particle of the scene (the pool's top layer
+    started at 3.5 kPa instead of rho0 g dp / 2 = 49 Pa under a drop 0.25 m higher)."""
+    pool = box((0, 0, 0), (0.3, 0.3, 0.1))
+    for other in sphere((0.15, 0.15, 0.4), 0.05), box((0.35, 0, 0), (0.6, 0.3, 0.2)):
+        state = build_initial_state(make([pool, other], hi=(0.6, 0.3, 0.6), correction=0.0,
+                                         hydrostatic_init=True))
+        x, z = state.fluid_positions[:, 0], state.fluid_positions[:, 2].astype(np.float64)
+        pressure = state.B * ((state.fluid_densities / 1000.0) ** 7 - 1)
+        in_pool = (x < 0.3) & (z < 0.1)
+        np.testing.assert_allclose(pressure[in_pool], 1000 * G * (0.1 - z[in_pool]), rtol=1e-3)
+        if other["type"] == "box":  # the 0.2 m column from its own surface
+            np.testing.assert_allclose(pressure[~in_pool], 1000 * G * (0.2 - z[~in_pool]),
+                                       rtol=1e-3)
+        # The floor's first layer under the pool: rho0 g (0.1 + dp / 2).
+        b, rho_b = state.boundary_positions, state.boundary_densities
+        under = (b[:, 2] < 0) & (b[:, 2] > -0.01) & (b[:, 0] > 0) & (b[:, 0] < 0.3)
+        p_b = state.B * ((rho_b[under] / 1000.0) ** 7 - 1)
+        np.testing.assert_allclose(p_b, 1000 * G * 0.105, rtol=1e-3)
+
+
 def test_material_table_with_shape_overrides():
     shapes = [
         sphere((0.15, 0.15, 0.15), 0.1),

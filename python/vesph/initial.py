@@ -279,7 +279,8 @@ def build_initial_state(scene: Scene) -> InitialState:
 
     per_shape = _fluid_points(scene, lattice)
     counts = [len(p) for p in per_shape]
-    positions = lattice.positions(np.concatenate(per_shape))
+    ijk = np.concatenate(per_shape)
+    positions = lattice.positions(ijk)
     velocities = np.repeat(np.array([s.velocity for s in fluid.shapes], np.float32), counts, 0)
     material = np.repeat(np.array(material_of_shape, np.int32), counts)
 
@@ -290,21 +291,28 @@ def build_initial_state(scene: Scene) -> InitialState:
     gravity = np.array(sim.gravity, dtype=np.float64)
     densities = np.full(len(positions), fluid.rho0, dtype=np.float64)
     if fluid.hydrostatic_init:
-        # rho(z) = rho0 (1 + rho0 |g| (H_top - z) / B)^(1/gamma): P(z) = rho0 |g| (H_top - z).
-        depth = np.maximum(fluid_top - positions[:, 2].astype(np.float64), 0.0)
+        # rho(z) = rho0 (1 + rho0 |g| (H - z) / B)^(1/gamma): P(z) = rho0 |g| (H - z), H the
+        # free surface of the particle's own column of fluid (a drop above a pool, or a lower
+        # column beside a higher one, does not press on it).
+        tops = _column_tops(ijk)
+        surface = lattice.lo[2] + (tops + 1) * dp
+        depth = np.maximum(surface - positions[:, 2].astype(np.float64), 0.0)
         g = float(np.linalg.norm(gravity))
         densities = fluid.rho0 * (1.0 + fluid.rho0 * g * depth / B) ** (1.0 / GAMMA)
 
     layers = wall_layers(sim.h_factor)
     walled = [[f"{a}-" in domain.walls for a in _AXES], [f"{a}+" in domain.walls for a in _AXES]]
-    boundary = lattice.positions(_boundary_points(lattice))
+    boundary_ijk = _boundary_points(lattice)
+    boundary = lattice.positions(boundary_ijk)
     boundary_rho = np.full(len(boundary), fluid.rho0, dtype=np.float64)
     if fluid.hydrostatic_init and len(boundary):
         # Walls under the water start at the water's hydrostatic density (else they start
         # at zero pressure and the column sinks into them, then rings): those within the
-        # kernel reach (horizontally) of a fluid column.
-        near = _near_fluid_columns(positions, boundary, dp, layers)
-        depth = np.maximum(fluid_top - boundary[:, 2].astype(np.float64), 0.0) * near
+        # kernel reach (horizontally) of fluid at their height (the floor: of the bottom
+        # layer's), from that fluid's free surface.
+        wall_tops = _wall_tops(ijk, tops, boundary_ijk, lattice.n, layers)
+        surface = np.where(wall_tops >= 0, lattice.lo[2] + (wall_tops + 1) * dp, -np.inf)
+        depth = np.maximum(surface - boundary[:, 2].astype(np.float64), 0.0)
         g = float(np.linalg.norm(gravity))
         boundary_rho = fluid.rho0 * (1.0 + fluid.rho0 * g * depth / B) ** (1.0 / GAMMA)
     return InitialState(
@@ -343,21 +351,46 @@ def build_initial_state(scene: Scene) -> InitialState:
     )
 
 
-def _near_fluid_columns(fluid: np.ndarray, points: np.ndarray, dp: float, reach: int) -> np.ndarray:
-    """For each point, whether a fluid particle lies within `reach` lattice cells of it in x
-    and y (a 2D occupancy grid of the fluid's columns, dilated)."""
-    lo = np.minimum(fluid[:, :2].min(axis=0), points[:, :2].min(axis=0)) - (reach + 1) * dp
-    def cells(p):
-        return np.floor((p[:, :2] - lo) / dp).astype(np.int64)
-    fc, pc = cells(fluid), cells(points)
-    shape = np.maximum(fc.max(axis=0), pc.max(axis=0)) + reach + 2
-    occ = np.zeros(shape, dtype=bool)
-    occ[fc[:, 0], fc[:, 1]] = True
-    grown = occ.copy()
-    for dx in range(-reach, reach + 1):
-        for dy in range(-reach, reach + 1):
-            grown |= np.roll(np.roll(occ, dx, axis=0), dy, axis=1)
-    return grown[pc[:, 0], pc[:, 1]]
+def _column_tops(ijk: np.ndarray) -> np.ndarray:
+    """For each fluid lattice point (K, 3), the index k of its free surface: the top point of
+    the unbroken run of fluid points in its (i, j) column that holds it."""
+    order = np.lexsort((ijk[:, 2], ijk[:, 1], ijk[:, 0]))
+    s = ijk[order]
+    starts = np.ones(len(s), dtype=bool)  # a run starts at a new column or after a gap in k
+    starts[1:] = (s[1:, 0] != s[:-1, 0]) | (s[1:, 1] != s[:-1, 1]) | (s[1:, 2] != s[:-1, 2] + 1)
+    run = np.cumsum(starts) - 1
+    last = np.append(np.nonzero(starts)[0][1:], len(s)) - 1  # each run's top point
+    tops = np.empty(len(s), dtype=np.int64)
+    tops[order] = s[last[run], 2]
+    return tops
+
+
+def _wall_tops(ijk: np.ndarray, tops: np.ndarray, walls: np.ndarray, n: np.ndarray,
+               reach: int) -> np.ndarray:
+    """For each wall lattice point, the highest free surface (index k, _column_tops) of the
+    fluid points within `reach` columns of it at its height k (below the floor: the bottom
+    layer's, above a lid: the top layer's); -1 where there are none."""
+    nx, ny = int(n[0]), int(n[1])
+    key = ijk[:, 0] + nx * (ijk[:, 1] + ny * ijk[:, 2])
+    order = np.argsort(key)
+    key, tops = key[order], tops[order]
+    k = np.clip(walls[:, 2], 0, int(n[2]) - 1)
+    lo, hi = ijk.min(axis=0), ijk.max(axis=0)  # only walls beside the fluid's bounds look
+    near = np.nonzero((walls[:, 0] >= lo[0] - reach) & (walls[:, 0] <= hi[0] + reach)
+                      & (walls[:, 1] >= lo[1] - reach) & (walls[:, 1] <= hi[1] + reach)
+                      & (k >= lo[2]) & (k <= hi[2]))[0]
+    best = np.full(len(walls), -1, dtype=np.int64)
+    near_best = best[near]
+    for di in range(-reach, reach + 1):
+        i = walls[near, 0] + di
+        for dj in range(-reach, reach + 1):
+            j = walls[near, 1] + dj
+            q = i + nx * (j + ny * k[near])
+            at = np.minimum(np.searchsorted(key, q), len(key) - 1)
+            hit = (i >= 0) & (i < nx) & (j >= 0) & (j < ny) & (key[at] == q)
+            near_best = np.where(hit, np.maximum(near_best, tops[at]), near_best)
+    best[near] = near_best
+    return best
 
 
 def estimate_counts(scene: Scene) -> tuple[int, int]:

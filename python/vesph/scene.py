@@ -330,7 +330,10 @@ class FluidConfig(_Model):
     density_diffusion: Fraction = _f(
         0.0, "Delta-SPH (Molteni-Colagrossi) density diffusion coefficient delta (1); 0 = off."
     )
-    hydrostatic_init: StrictBool = _f(False, "Start with the hydrostatic density profile.")
+    hydrostatic_init: StrictBool = _f(
+        False, "Start with the hydrostatic density profile rho0 (1 + rho0 |g| (H - z) / "
+        "B)^(1/7), H the free surface of each particle's own column of fluid (a drop above a "
+        "pool does not press on the pool); walls within 2h of fluid at their height too.")
     shapes: list[Shape] = Field(
         ..., min_length=1, description="The fluid bodies, filled in order (at least one)."
     )
