@@ -696,8 +696,8 @@ def test_the_memory_check_counts_the_connection_slots(monkeypatch, radius, merge
                           "fluid.merge": merge})
     slots = estimate_connection_slots(scene)
     core = Simulation(scene, backend="cpu", threads=1)._solver.connection_stats()
-    # At most the lattice's count, those at the radius included (float32 rounds some out).
-    assert 0.75 * slots <= core["connections_per_particle"] <= slots
+    # The lattice's count, those at the radius included (0.04 = 2 dp: a shell at it).
+    assert core["connections_per_particle"] == slots
     n_fluid, n_boundary = estimate_counts(scene)
     monkeypatch.setattr(vesph.simulation, "_available_ram",
                         lambda: 1.5 * (430 * n_fluid + 220 * n_boundary))  # the old estimate

@@ -49,6 +49,16 @@ def test_lattice_pairs_are_the_solver_connections():
     assert 2 * len(i) == sim.connection_stats()["fluid_connections"]
     r = np.linalg.norm(init.fluid_positions[i] - init.fluid_positions[j], axis=1)
     assert r.max() < init.connection_radius and np.all(i != j)
+    # A radius on a lattice shell (h = 2 dp): the shell is connected whole, by both.
+    sim = vesph.Simulation(common.scene("sphere", {"simulation.dp": 0.04,
+                                                   "simulation.h_factor": 2.0}),
+                           backend="cpu", threads=1)
+    init = sim.initial
+    i, j = common.lattice_pairs(init.fluid_positions.astype(np.float64), init.dp,
+                                init.connection_radius)
+    assert 2 * len(i) == sim.connection_stats()["fluid_connections"]
+    r = np.linalg.norm(init.fluid_positions[i] - init.fluid_positions[j], axis=1)
+    assert np.isclose(r.max(), 2 * init.dp, rtol=1e-5)
 
 
 def test_compression_energy_is_the_work_of_the_tait_pressure():

@@ -430,7 +430,7 @@ MERGE_SPARE_SLOTS = 12  # the core's kMergeSpareSlots (cpp/include/vesph/physics
 def estimate_connection_slots(scene: Scene) -> int:
     """Connection slots per fluid particle (the core's stride) without building them: the
     lattice neighbours of an inside particle within the connection radius (those at the
-    radius too: float32 positions put some of them just inside), plus merging's spare slots;
+    radius too, as the core connects them), plus merging's spare slots;
     0 when no material has connections."""
     materials, _ = _materials(scene)
     if not any(m.correction > 0 or m.merge for m in materials):
@@ -439,5 +439,6 @@ def estimate_connection_slots(scene: Scene) -> int:
     q = (scene.fluid.connection_radius or scene.simulation.h_factor * dp) / dp
     i = np.arange(-math.floor(q), math.floor(q) + 1)
     d2 = i[:, None, None] ** 2 + i[None, :, None] ** 2 + i[None, None, :] ** 2
-    slots = int(np.count_nonzero(d2 <= q * q * (1.0 + 1e-6))) - 1  # (not itself)
+    slots = int(np.count_nonzero(d2 <= q * q * (1.0 + 2e-5))) - 1  # (not itself; the core
+    # takes pairs to 1e-5 of the radius: a shell at it whole)
     return slots + (MERGE_SPARE_SLOTS if any(m.merge for m in materials) else 0)

@@ -194,3 +194,38 @@ TEST(Sizes, InitialConnectionsOnAHugeDomainWithASmallRadius) {
   EXPECT_EQ(s.conn_partner[size_t(1) * s.conn_stride + 1], 2u);
   EXPECT_NEAR(s.conn_rest[0], dp, 1e-6f);
 }
+
+// A connection radius on a lattice shell (dp; 2 dp, the default h at h_factor 2): every
+// inside particle of a block is connected to the whole shell, in every direction. With
+// float32 positions away from the origin, the strict r^2 < radius^2 connected 47% of the
+// nearest neighbours at radius dp, as the rounding fell.
+TEST(Connections, WholeShellsAtTheRadius) {
+  const float dp = 0.01f;
+  for (const auto& [q, shell] : {std::pair{1.0f, 6u}, std::pair{2.0f, 32u}}) {
+    InitialState s;
+    s.params = water(dp);
+    SphParams& p = s.params;
+    p.h = 2.0f * dp;
+    p.connection_radius = q * dp;
+    p.box_min = Vec3{0.0f, 0.0f, 0.0f};
+    p.box_max = Vec3{1.0f, 1.0f, 1.0f};
+    const int n = 9;  // 9^3 particles from (0.3137, 0.2719, 0.4421): inexact float32 positions
+    for (int k = 0; k < n; ++k)
+      for (int j = 0; j < n; ++j)
+        for (int i = 0; i < n; ++i)
+          s.pos.push_back(Vec4{0.3137f + i * dp, 0.2719f + j * dp, 0.4421f + k * dp, 0.0f});
+    p.n_fluid = static_cast<uint32_t>(s.pos.size());
+    set_material_flags(p);
+    build_connections(s, p.connection_radius);
+    int inside = 0;
+    for (int k = 2; k < n - 2; ++k)
+      for (int j = 2; j < n - 2; ++j)
+        for (int i = 2; i < n - 2; ++i) {
+          const uint32_t id = static_cast<uint32_t>(i + n * (j + n * k));
+          EXPECT_EQ(s.conn_count[id], shell) << "radius " << q << " dp, particle " << id;
+          ++inside;
+        }
+    EXPECT_EQ(inside, 125);
+    EXPECT_EQ(s.conn_stride, shell);
+  }
+}

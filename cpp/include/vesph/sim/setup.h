@@ -53,9 +53,9 @@ std::size_t neighbor_list_bytes(const SphParams& p, uint32_t cap);
 // Grid covering [box_min, box_max] for queries of `radius`: cells radius / reach wide.
 GridGeometry make_grid(const Vec3& box_min, const Vec3& box_max, float radius, int reach = 1);
 
-// Fills init.conn_*: for every fluid particle, the fluid particles strictly within
-// `radius` (rest length = initial distance), sorted by partner id; skipped when every
-// material has c = 0.
+// Fills init.conn_*: for every fluid particle, the fluid particles within `radius` (those
+// at it too, to 1e-5 of it: a lattice shell at the radius is taken whole), rest length =
+// initial distance, sorted by partner id; skipped when every material has c = 0.
 void build_connections(InitialState& init, float radius);
 
 // The boundary's place in every step's index layout: boundary particles first, sorted by
