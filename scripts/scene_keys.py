@@ -44,6 +44,8 @@ def render() -> str:
 
 
 if __name__ == "__main__":
+    if len(sys.argv) > 2 or sys.argv[1:2] and sys.argv[1].startswith("-"):
+        sys.exit("usage: python scripts/scene_keys.py [OUT.md]  (default docs/SCENE_KEYS.md)")
     out = Path(sys.argv[1] if len(sys.argv) > 1 else "docs/SCENE_KEYS.md")
     out.write_text(render())
     print(f"wrote {out}")

@@ -335,7 +335,8 @@ class FluidConfig(_Model):
         "B)^(1/7), H the free surface of each particle's own column of fluid (a drop above a "
         "pool does not press on the pool); walls within 2h of fluid at their height too.")
     shapes: list[Shape] = Field(
-        ..., min_length=1, description="The fluid bodies, filled in order (at least one)."
+        ..., min_length=1, description="The fluid bodies, filled in order (at least one): "
+        "a lattice point inside several takes the first one's velocity and material."
     )
 
 
