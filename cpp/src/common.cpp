@@ -100,11 +100,10 @@ void build_connections(InitialState& init, float radius) {
   init.conn_count.assign(any ? n_fluid : 0, 0);
   if (!any || n_fluid == 0) return;
 
-  // Pairs at the radius are connected: on the lattice whole shells of neighbours lie at it
-  // (dp, sqrt(2) dp, 2 dp: the default radius h at h_factor 2), and float32 rounding of
-  // their positions connected about half of each shell (47% at dp), unevenly by direction.
-  // 1e-5 of the radius takes a shell whole and is far below the gap to the next one.
-  radius *= 1.0f + 1.0e-5f;
+  // Pairs at the radius are connected (kConnectionRadiusSlack): a lattice shell at it (dp,
+  // 2 dp: the default radius h at h_factor 2) was connected about half (47% at dp), unevenly
+  // by direction, as float32 rounding of the positions fell.
+  radius *= 1.0f + kConnectionRadiusSlack;
   // Bin the fluid by cells at least `radius` wide and gather the 27-cell neighbourhood. At
   // least h wide: cells of a radius under h (down to dp) had up to 8x the step grid's cells
   // (cells of h at reach 2), so a domain whose step grid fits was refused here. The rows

@@ -424,21 +424,21 @@ def estimate_counts(scene: Scene) -> tuple[int, int]:
     return round(n_fluid), n_boundary
 
 
-MERGE_SPARE_SLOTS = 12  # the core's kMergeSpareSlots (cpp/include/vesph/physics/sph_params.h)
-
-
 def estimate_connection_slots(scene: Scene) -> int:
     """Connection slots per fluid particle (the core's stride) without building them: the
     lattice neighbours of an inside particle within the connection radius (those at the
     radius too, as the core connects them), plus merging's spare slots;
     0 when no material has connections."""
+    from vesph.simulation import _core  # (simulation imports this module)
+
     materials, _ = _materials(scene)
     if not any(m.correction > 0 or m.merge for m in materials):
         return 0
+    core = _core()
     dp = scene.simulation.dp
     q = (scene.fluid.connection_radius or scene.simulation.h_factor * dp) / dp
     i = np.arange(-math.floor(q), math.floor(q) + 1)
     d2 = i[:, None, None] ** 2 + i[None, :, None] ** 2 + i[None, None, :] ** 2
-    slots = int(np.count_nonzero(d2 <= q * q * (1.0 + 2e-5))) - 1  # (not itself; the core
-    # takes pairs to 1e-5 of the radius: a shell at it whole)
-    return slots + (MERGE_SPARE_SLOTS if any(m.merge for m in materials) else 0)
+    reach2 = (q * (1.0 + core.connection_radius_slack)) ** 2  # a shell at the radius whole
+    slots = int(np.count_nonzero(d2 <= reach2)) - 1  # (not itself)
+    return slots + (core.merge_spare_slots if any(m.merge for m in materials) else 0)

@@ -13,7 +13,6 @@ import os
 import warnings
 from collections.abc import Mapping
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 
@@ -57,14 +56,6 @@ _NO_GPU_ERRORS = ("cudaErrorNoDevice", "no NVIDIA driver found", "no CUDA device
 _warned_fallback = False
 
 
-def cuda_failing() -> str | None:
-    """Why CUDA fails where a GPU and its driver seem to be there; None otherwise."""
-    why = cuda_unavailable()
-    if why is None or not _core().cuda_compiled():
-        return None
-    return None if any(e in why for e in _NO_GPU_ERRORS) else why
-
-
 def available_backends() -> list[str]:
     """Backends that can run here: "cpu" always, "cuda" when compiled in and a GPU is usable."""
     return ["cpu"] + (["cuda"] if cuda_unavailable() is None else [])
@@ -76,10 +67,14 @@ def grid_reach(init: InitialState, backend: str) -> int:
     cells of 2h/3 (reach 3) beat h-wide ones (reach 2) by 16-19% on the Table 1 sphere
     (h = 1.5 dp: cells of dp) but lost 4% on the peer dam break (h = 2 dp); the CPU's
     vector row test favours the longer rows of reach 2. The neighbours found are the same."""
+    return _grid_reach(init.h, init.dp, backend)
+
+
+def _grid_reach(h: float, dp: float, backend: str) -> int:
     env = os.environ.get("VESPH_GRID_REACH")
     if env:
         return int(env)
-    return 3 if backend == "cuda" and init.h <= 1.6 * init.dp else 2
+    return 3 if backend == "cuda" and h <= 1.6 * dp else 2
 
 
 def solver_parameters(init: InitialState, backend: str, threads: int | None,
@@ -98,12 +93,6 @@ def solver_parameters(init: InitialState, backend: str, threads: int | None,
         symplectic_density=bool(init.symplectic_density), verlet_steps=int(init.verlet_steps))
 
 
-def _launched_rank() -> int:
-    from vesph.distributed import launched_rank
-
-    return launched_rank()
-
-
 def resolve_backend(backend: str) -> str:
     """ "auto" picks CUDA when a GPU is usable, else the CPU; explicit names are checked."""
     if backend not in BACKENDS:
@@ -115,10 +104,12 @@ def resolve_backend(backend: str) -> str:
         if why is None:
             return "cuda"
         global _warned_fallback  # noqa: PLW0603  (one warning a process)
-        failing = cuda_failing()
-        if failing and not _warned_fallback and _launched_rank() == 0:  # once, by rank 0
+        from vesph.distributed import launched_rank  # (distributed imports this module)
+
+        failing = _core().cuda_compiled() and not any(e in why for e in _NO_GPU_ERRORS)
+        if failing and not _warned_fallback and launched_rank() == 0:  # once, by rank 0
             _warned_fallback = True
-            warnings.warn(f"running on the CPU: {failing}", VesphWarning, stacklevel=2)
+            warnings.warn(f"running on the CPU: {why}", VesphWarning, stacklevel=2)
         return "cpu"
     if why is not None:
         raise BackendError(f"backend 'cuda' is not available: {why}")
@@ -228,7 +219,7 @@ def grid_cells(scene: Scene, backend: str) -> tuple[int, int]:
     to find the initial connections (cells of the connection radius, at least h; 0 without
     connections):
     per axis ceil(extent / cell) + 2, as make_grid (cpp/src/common.cpp) counts them."""
-    from vesph.initial import _materials, wall_layers
+    from vesph.initial import estimate_connection_slots, wall_layers
 
     sim, dp = scene.simulation, scene.simulation.dp
     h = sim.h_factor * dp
@@ -239,10 +230,9 @@ def grid_cells(scene: Scene, backend: str) -> tuple[int, int]:
     def cells(width: float) -> int:
         return math.prod(math.ceil(e / width) + 2 for e in extent)
 
-    reach = grid_reach(SimpleNamespace(h=h, dp=dp), backend)  # (it reads only h and dp)
-    connected = any(m.correction > 0 or m.merge for m in _materials(scene)[0])
+    connected = estimate_connection_slots(scene) > 0
     radius = scene.fluid.connection_radius or h
-    return cells(2.0 * h / reach), cells(max(radius, h)) if connected else 0
+    return cells(2.0 * h / _grid_reach(h, dp, backend)), cells(max(radius, h)) if connected else 0
 
 
 def check_memory(scene: Scene, backend: str) -> None:

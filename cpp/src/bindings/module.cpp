@@ -385,6 +385,8 @@ NB_MODULE(_core, m) {
       .def_prop_ro("c0", &Solver::c0)
       .def_prop_ro("bytes_per_particle", &Solver::bytes_per_particle);
   m.attr("max_boundary_connections") = kMaxBoundaryConnections;
+  m.attr("merge_spare_slots") = kMergeSpareSlots;
+  m.attr("connection_radius_slack") = kConnectionRadiusSlack;
   m.def("cuda_compiled", &cuda_compiled);
   m.def("cuda_device_count", &cuda_device_count);
   m.def("cuda_device_error", &cuda_device_error);

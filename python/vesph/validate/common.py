@@ -17,6 +17,7 @@ import numpy as np
 import vesph
 from vesph.provenance import git_commit
 from vesph.scene import Scene, builtin_scene_path, load_scene
+from vesph.simulation import _core
 
 G = 9.81  # |gravity| of every validation scene (m/s^2)
 GAMMA = 7.0  # Tait exponent (seed Eq. 3)
@@ -150,9 +151,10 @@ def connected_front(x: np.ndarray, radius: float, min_neighbours: int = 3, axis:
 
 
 def lattice_pairs(x0: np.ndarray, dp: float, radius: float) -> tuple[np.ndarray, np.ndarray]:
-    """Pairs (i < j) of initial particles within `radius` (those at it too, to 1e-5 of it,
-    as the core takes them): the fluid connections (SPEC §1 builds them at t = 0 from the
-    initial positions, which sit on a dp lattice)."""
+    """Pairs (i < j) of initial particles within `radius` (those at it too, to the core's
+    connection_radius_slack, as the core takes them): the fluid connections (SPEC §1 builds
+    them at t = 0 from the initial positions, which sit on a dp lattice)."""
+    reach2 = (radius * (1.0 + _core().connection_radius_slack)) ** 2
     ijk = np.rint((x0 - x0.min(axis=0)) / dp).astype(np.int64)
     dims = ijk.max(axis=0) + 1
     key = ijk[:, 0] + dims[0] * (ijk[:, 1] + dims[1] * ijk[:, 2])
@@ -164,8 +166,7 @@ def lattice_pairs(x0: np.ndarray, dp: float, radius: float) -> tuple[np.ndarray,
         for dy in range(-reach, reach + 1):
             for dx in range(-reach, reach + 1):
                 # Each offset once (lexicographically positive), within the radius.
-                if (dx, dy, dz) <= (0, 0, 0) or (
-                        (dx * dx + dy * dy + dz * dz) * dp**2 > (radius * (1.0 + 1e-5))**2):
+                if (dx, dy, dz) <= (0, 0, 0) or (dx * dx + dy * dy + dz * dz) * dp**2 > reach2:
                     continue
                 target = ijk + np.array([dx, dy, dz])
                 inside = np.all((target >= 0) & (target < dims), axis=1)

@@ -14,6 +14,11 @@ constexpr int kMaxMaterials = 16;
 constexpr int kMaxBoundaryConnections = 16;
 // Slots beyond the initial connections kept free for merging.
 constexpr unsigned kMergeSpareSlots = 12;
+// The initial connections take pairs to this fraction beyond the connection radius: on the
+// lattice whole shells of neighbours lie at it (dp, sqrt(2) dp, 2 dp), which float32
+// rounding of their positions would otherwise take about half of; far below the gap to the
+// next shell. (Python reads it from the core: estimate_connection_slots, lattice_pairs.)
+constexpr float kConnectionRadiusSlack = 1.0e-5f;
 
 // A fluid material: the connection stiffness c of Takahashi et al. 2016 (Eq. 9), the XSPH
 // coefficient eps (Eq. 6), and connection control (0 = off for each).
