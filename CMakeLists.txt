@@ -119,8 +119,9 @@ COMMIT = \"${VESPH_BUILD_COMMIT}\"
 CPU_FEATURES = (${VESPH_CPU_FEATURES})
 ")
   install(FILES ${CMAKE_CURRENT_BINARY_DIR}/_build.py DESTINATION vesph)
-  # The scenes ship inside the package (vesph/scenes/*.toml).
-  install(DIRECTORY scenes/ DESTINATION vesph/scenes FILES_MATCHING PATTERN "*.toml")
+  # The scenes ship inside the package (vesph/scenes/*.toml, and the meshes they fill).
+  install(DIRECTORY scenes/ DESTINATION vesph/scenes FILES_MATCHING PATTERN "*.toml"
+          PATTERN "*.obj")
 endif()
 
 if(VESPH_BUILD_TESTS)

@@ -17,7 +17,7 @@ $(VENV)/.deps: pyproject.toml Makefile
 	$(PIP) install -q --upgrade pip
 	$(PIP) install -q "scikit-build-core>=0.10" "nanobind>=2.0" numpy pydantic rich \
 	    pytest hypothesis moderngl pillow imageio imageio-ffmpeg matplotlib mpi4py mpich \
-	    vtk pysplashsurf
+	    vtk pysplashsurf trimesh
 	touch $@
 
 venv: $(VENV)/.deps

@@ -10,7 +10,8 @@ from vesph.scene import Scene
 
 SECTIONS = [(None, "Scene"), ("simulation", "SimulationConfig"), ("fluid", "FluidConfig"),
             ("fluid.shapes[] (sphere)", "SphereShape"), ("fluid.shapes[] (box)", "BoxShape"),
-            ("fluid.shapes[] (tetrahedron)", "TetrahedronShape"), ("domain", "DomainConfig"),
+            ("fluid.shapes[] (tetrahedron)", "TetrahedronShape"),
+            ("fluid.shapes[] (mesh)", "MeshShape"), ("domain", "DomainConfig"),
             ("output", "OutputConfig")]
 
 

@@ -17,7 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import SceneError
-from .scene import BoxShape, Scene, SphereShape, TetrahedronShape
+from .meshfill import enclosed_volume, fill_mesh
+from .scene import BoxShape, MeshShape, Scene, SphereShape, TetrahedronShape
 
 GAMMA = 7.0  # Tait exponent (seed Eq. 3)
 _CHUNK = 1 << 22  # lattice points tested per slab while filling a shape
@@ -159,6 +160,9 @@ def _inside(shape, x: np.ndarray, y: np.ndarray, z: np.ndarray, eps: float) -> n
 
 def _fill_shape(shape, lattice: _Lattice) -> np.ndarray:
     """Integer lattice points (K, 3) strictly inside a shape, x fastest, then y, then z."""
+    if isinstance(shape, MeshShape):
+        return fill_mesh(shape.triangles, lattice.lo, lattice.dp, lattice.n,
+                         _FACE_TOL * lattice.dp)
     lo, hi = shape.bounds()
     (i0, i1), (j0, j1), (k0, k1) = (lattice.index_range(lo[a], hi[a], a) for a in range(3))
     if i1 < i0 or j1 < j0 or k1 < k0:
@@ -397,7 +401,8 @@ def estimate_counts(scene: Scene) -> tuple[int, int]:
     """(fluid, boundary) particle counts without allocating particles.
 
     The boundary count is exact; the fluid count is exact for boxes and the shape volume
-    over dp^3 for spheres and tetrahedra (overlaps between shapes are not subtracted).
+    over dp^3 for spheres, tetrahedra and meshes (overlaps between shapes are not
+    subtracted).
     """
     lattice = _Lattice(scene)
     dp, eps = lattice.dp, _FACE_TOL * lattice.dp
@@ -416,6 +421,8 @@ def estimate_counts(scene: Scene) -> tuple[int, int]:
             n_fluid += count
         elif isinstance(shape, SphereShape):
             n_fluid += 4.0 / 3.0 * math.pi * (shape.radius / dp) ** 3  # (dp^3 may underflow)
+        elif isinstance(shape, MeshShape):
+            n_fluid += enclosed_volume(shape.triangles / dp)
         else:
             v = np.asarray(shape.vertices, dtype=np.float64) / dp
             n_fluid += abs(np.linalg.det(v[1:] - v[0])) / 6.0

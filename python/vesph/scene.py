@@ -231,7 +231,7 @@ class _ShapeBase(_Model):
     merge: StrictBool | None = _f(None, "Per-shape merging on/off; unset = fluid.merge.")
 
 
-_TYPE_TEXT = ("The shape: 'sphere', 'box' or 'tetrahedron'; required in every "
+_TYPE_TEXT = ("The shape: 'sphere', 'box', 'tetrahedron' or 'mesh'; required in every "
               "[[fluid.shapes]] table (it says which keys the shape takes).")
 
 
@@ -289,8 +289,81 @@ class TetrahedronShape(_ShapeBase):
         return tuple(map(min, zip(*self.vertices))), tuple(map(max, zip(*self.vertices)))
 
 
-Shape = Annotated[SphereShape | BoxShape | TetrahedronShape, Field(discriminator="type")]
-_SHAPE_MODELS = {"sphere": SphereShape, "box": BoxShape, "tetrahedron": TetrahedronShape}
+def _mesh_path(value: Any) -> str:
+    """A mesh file's path, absolute (a relative one is from the current folder; load_scene
+    makes a scene file's own relative paths relative to its folder first)."""
+    if not isinstance(value, (str, os.PathLike)) or not str(value):
+        raise PydanticCustomError("vesph_type", "expected the path of a mesh file")
+    return os.path.abspath(os.fspath(value))
+
+
+def _scale3(value: Any) -> Any:
+    """A number scales every axis alike."""
+    if isinstance(value, numbers.Real) and not isinstance(value, bool):
+        return (value, value, value)
+    return value
+
+
+def _positive3(value: tuple[float, float, float]) -> tuple[float, float, float]:
+    if not all(v > 0 for v in value):
+        raise PydanticCustomError("vesph_value", "expected a number > 0 or 3 of them")
+    return value
+
+
+class MeshShape(_ShapeBase):
+    """Fluid filling a closed triangle mesh (OBJ, STL, PLY, OFF, glTF/GLB, read by trimesh):
+    every lattice point inside its surface gets a particle."""
+
+    type: Literal["mesh"] = _f("mesh", _TYPE_TEXT)
+    path: Annotated[str, BeforeValidator(_mesh_path)] = _f(
+        ..., "The mesh file: a closed (watertight) triangle surface in OBJ, STL, PLY, OFF or "
+        "glTF/GLB, read with the trimesh package (pip install trimesh). A relative path in a "
+        "scene file is from the scene file's folder; given by --set or a dict, from the "
+        "current folder. Stored absolute.")
+    scale: Annotated[Vec3, BeforeValidator(_scale3), AfterValidator(_positive3)] = _f(
+        (1.0, 1.0, 1.0), "Scale of the file's coordinates to metres: a number, or one per "
+        "axis (1), applied first, about the file's origin.")
+    rotate: Vec3 = _f((0.0, 0.0, 0.0), "Rotation (degrees) about x, then y, then z (fixed "
+                      "axes through the origin), applied after the scale; [90, 0, 0] turns a "
+                      "y-up file (glTF, most OBJ exports) z-up.")
+    translate: Vec3 = _f((0.0, 0.0, 0.0), "Shift (m) applied last.")
+    _triangles: Any = PrivateAttr(default=None)
+
+    @field_validator("path")
+    @classmethod
+    def _readable_closed_mesh(cls, v):
+        from .meshfill import MeshFileError, read_mesh
+
+        try:
+            read_mesh(v)
+        except MeshFileError as exc:
+            raise PydanticCustomError("vesph_value", "{reason}", {"reason": str(exc)}) from None
+        return v
+
+    @model_validator(mode="after")
+    def _place(self):
+        from .meshfill import placed_triangles, read_mesh
+
+        vertices, faces = read_mesh(self.path)
+        self._triangles = placed_triangles(vertices, faces, self.scale, self.rotate,
+                                           self.translate)
+        return self
+
+    @property
+    def triangles(self) -> np.ndarray:
+        """The placed surface: triangles (F, 3, 3) in metres, float64."""
+        return self._triangles
+
+    def bounds(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """Axis-aligned bounding box (m)."""
+        pts = self._triangles.reshape(-1, 3)
+        return tuple(map(float, pts.min(axis=0))), tuple(map(float, pts.max(axis=0)))
+
+
+Shape = Annotated[SphereShape | BoxShape | TetrahedronShape | MeshShape,
+                  Field(discriminator="type")]
+_SHAPE_MODELS = {"sphere": SphereShape, "box": BoxShape, "tetrahedron": TetrahedronShape,
+                 "mesh": MeshShape}
 _ALL_SHAPE_KEYS = {key for model in _SHAPE_MODELS.values() for key in model.model_fields}
 
 
@@ -679,7 +752,19 @@ def load_scene(path: str | Path, overrides: dict[str, Any] | None = None) -> Sce
     except tomllib.TOMLDecodeError as exc:
         raise SceneError(f"{source}: invalid TOML: {exc}") from None
     data.setdefault("name", Path(path).stem)
+    _mesh_paths_from(Path(path).parent, data)
     return scene_from_dict(data, source=source, overrides=overrides)
+
+
+def _mesh_paths_from(folder: Path, data: dict) -> None:
+    """A scene file's relative mesh paths are from the file's folder (in place)."""
+    fluid = data.get("fluid")
+    shapes = fluid.get("shapes") if isinstance(fluid, dict) else None
+    for shape in shapes if isinstance(shapes, list) else ():
+        if isinstance(shape, dict) and shape.get("type") == "mesh":
+            path = shape.get("path")
+            if isinstance(path, str) and path and not os.path.isabs(path):
+                shape["path"] = os.path.join(os.path.abspath(folder), path)
 
 
 def _builtin_dirs() -> list[Any]:
