@@ -12,6 +12,9 @@ SECTIONS = [(None, "Scene"), ("simulation", "SimulationConfig"), ("fluid", "Flui
             ("fluid.shapes[] (sphere)", "SphereShape"), ("fluid.shapes[] (box)", "BoxShape"),
             ("fluid.shapes[] (tetrahedron)", "TetrahedronShape"),
             ("fluid.shapes[] (mesh)", "MeshShape"), ("domain", "DomainConfig"),
+            ("domain.obstacles[] (sphere)", "Sphere"), ("domain.obstacles[] (box)", "Box"),
+            ("domain.obstacles[] (tetrahedron)", "Tetrahedron"),
+            ("domain.obstacles[] (mesh)", "Mesh"),
             ("output", "OutputConfig")]
 
 
@@ -38,7 +41,7 @@ def render() -> str:
             if name == "shapes" or "$ref" in prop:  # the tables have their own sections
                 continue
             desc = prop.get("description", "").replace("|", "\\|")
-            default = _default(name, prop, title is not None and title.startswith("fluid.shapes"))
+            default = _default(name, prop, title is not None and "[]" in title)
             lines.append(f"| `{name}` | {default} | {prop.get('range', '')} | {desc} |")
         lines.append("")
     return "\n".join(lines)

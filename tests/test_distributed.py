@@ -64,6 +64,16 @@ STICK = {"scene": "sphere_stick",
                  "fluid.shapes.0.center": [0.3, 0.3, 0.104],
                  "fluid.shapes.0.velocity": [0.0, 0.0, -0.5]}, "steps": 60, "every": 20}
 
+# A stuck gel ball landing on a ball obstacle the cuts run through: the obstacle's
+# particles are boundary particles (halo, densities, wall connections) like the walls'.
+ON_OBSTACLE = {"data": {
+    "name": "on_obstacle", "simulation": {"dp": 0.02, "end_time": 1.0, "output_interval": 0.0},
+    "fluid": {"correction": 0.01, "shapes": [{"type": "sphere", "center": [0.3, 0.3, 0.27],
+                                              "radius": 0.08, "velocity": [0.0, 0.0, -0.5]}]},
+    "domain": {"stick": True, "obstacles": [{"type": "sphere", "center": [0.3, 0.3, 0.1],
+                                             "radius": 0.1}]}},
+    "steps": 60, "every": 20}
+
 
 # A gel cube thrown at the open face x = 0.3 of a box without walls (cut along x): it
 # crosses the cut, then leaves the box over some 20 steps.
@@ -408,6 +418,14 @@ def test_connection_across_the_border_pulls(tmp_path):
 def test_stuck_sphere_matches_one_rank(tmp_path):
     res = _run_ranks(3, STICK, tmp_path, "stick")
     sim = _single(STICK)
+    _assert_same(res, sim)
+    assert res["stats"]["boundary_connections"] > 0
+    assert res["stats"]["boundary_connections"] == sim.connection_stats()["boundary_connections"]
+
+
+def test_gel_on_an_obstacle_matches_one_rank(tmp_path):
+    res = _run_ranks(3, ON_OBSTACLE, tmp_path, "obstacle")
+    sim = _single(ON_OBSTACLE)
     _assert_same(res, sim)
     assert res["stats"]["boundary_connections"] > 0
     assert res["stats"]["boundary_connections"] == sim.connection_stats()["boundary_connections"]

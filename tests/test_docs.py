@@ -152,7 +152,7 @@ def test_scene_keys_doc_has_every_key_with_its_default():
     tomllib = pytest.importorskip("tomllib")
     from pydantic import BaseModel
 
-    from vesph.scene import _SHAPE_MODELS, Scene
+    from vesph.scene import _OBSTACLE_MODELS, _SHAPE_MODELS, Scene
 
     def submodel(field) -> bool:
         return isinstance(field.annotation, type) and issubclass(field.annotation, BaseModel)
@@ -162,9 +162,11 @@ def test_scene_keys_doc_has_every_key_with_its_default():
     for name, field in Scene.model_fields.items():
         if submodel(field):
             sections[f"`[{name}]`"] = field.annotation
-        if name == "fluid":
-            for shape, model in _SHAPE_MODELS.items():
-                sections[f"`[fluid.shapes[] ({shape})]`"] = model
+        for listed, models in (("fluid.shapes", _SHAPE_MODELS),
+                               ("domain.obstacles", _OBSTACLE_MODELS)):
+            if listed.startswith(f"{name}."):
+                for shape, model in models.items():
+                    sections[f"`[{listed}[] ({shape})]`"] = model
     documented = _documented_keys()
     assert list(documented) == list(sections)
 
@@ -175,7 +177,8 @@ def test_scene_keys_doc_has_every_key_with_its_default():
         for key, field in fields.items():
             text = documented[heading][key]
             # A shape's type is its tag: the union needs it whatever the model's default.
-            if field.is_required() or (model in _SHAPE_MODELS.values() and key == "type"):
+            tagged = [*_SHAPE_MODELS.values(), *_OBSTACLE_MODELS.values()]
+            if field.is_required() or (model in tagged and key == "type"):
                 assert text == "required", f"{heading} {key}: {text}, expected required"
                 continue
             want = field.default

@@ -292,7 +292,7 @@ def test_parse_override():
         ("fluid.corection", "unknown key 'fluid.corection'"),
         ("simulation.dp.x", "unknown key 'simulation.dp.x'"),
         ("fluid.shapes.0.min", "unknown key 'fluid.shapes.0.min'"),
-        ("fluid.shapes.1.radius", "no shape 1 (the scene has 1)"),
+        ("fluid.shapes.1.radius", "no shape 1 in fluid.shapes (the scene has 1)"),
         ("fluid.shapes.first", "expected a shape index"),
         ("colour", "unknown key 'colour'"),
     ],

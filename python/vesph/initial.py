@@ -18,7 +18,7 @@ import numpy as np
 
 from .errors import SceneError
 from .meshfill import enclosed_volume, fill_mesh
-from .scene import BoxShape, MeshShape, Scene, SphereShape, TetrahedronShape
+from .scene import Box, Mesh, Scene, Sphere, Tetrahedron
 
 GAMMA = 7.0  # Tait exponent (seed Eq. 3)
 _CHUNK = 1 << 22  # lattice points tested per slab while filling a shape
@@ -135,18 +135,18 @@ def _inside(shape, x: np.ndarray, y: np.ndarray, z: np.ndarray, eps: float) -> n
 
     x, y, z are broadcastable coordinate arrays of shapes (1, 1, nx), (1, ny, 1), (nz, 1, 1).
     """
-    if isinstance(shape, SphereShape):
+    if isinstance(shape, Sphere):
         cx, cy, cz = shape.center
         r = max(shape.radius - eps, 0.0)
         return (x - cx) ** 2 + (y - cy) ** 2 + (z - cz) ** 2 < r * r
-    if isinstance(shape, BoxShape):
+    if isinstance(shape, Box):
         (ax, ay, az), (bx, by, bz) = shape.min, shape.max
         return (
             ((x > ax + eps) & (x < bx - eps))
             & ((y > ay + eps) & (y < by - eps))
             & ((z > az + eps) & (z < bz - eps))
         )
-    if isinstance(shape, TetrahedronShape):
+    if isinstance(shape, Tetrahedron):
         # Barycentric coordinates l = T^-1 (p - v0), l0 = 1 - sum(l); inside if all > tol.
         v = np.asarray(shape.vertices, dtype=np.float64)
         t_inv = np.linalg.inv((v[1:] - v[0]).T)
@@ -160,7 +160,7 @@ def _inside(shape, x: np.ndarray, y: np.ndarray, z: np.ndarray, eps: float) -> n
 
 def _fill_shape(shape, lattice: _Lattice) -> np.ndarray:
     """Integer lattice points (K, 3) strictly inside a shape, x fastest, then y, then z."""
-    if isinstance(shape, MeshShape):
+    if isinstance(shape, Mesh):
         return fill_mesh(shape.triangles, lattice.lo, lattice.dp, lattice.n,
                          _FACE_TOL * lattice.dp)
     lo, hi = shape.bounds()
@@ -228,27 +228,74 @@ def _materials(scene: Scene) -> tuple[list[Material], list[int]]:
     return list(table), of_shape
 
 
-def _fluid_points(scene: Scene, lattice: _Lattice) -> list[np.ndarray]:
-    """Lattice points of each shape, without points an earlier shape already holds."""
+def _keys(ijk: np.ndarray, lattice: _Lattice) -> np.ndarray:
+    """Flat lattice index i + nx (j + ny k) of domain lattice points (K, 3)."""
     nx, ny = int(lattice.n[0]), int(lattice.n[1])
-    keys_taken = np.zeros(0, dtype=np.int64)  # flat lattice index i + nx (j + ny k)
+    return ijk[:, 0] + nx * (ijk[:, 1] + ny * ijk[:, 2])
+
+
+def _filled(shape, lattice: _Lattice, where: str, what: str) -> np.ndarray:
+    """_fill_shape, refusing a shape that holds no lattice point."""
+    ijk = _fill_shape(shape, lattice)
+    if len(ijk) == 0:
+        raise SceneError(
+            f"{where}: the {shape.type} holds no lattice point{what} at dp = {lattice.dp:g} m;"
+            " expected a shape larger than dp (enlarge it or lower simulation.dp)")
+    return ijk
+
+
+def _obstacle_points(scene: Scene, lattice: _Lattice, layers: int
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """(keys of every lattice point inside an obstacle, sorted; the boundary points (M, 3)
+    of the obstacles: those within `layers` lattice steps of a point outside all of them,
+    z-major, then j, then i). Deeper points are left out: no fluid particle reaches them."""
+    parts = [_filled(obstacle, lattice, f"{scene.source}: domain.obstacles.{index}",
+                     " inside the domain")
+             for index, obstacle in enumerate(scene.domain.obstacles)]
+    if not parts:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 3), dtype=np.int64)
+    ijk = np.concatenate(parts)
+    keys, first = np.unique(_keys(ijk, lattice), return_index=True)
+    ijk = ijk[first]
+    # A box of the obstacles' lattice points with `layers` empty points around them; a
+    # point is deep inside when every point within `layers` steps along each axis in turn
+    # (the cube around it) is inside too.
+    lo = ijk.min(axis=0) - layers
+    size = ijk.max(axis=0) + layers - lo + 1
+    inside = np.zeros(tuple(size[::-1]), dtype=bool)  # [k, j, i]
+    local = ijk - lo
+    inside[local[:, 2], local[:, 1], local[:, 0]] = True
+    deep = inside
+    for axis in range(3):
+        shifted = deep.copy()
+        for step in range(1, layers + 1):
+            ahead = [slice(None)] * 3
+            behind = [slice(None)] * 3
+            ahead[axis], behind[axis] = slice(step, None), slice(None, -step)
+            shifted[tuple(ahead)] &= deep[tuple(behind)]
+            shifted[tuple(behind)] &= deep[tuple(ahead)]
+        deep = shifted
+    k, j, i = np.nonzero(inside & ~deep)
+    return keys, np.stack([i, j, k], axis=1).astype(np.int64) + lo
+
+
+def _fluid_points(scene: Scene, lattice: _Lattice, blocked: np.ndarray) -> list[np.ndarray]:
+    """Lattice points of each shape, without points an earlier shape already holds or an
+    obstacle covers (``blocked``: their keys, unique)."""
+    keys_taken = blocked  # flat lattice index i + nx (j + ny k)
     per_shape = []
     for index, shape in enumerate(scene.fluid.shapes):
-        ijk = _fill_shape(shape, lattice)
         where = f"{scene.source}: fluid.shapes.{index}"
-        if len(ijk) == 0:
-            raise SceneError(
-                f"{where}: the {shape.type} holds no lattice point at dp = {lattice.dp:g} m;"
-                " expected a shape larger than dp (enlarge it or lower simulation.dp)"
-            )
-        keys = ijk[:, 0] + nx * (ijk[:, 1] + ny * ijk[:, 2])
-        if index:
+        ijk = _filled(shape, lattice, where, "")
+        keys = _keys(ijk, lattice)
+        if len(keys_taken):
             new = ~np.isin(keys, keys_taken, assume_unique=True)
             if not new.any():
                 raise SceneError(
-                    f"{where}: the {shape.type} adds no particles, it lies inside earlier"
-                    " shapes (list it first to give it priority)"
-                )
+                    f"{where}: the {shape.type} adds no particles, it lies inside "
+                    + ("earlier shapes (list it first to give it priority)" if not len(blocked)
+                       else "the obstacles (domain.obstacles)" if not index
+                       else "earlier shapes and the obstacles (domain.obstacles)"))
             ijk, keys = ijk[new], keys[new]
         keys_taken = np.concatenate([keys_taken, keys])
         per_shape.append(ijk)
@@ -281,7 +328,9 @@ def build_initial_state(scene: Scene) -> InitialState:
     dp, h = sim.dp, sim.h_factor * sim.dp
     materials, material_of_shape = _materials(scene)
 
-    per_shape = _fluid_points(scene, lattice)
+    layers = wall_layers(sim.h_factor)
+    blocked, obstacle_ijk = _obstacle_points(scene, lattice, layers)
+    per_shape = _fluid_points(scene, lattice, blocked)
     counts = [len(p) for p in per_shape]
     ijk = np.concatenate(per_shape)
     positions = lattice.positions(ijk)
@@ -304,9 +353,8 @@ def build_initial_state(scene: Scene) -> InitialState:
         g = float(np.linalg.norm(gravity))
         densities = fluid.rho0 * (1.0 + fluid.rho0 * g * depth / B) ** (1.0 / GAMMA)
 
-    layers = wall_layers(sim.h_factor)
     walled = [[f"{a}-" in domain.walls for a in _AXES], [f"{a}+" in domain.walls for a in _AXES]]
-    boundary_ijk = _boundary_points(lattice)
+    boundary_ijk = np.concatenate([_boundary_points(lattice), obstacle_ijk])
     boundary = lattice.positions(boundary_ijk)
     boundary_rho = np.full(len(boundary), fluid.rho0, dtype=np.float64)
     if fluid.hydrostatic_init and len(boundary):
@@ -397,38 +445,59 @@ def _wall_tops(ijk: np.ndarray, tops: np.ndarray, walls: np.ndarray, n: np.ndarr
     return best
 
 
+def _points_in(shape, lattice: _Lattice) -> float:
+    """Lattice points inside a shape, without filling it: exact for a box, the volume over
+    dp^3 for the others."""
+    dp, eps = lattice.dp, _FACE_TOL * lattice.dp
+    if isinstance(shape, Box):
+        count = 1
+        for a in range(3):
+            # Points between the first and last of the range are inside; the two ends
+            # may lie on a face (no arange over the axis: a tiny dp has ~1e9 points).
+            first, last = lattice.index_range(shape.min[a], shape.max[a], a)
+            ends = lattice.coords(a, first, last) if last - first < 2 else np.array(
+                [lattice.coords(a, first, first)[0], lattice.coords(a, last, last)[0]])
+            inside = (ends > shape.min[a] + eps) & (ends < shape.max[a] - eps)
+            count *= max(last - first - 1, 0) + int(np.count_nonzero(inside))
+        return float(count)
+    if isinstance(shape, Sphere):
+        return 4.0 / 3.0 * math.pi * (shape.radius / dp) ** 3  # (dp^3 may underflow)
+    if isinstance(shape, Mesh):
+        return enclosed_volume(shape.triangles / dp)
+    v = np.asarray(shape.vertices, dtype=np.float64) / dp
+    return abs(np.linalg.det(v[1:] - v[0])) / 6.0
+
+
+def _surface_points(shape, dp: float) -> float:
+    """A shape's surface area over dp^2."""
+    if isinstance(shape, Box):
+        a, b, c = (hi - lo for lo, hi in zip(shape.min, shape.max))
+        return 2.0 * (a * b + b * c + c * a) / dp**2
+    if isinstance(shape, Sphere):
+        return 4.0 * math.pi * (shape.radius / dp) ** 2
+    tri = shape.triangles if isinstance(shape, Mesh) else np.asarray(shape.vertices)[
+        [[0, 1, 2], [0, 1, 3], [0, 2, 3], [1, 2, 3]]]
+    tri = tri / dp
+    return 0.5 * float(np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]),
+                                      axis=1).sum())
+
+
 def estimate_counts(scene: Scene) -> tuple[int, int]:
     """(fluid, boundary) particle counts without allocating particles.
 
-    The boundary count is exact; the fluid count is exact for boxes and the shape volume
-    over dp^3 for spheres, tetrahedra and meshes (overlaps between shapes are not
-    subtracted).
+    The walls' count is exact; the fluid count is exact for boxes and the shape volume over
+    dp^3 for spheres, tetrahedra and meshes (overlaps between shapes, and with obstacles,
+    are not subtracted); an obstacle's, its surface area times the wall layers over dp^2
+    (at most its volume over dp^3).
     """
     lattice = _Lattice(scene)
-    dp, eps = lattice.dp, _FACE_TOL * lattice.dp
-    n_fluid = 0.0
-    for shape in scene.fluid.shapes:
-        if isinstance(shape, BoxShape):
-            count = 1
-            for a in range(3):
-                # Points between the first and last of the range are inside; the two ends
-                # may lie on a face (no arange over the axis: a tiny dp has ~1e9 points).
-                first, last = lattice.index_range(shape.min[a], shape.max[a], a)
-                ends = lattice.coords(a, first, last) if last - first < 2 else np.array(
-                    [lattice.coords(a, first, first)[0], lattice.coords(a, last, last)[0]])
-                inside = (ends > shape.min[a] + eps) & (ends < shape.max[a] - eps)
-                count *= max(last - first - 1, 0) + int(np.count_nonzero(inside))
-            n_fluid += count
-        elif isinstance(shape, SphereShape):
-            n_fluid += 4.0 / 3.0 * math.pi * (shape.radius / dp) ** 3  # (dp^3 may underflow)
-        elif isinstance(shape, MeshShape):
-            n_fluid += enclosed_volume(shape.triangles / dp)
-        else:
-            v = np.asarray(shape.vertices, dtype=np.float64) / dp
-            n_fluid += abs(np.linalg.det(v[1:] - v[0])) / 6.0
+    n_fluid = sum(_points_in(shape, lattice) for shape in scene.fluid.shapes)
     extent = lattice.ext_hi - lattice.ext_lo + 1
     n_boundary = math.prod(map(int, extent)) - math.prod(map(int, lattice.n))  # (no overflow)
-    return round(n_fluid), n_boundary
+    layers = wall_layers(scene.simulation.h_factor)
+    n_obstacles = sum(min(_points_in(o, lattice), layers * _surface_points(o, lattice.dp))
+                      for o in scene.domain.obstacles)
+    return round(n_fluid), n_boundary + round(n_obstacles)
 
 
 def estimate_connection_slots(scene: Scene) -> int:

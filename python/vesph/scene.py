@@ -232,11 +232,16 @@ class _ShapeBase(_Model):
 
 
 _TYPE_TEXT = ("The shape: 'sphere', 'box', 'tetrahedron' or 'mesh'; required in every "
-              "[[fluid.shapes]] table (it says which keys the shape takes).")
+              "[[fluid.shapes]] and [[domain.obstacles]] table (it says which keys the shape "
+              "takes).")
+
+# The geometry of each shape type (Sphere, Box, Tetrahedron, Mesh) is an obstacle as it is
+# (``[[domain.obstacles]]``) and, with the material keys of _ShapeBase, a fluid shape
+# (``SphereShape``, ...: ``[[fluid.shapes]]``).
 
 
-class SphereShape(_ShapeBase):
-    """A ball of fluid: every lattice point strictly inside it gets a particle."""
+class Sphere(_Model):
+    """A ball: every lattice point strictly inside it."""
 
     type: Literal["sphere"] = _f("sphere", _TYPE_TEXT)
     center: Vec3 = _f(..., "Centre of the sphere (m).")
@@ -248,8 +253,8 @@ class SphereShape(_ShapeBase):
         return tuple(c - r for c in self.center), tuple(c + r for c in self.center)
 
 
-class BoxShape(_ShapeBase):
-    """An axis-aligned box of fluid."""
+class Box(_Model):
+    """An axis-aligned box."""
 
     type: Literal["box"] = _f("box", _TYPE_TEXT)
     min: Vec3 = _f(..., "Lower corner (m).")
@@ -266,8 +271,8 @@ class BoxShape(_ShapeBase):
         return self.min, self.max
 
 
-class TetrahedronShape(_ShapeBase):
-    """A tetrahedron of fluid given by its 4 corner points (the paper's pyramid)."""
+class Tetrahedron(_Model):
+    """A tetrahedron given by its 4 corner points (the paper's pyramid)."""
 
     type: Literal["tetrahedron"] = _f("tetrahedron", _TYPE_TEXT)
     vertices: Annotated[tuple[Vec3, Vec3, Vec3, Vec3], BeforeValidator(_points4)] = _f(
@@ -310,9 +315,9 @@ def _positive3(value: tuple[float, float, float]) -> tuple[float, float, float]:
     return value
 
 
-class MeshShape(_ShapeBase):
-    """Fluid filling a closed triangle mesh (OBJ, STL, PLY, OFF, glTF/GLB, read by trimesh):
-    every lattice point inside its surface gets a particle."""
+class Mesh(_Model):
+    """A closed triangle mesh from a file (OBJ, STL, PLY, OFF, glTF/GLB, read by trimesh):
+    every lattice point inside its surface."""
 
     type: Literal["mesh"] = _f("mesh", _TYPE_TEXT)
     path: Annotated[str, BeforeValidator(_mesh_path)] = _f(
@@ -360,11 +365,31 @@ class MeshShape(_ShapeBase):
         return tuple(map(float, pts.min(axis=0))), tuple(map(float, pts.max(axis=0)))
 
 
+class SphereShape(Sphere, _ShapeBase):
+    """A ball of fluid: every lattice point strictly inside it gets a particle."""
+
+
+class BoxShape(Box, _ShapeBase):
+    """An axis-aligned box of fluid."""
+
+
+class TetrahedronShape(Tetrahedron, _ShapeBase):
+    """A tetrahedron of fluid given by its 4 corner points (the paper's pyramid)."""
+
+
+class MeshShape(Mesh, _ShapeBase):
+    """Fluid filling a closed triangle mesh: every lattice point inside its surface gets a
+    particle."""
+
+
 Shape = Annotated[SphereShape | BoxShape | TetrahedronShape | MeshShape,
                   Field(discriminator="type")]
+Obstacle = Annotated[Sphere | Box | Tetrahedron | Mesh, Field(discriminator="type")]
 _SHAPE_MODELS = {"sphere": SphereShape, "box": BoxShape, "tetrahedron": TetrahedronShape,
                  "mesh": MeshShape}
 _ALL_SHAPE_KEYS = {key for model in _SHAPE_MODELS.values() for key in model.model_fields}
+_OBSTACLE_MODELS = {"sphere": Sphere, "box": Box, "tetrahedron": Tetrahedron, "mesh": Mesh}
+_ALL_OBSTACLE_KEYS = {key for model in _OBSTACLE_MODELS.values() for key in model.model_fields}
 
 
 class FluidConfig(_Model):
@@ -423,6 +448,11 @@ class DomainConfig(_Model):
         "Faces lined with boundary particles, of 'x-' 'x+' 'y-' 'y+' 'z-' 'z+'; [] = none.",
     )
     stick: StrictBool = _f(False, "One-way solid-fluid coupling, seed Eq. 10: fluid sticks.")
+    obstacles: list[Obstacle] = _f(
+        [], "Solid bodies inside the domain, [[domain.obstacles]] tables of a shape's geometry "
+        "keys (type 'sphere', 'box', 'tetrahedron' or 'mesh'): boundary particles on the "
+        "lattice inside each, as thick as the walls under its surface (ceil(2h / dp) layers); "
+        "no fluid is placed inside one. A part beyond the domain box is cut off.")
 
     @field_validator("max")
     @classmethod
@@ -604,22 +634,25 @@ def _apply_override(data: dict, key: str, value: Any, source: str) -> None:
     parts = key.split(".")
     node: Any = data
     model: type[BaseModel] | None = Scene
+    listed = ""  # the list of shape tables node is: fluid.shapes or domain.obstacles
     for pos, part in enumerate(parts):
         last = pos == len(parts) - 1
-        if isinstance(node, list):  # fluid.shapes.<index>
+        if isinstance(node, list):  # fluid.shapes.<index>, domain.obstacles.<index>
             if not part.isdigit():
-                raise SceneError(f"{where}: expected a shape index after 'fluid.shapes'")
+                raise SceneError(f"{where}: expected a shape index after '{listed}'")
             index = int(part)
             if index >= len(node):
-                raise SceneError(f"{where}: no shape {index} (the scene has {len(node)})")
+                raise SceneError(f"{where}: no shape {index} in {listed} (the scene has "
+                                 f"{len(node)})")
             if last:
                 node[index] = value
                 return
             node = node[index]
             if not isinstance(node, dict):
-                raise SceneError(f"{where}: fluid.shapes.{index} is not a table")
-            model = _SHAPE_MODELS.get(node.get("type"))
-            fields = model.model_fields if model else _ALL_SHAPE_KEYS
+                raise SceneError(f"{where}: {listed}.{index} is not a table")
+            models, every_key = _SHAPE_LISTS[listed]
+            model = models.get(node.get("type"))
+            fields = model.model_fields if model else every_key
             if parts[pos + 1] not in fields:
                 raise unknown
             model = None  # shapes hold only values: no deeper tables
@@ -634,10 +667,11 @@ def _apply_override(data: dict, key: str, value: Any, source: str) -> None:
         if last:
             node[part] = value
             return
-        if model is FluidConfig and part == "shapes":
-            node = node.get("shapes", [])
+        name = ".".join(parts[: pos + 1])
+        if name in _SHAPE_LISTS:
+            listed, node = name, node.get(part, [])
             if not isinstance(node, list):
-                raise SceneError(f"{where}: fluid.shapes is not a list of tables")
+                raise SceneError(f"{where}: {name} is not a list of tables")
             continue
         model = _submodel(model, part) if model is not None else None
         if model is None:
@@ -646,6 +680,11 @@ def _apply_override(data: dict, key: str, value: Any, source: str) -> None:
         if not isinstance(child, dict):
             raise SceneError(f"{where}: '{'.'.join(parts[: pos + 1])}' is not a table")
         node = child
+
+
+# The lists of shape tables: each one's models by type, and every key of any of them.
+_SHAPE_LISTS = {"fluid.shapes": (_SHAPE_MODELS, _ALL_SHAPE_KEYS),
+                "domain.obstacles": (_OBSTACLE_MODELS, _ALL_OBSTACLE_KEYS)}
 
 
 def _submodel(model: type[BaseModel], name: str) -> type[BaseModel] | None:
@@ -660,8 +699,9 @@ def _submodel(model: type[BaseModel], name: str) -> type[BaseModel] | None:
 
 def _key_tables() -> dict[str, set[str]]:
     """The keys of each table of a scene: "" (the top level), "simulation", "fluid",
-    "fluid.shapes" (every shape type's), "domain", "output"."""
-    tables = {"": set(Scene.model_fields), "fluid.shapes": set(_ALL_SHAPE_KEYS)}
+    "fluid.shapes" and "domain.obstacles" (every shape type's), "domain", "output"."""
+    tables = {"": set(Scene.model_fields), "fluid.shapes": set(_ALL_SHAPE_KEYS),
+              "domain.obstacles": set(_ALL_OBSTACLE_KEYS)}
     for name, field in Scene.model_fields.items():
         if isinstance(field.annotation, type) and issubclass(field.annotation, BaseModel):
             tables[name] = set(field.annotation.model_fields)
@@ -678,8 +718,8 @@ def _key_hint(key: str) -> str:
     def dotted(t: str, n: str) -> str:
         if t == table:
             return ".".join([*path, n])
-        if t == "fluid.shapes":
-            return f"fluid.shapes.N.{n}"
+        if t in _SHAPE_LISTS:
+            return f"{t}.N.{n}"
         return f"{t}.{n}" if t else n
 
     close = difflib.get_close_matches(name, sorted(tables.get(table, ())), n=1, cutoff=0.75)
@@ -758,13 +798,14 @@ def load_scene(path: str | Path, overrides: dict[str, Any] | None = None) -> Sce
 
 def _mesh_paths_from(folder: Path, data: dict) -> None:
     """A scene file's relative mesh paths are from the file's folder (in place)."""
-    fluid = data.get("fluid")
-    shapes = fluid.get("shapes") if isinstance(fluid, dict) else None
-    for shape in shapes if isinstance(shapes, list) else ():
-        if isinstance(shape, dict) and shape.get("type") == "mesh":
-            path = shape.get("path")
-            if isinstance(path, str) and path and not os.path.isabs(path):
-                shape["path"] = os.path.join(os.path.abspath(folder), path)
+    for listed in _SHAPE_LISTS:
+        table, name = listed.split(".")
+        shapes = data.get(table, {}).get(name) if isinstance(data.get(table), dict) else None
+        for shape in shapes if isinstance(shapes, list) else ():
+            if isinstance(shape, dict) and shape.get("type") == "mesh":
+                path = shape.get("path")
+                if isinstance(path, str) and path and not os.path.isabs(path):
+                    shape["path"] = os.path.join(os.path.abspath(folder), path)
 
 
 def _builtin_dirs() -> list[Any]:
