@@ -130,6 +130,24 @@ def test_still_water_around_a_submerged_obstacle():
     assert np.abs(sim.velocities()).max() < 0.01  # m/s (7e-4 measured; free fall: 2.9)
 
 
+def test_a_wide_submerged_obstacle_starts_at_its_depth():
+    """A block filling the still water's floor (no fluid beside its top at its height):
+    its particles start at the hydrostatic density of their depth below the free surface,
+    as the walls' do, and the water stays at rest on it."""
+    base = load_scene(SCENES / "still_water.toml", overrides={"simulation.dp": 0.02})
+    sc = base.with_overrides({"domain.obstacles": [
+        {"type": "box", "min": [0.0, 0.0, 0.0], "max": [0.1, 0.1, 0.06]}]})
+    state = build_initial_state(sc)
+    n_walls = build_initial_state(base).boundary_count
+    z = state.boundary_positions[n_walls:, 2].astype(np.float64)
+    depth = 0.2 - z  # the free surface: the column's top, 0.2 m
+    expected = state.rho0 * (1.0 + state.rho0 * 9.81 * depth / state.B) ** (1.0 / state.gamma)
+    np.testing.assert_allclose(state.boundary_densities[n_walls:], expected, rtol=1e-6)
+    sim = Simulation(sc, backend="cpu")
+    sim.advance_to(0.3)
+    assert np.abs(sim.velocities()).max() < 0.01  # m/s
+
+
 def test_errors_name_the_obstacle(tmp_path):
     with pytest.raises(SceneError, match=r"domain\.obstacles\.0: the sphere holds no lattice "
                                          r"point inside the domain"):

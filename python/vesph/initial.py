@@ -361,8 +361,12 @@ def build_initial_state(scene: Scene) -> InitialState:
         # Walls under the water start at the water's hydrostatic density (else they start
         # at zero pressure and the column sinks into them, then rings): those within the
         # kernel reach (horizontally) of fluid at their height (the floor: of the bottom
-        # layer's), from that fluid's free surface.
-        wall_tops = _wall_tops(ijk, tops, boundary_ijk, lattice.n, layers)
+        # layer's), from that fluid's free surface; an obstacle's, of fluid within the reach
+        # above or below too (the water over a wide obstacle's top).
+        walls_ijk = boundary_ijk[:len(boundary_ijk) - len(obstacle_ijk)]
+        wall_tops = np.concatenate([
+            _wall_tops(ijk, tops, walls_ijk, lattice.n, layers),
+            _wall_tops(ijk, tops, obstacle_ijk, lattice.n, layers, vertical=layers)])
         surface = np.where(wall_tops >= 0, lattice.lo[2] + (wall_tops + 1) * dp, -np.inf)
         depth = np.maximum(surface - boundary[:, 2].astype(np.float64), 0.0)
         g = float(np.linalg.norm(gravity))
@@ -418,29 +422,33 @@ def _column_tops(ijk: np.ndarray) -> np.ndarray:
 
 
 def _wall_tops(ijk: np.ndarray, tops: np.ndarray, walls: np.ndarray, n: np.ndarray,
-               reach: int) -> np.ndarray:
+               reach: int, vertical: int = 0) -> np.ndarray:
     """For each wall lattice point, the highest free surface (index k, _column_tops) of the
     fluid points within `reach` columns of it at its height k (below the floor: the bottom
-    layer's, above a lid: the top layer's); -1 where there are none."""
-    nx, ny = int(n[0]), int(n[1])
+    layer's, above a lid: the top layer's), or within `vertical` layers of that height
+    (an obstacle: the fluid over its top); -1 where there are none."""
+    nx, ny, nz = int(n[0]), int(n[1]), int(n[2])
     key = ijk[:, 0] + nx * (ijk[:, 1] + ny * ijk[:, 2])
     order = np.argsort(key)
     key, tops = key[order], tops[order]
-    k = np.clip(walls[:, 2], 0, int(n[2]) - 1)
+    k = np.clip(walls[:, 2], 0, nz - 1)
     lo, hi = ijk.min(axis=0), ijk.max(axis=0)  # only walls beside the fluid's bounds look
     near = np.nonzero((walls[:, 0] >= lo[0] - reach) & (walls[:, 0] <= hi[0] + reach)
                       & (walls[:, 1] >= lo[1] - reach) & (walls[:, 1] <= hi[1] + reach)
-                      & (k >= lo[2]) & (k <= hi[2]))[0]
+                      & (k >= lo[2] - vertical) & (k <= hi[2] + vertical))[0]
     best = np.full(len(walls), -1, dtype=np.int64)
     near_best = best[near]
     for di in range(-reach, reach + 1):
         i = walls[near, 0] + di
         for dj in range(-reach, reach + 1):
             j = walls[near, 1] + dj
-            q = i + nx * (j + ny * k[near])
-            at = np.minimum(np.searchsorted(key, q), len(key) - 1)
-            hit = (i >= 0) & (i < nx) & (j >= 0) & (j < ny) & (key[at] == q)
-            near_best = np.where(hit, np.maximum(near_best, tops[at]), near_best)
+            for dk in range(-vertical, vertical + 1):
+                kk = k[near] + dk
+                q = i + nx * (j + ny * kk)
+                at = np.minimum(np.searchsorted(key, q), len(key) - 1)
+                hit = ((i >= 0) & (i < nx) & (j >= 0) & (j < ny) & (kk >= 0) & (kk < nz)
+                       & (key[at] == q))
+                near_best = np.where(hit, np.maximum(near_best, tops[at]), near_best)
     best[near] = near_best
     return best
 
