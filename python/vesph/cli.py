@@ -70,6 +70,19 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_check(args: argparse.Namespace) -> int:
+    from vesph.check import report, summary
+    from vesph.scene import load_scene, split_override
+
+    overrides = dict(split_override(s) for s in args.set)
+    scene = load_scene(scene_argument(args.scene), overrides=overrides)
+    facts = summary(scene, backend=args.backend, end_time=args.end_time)
+    print(json.dumps(facts, indent=2) if args.json else report(facts))
+    if not facts["fits"]:
+        raise VesphError(facts["why"])
+    return 0
+
+
 def scene_argument(scene: str | None) -> Path:
     """`vesph run`'s SCENE: a file, or (where no such file is) the name of a built-in scene
     (`vesph run dam_break`); none: the built-in sphere drop."""
@@ -277,6 +290,19 @@ def build_parser() -> argparse.ArgumentParser:
                      help="use MPI even if no launcher variable says so (normally found "
                           "alone under mpirun -n K; needs mpi4py: pip install 'vesph[mpi]')")
     run.set_defaults(func=_cmd_run)
+
+    check = sub.add_parser("check", help="what a run of a scene would be (particles, time "
+                           "step, steps, frames, memory), without running it")
+    check.add_argument("scene", nargs="?", help="scene TOML file or built-in scene's name, as "
+                       "for vesph run (default: the built-in sphere drop)")
+    check.add_argument("--backend", default="auto", choices=["auto", "cpu", "cuda"],
+                       help="the backend the run would take (default auto)")
+    check.add_argument("--end-time", type=positive_float,
+                       help="simulated end time (s) (default: the scene's simulation.end_time)")
+    check.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                       help="override a scene key, as for vesph run (repeatable)")
+    check.add_argument("--json", action="store_true", help="print the facts as JSON")
+    check.set_defaults(func=_cmd_check)
 
     info = sub.add_parser("info", help="version, backends, GPUs, CPU threads")
     info.add_argument("--json", action="store_true", help="print the information as JSON")

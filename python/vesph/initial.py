@@ -500,12 +500,17 @@ def estimate_counts(scene: Scene) -> tuple[int, int]:
     """
     lattice = _Lattice(scene)
     n_fluid = sum(_points_in(shape, lattice) for shape in scene.fluid.shapes)
-    extent = lattice.ext_hi - lattice.ext_lo + 1
-    n_boundary = math.prod(map(int, extent)) - math.prod(map(int, lattice.n))  # (no overflow)
     layers = wall_layers(scene.simulation.h_factor)
     n_obstacles = sum(min(_points_in(o, lattice), layers * _surface_points(o, lattice.dp))
                       for o in scene.domain.obstacles)
-    return round(n_fluid), n_boundary + round(n_obstacles)
+    return round(n_fluid), wall_count(scene) + round(n_obstacles)
+
+
+def wall_count(scene: Scene) -> int:
+    """The walls' boundary particles (the first of the boundary particles; exact)."""
+    lattice = _Lattice(scene)
+    extent = lattice.ext_hi - lattice.ext_lo + 1
+    return math.prod(map(int, extent)) - math.prod(map(int, lattice.n))  # (no overflow)
 
 
 def estimate_connection_slots(scene: Scene) -> int:

@@ -241,9 +241,24 @@ def check_memory(scene: Scene, backend: str) -> None:
     core takes (2^31 - 1). `backend` may be "auto".
     A CUDA run is checked for its initial state only, built in RAM: the CUDA backend
     checks the GPU's free memory itself before allocating."""
+    need, (n_fluid, n_boundary), cells = memory_need(scene, resolve_backend(backend))
+    avail = _available_ram()
+    if avail is not None and need > avail:
+        raise VesphError(
+            f"{scene.source}: about {n_fluid + n_boundary:,} particles and {cells:,} grid "
+            f"cells need {need / 2**30:.1f} GiB of memory; {avail / 2**30:.1f} GiB available")
+    # Where the RAM would hold more, the core would refuse them once built.
+    if n_fluid + n_boundary > 1.001 * 2**31:  # (past the estimate's rounding of spheres)
+        raise VesphError(
+            f"{scene.source}: about {n_fluid + n_boundary:,} particles; the core indexes "
+            f"particles in int32, at most 2,147,483,647 (a larger simulation.dp)")
+
+
+def memory_need(scene: Scene, name: str) -> tuple[int, tuple[int, int], int]:
+    """(bytes of host memory a run on backend `name` ("cpu" or "cuda") needs, (fluid,
+    boundary) particles, grid cells), estimated before anything is allocated."""
     from vesph.initial import estimate_connection_slots, estimate_counts
 
-    name = resolve_backend(backend)
     cuda = name == "cuda"
     n_fluid, n_boundary = estimate_counts(scene)
     # Solver arrays (~180 B per fluid particle without connections, measured) + the initial
@@ -263,16 +278,7 @@ def check_memory(scene: Scene, backend: str) -> None:
     cells, connection_cells = grid_cells(scene, name)
     if max(cells, connection_cells) <= 2e9:
         need += max((8 if cuda else 9) * cells, 4 * connection_cells)
-    avail = _available_ram()
-    if avail is not None and need > avail:
-        raise VesphError(
-            f"{scene.source}: about {n_fluid + n_boundary:,} particles and {cells:,} grid "
-            f"cells need {need / 2**30:.1f} GiB of memory; {avail / 2**30:.1f} GiB available")
-    # Where the RAM would hold more, the core would refuse them once built.
-    if n_fluid + n_boundary > 1.001 * 2**31:  # (past the estimate's rounding of spheres)
-        raise VesphError(
-            f"{scene.source}: about {n_fluid + n_boundary:,} particles; the core indexes "
-            f"particles in int32, at most 2,147,483,647 (a larger simulation.dp)")
+    return need, (n_fluid, n_boundary), cells
 
 
 def _available_ram() -> int | None:
