@@ -349,3 +349,53 @@ def test_a_wide_domain_without_a_floor_allocates_no_lattice_of_it(walls):
     # grid (the old code: ~790 B per wall particle with side walls, 256 MB with none).
     limit = 16 * 2**20 + 200 * state.boundary_count
     assert peak < limit, f"{peak / 2**20:.0f} MiB for {state.boundary_count} wall particles"
+
+
+def test_angular_velocity_spins_a_shape_about_its_centre():
+    """A ball spun about z: each particle moves at angular_velocity x (x - centre), on top
+    of the shape's velocity; c0 covers the fastest particle; a fixed c0 below it is refused
+    on the key."""
+    ball = {"type": "sphere", "center": [0.3, 0.3, 0.3], "radius": 0.1,
+            "velocity": [0.5, 0.0, 0.0], "angular_velocity": [0.0, 0.0, 20.0]}
+    scene = scene_from_dict({"simulation": {"dp": 0.02, "gravity": [0.0, 0.0, 0.0]},
+                             "fluid": {"shapes": [ball]}})
+    state = build_initial_state(scene)
+    x = state.fluid_positions.astype(np.float64) - ball["center"]
+    v = state.fluid_velocities.astype(np.float64)
+    expected = np.array(ball["velocity"]) + np.cross(ball["angular_velocity"], x)
+    np.testing.assert_allclose(v, expected, atol=1e-6)
+    assert state.c0 == pytest.approx(10.0 * (0.5 + 20.0 * math.sqrt(3) * 0.1))
+    with pytest.raises(SceneError, match=r"fluid\.shapes\.0\.angular_velocity: expected "
+                                         r"particles slower than fluid\.c0 = 2 m/s"):
+        scene.with_overrides({"fluid.c0": 2.0})
+
+
+def test_a_spinning_gel_keeps_spinning():
+    """Without gravity or walls, a gel ball spun at 5 rad/s: without XSPH (density from v*,
+    the stable step for it) it keeps its angular momentum (to 1% over 0.1 s) and has no
+    linear momentum; with the seed's XSPH (eps = 0.5, applied to the velocity every step) the
+    spin is smoothed away from the surface in: XSPH is not rotation invariant (docs/PHYSICS.md;
+    measured 96% lost in 0.1 s)."""
+    from vesph.simulation import Simulation
+
+    ball = {"type": "sphere", "center": [0.3, 0.3, 0.3], "radius": 0.1,
+            "angular_velocity": [0.0, 0.0, 5.0]}
+
+    def spun(xsph_eps):
+        scene = scene_from_dict({
+            "simulation": {"dp": 0.02, "gravity": [0.0, 0.0, 0.0],
+                           "density_update": "symplectic"},
+            "fluid": {"shapes": [ball], "xsph_eps": xsph_eps}, "domain": {"walls": []}})
+        sim = Simulation(scene, backend="cpu")
+        spins = []
+        for t in (0.0, 0.1):
+            sim.advance_to(t)
+            x, v = sim.positions().astype(np.float64), sim.velocities().astype(np.float64)
+            spins.append(np.cross(x - x.mean(axis=0), v).sum(axis=0))
+        return spins, v.sum(axis=0)
+
+    (spin0, spin), push = spun(0.0)
+    assert spin[2] == pytest.approx(spin0[2], rel=0.01)
+    assert np.abs(push).max() < 1e-4 * abs(spin0[2]) / 0.1
+    (spin0, spin), _ = spun(0.5)
+    assert spin[2] < 0.2 * spin0[2]

@@ -207,6 +207,14 @@ def _boundary_points(lattice: _Lattice) -> np.ndarray:
     return np.concatenate(layers) if layers else np.zeros((0, 3), dtype=np.int64)
 
 
+def _initial_velocities(shape, x: np.ndarray) -> np.ndarray:
+    """velocity + angular_velocity x (x - spin centre) of a shape's particles at x (K, 3)."""
+    v = np.broadcast_to(np.asarray(shape.velocity, np.float64), x.shape)
+    if not any(shape.angular_velocity):
+        return v
+    return v + np.cross(np.asarray(shape.angular_velocity, np.float64), x - shape.spin_centre())
+
+
 def _materials(scene: Scene) -> tuple[list[Material], list[int]]:
     """Material table (distinct materials by first appearance) and each shape's index."""
     table: dict[Material, int] = {}
@@ -311,7 +319,7 @@ def sound_speed(scene: Scene, fluid_top: float) -> float:
         return scene.fluid.c0
     g = float(np.linalg.norm(scene.simulation.gravity))
     height = max(fluid_top - scene.domain.min[2], 0.0)
-    v_max = max(float(np.linalg.norm(s.velocity)) for s in scene.fluid.shapes)
+    v_max = max(s.max_speed() for s in scene.fluid.shapes)
     c0 = scene.fluid.coef_sound * max(math.sqrt(g * height), v_max)
     if c0 <= 0:
         raise SceneError(
@@ -334,7 +342,8 @@ def build_initial_state(scene: Scene) -> InitialState:
     counts = [len(p) for p in per_shape]
     ijk = np.concatenate(per_shape)
     positions = lattice.positions(ijk)
-    velocities = np.repeat(np.array([s.velocity for s in fluid.shapes], np.float32), counts, 0)
+    velocities = np.concatenate([_initial_velocities(s, lattice.positions(p).astype(np.float64))
+                                 for s, p in zip(fluid.shapes, per_shape)]).astype(np.float32)
     material = np.repeat(np.array(material_of_shape, np.int32), counts)
 
     # Top of the fluid (m): highest particle centre + dp/2 = domain_min z + (k_max + 1) dp.
