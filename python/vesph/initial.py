@@ -12,12 +12,13 @@ then z. Boundary rows: x fastest, then y, then z.
 """
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import SceneError
-from .meshfill import enclosed_volume, fill_mesh
+from .errors import SceneError, VesphWarning
+from .meshfill import fill_mesh
 from .scene import Box, Mesh, Scene, Sphere, Tetrahedron
 
 GAMMA = 7.0  # Tait exponent (seed Eq. 3)
@@ -158,11 +159,23 @@ def _inside(shape, x: np.ndarray, y: np.ndarray, z: np.ndarray, eps: float) -> n
     raise TypeError(f"unknown shape {type(shape).__name__}")  # pragma: no cover
 
 
-def _fill_shape(shape, lattice: _Lattice) -> np.ndarray:
-    """Integer lattice points (K, 3) strictly inside a shape, x fastest, then y, then z."""
+def _fill_shape(shape, lattice: _Lattice, where: str = "") -> np.ndarray:
+    """Integer lattice points (K, 3) strictly inside a shape, x fastest, then y, then z;
+    a mesh's doubts are warnings on `where`."""
     if isinstance(shape, Mesh):
-        return fill_mesh(shape.triangles, lattice.lo, lattice.dp, lattice.n,
-                         _FACE_TOL * lattice.dp)
+        data = shape.data
+        ijk, bad = fill_mesh(shape.triangles, lattice.lo, lattice.dp, lattice.n,
+                             _FACE_TOL * lattice.dp, oriented=data.oriented)
+        if not data.oriented:
+            warnings.warn(f"{where}: the mesh's triangles are not consistently oriented, so "
+                          f"its inside is where a ray from below has crossed its surface an "
+                          f"odd number of times (overlapping parts cancel out)", VesphWarning,
+                          stacklevel=4)
+        if bad:
+            warnings.warn(f"{where}: {bad} lattice columns cross the mesh's surface in a way "
+                          f"that does not close (a gap or a seam in it): they hold no "
+                          f"particles", VesphWarning, stacklevel=4)
+        return ijk
     lo, hi = shape.bounds()
     (i0, i1), (j0, j1), (k0, k1) = (lattice.index_range(lo[a], hi[a], a) for a in range(3))
     if i1 < i0 or j1 < j0 or k1 < k0:
@@ -244,7 +257,7 @@ def _keys(ijk: np.ndarray, lattice: _Lattice) -> np.ndarray:
 
 def _filled(shape, lattice: _Lattice, where: str, what: str) -> np.ndarray:
     """_fill_shape, refusing a shape that holds no lattice point."""
-    ijk = _fill_shape(shape, lattice)
+    ijk = _fill_shape(shape, lattice, where)
     if len(ijk) == 0:
         raise SceneError(
             f"{where}: the {shape.type} holds no lattice point{what} at dp = {lattice.dp:g} m;"
@@ -479,8 +492,9 @@ def _points_in(shape, lattice: _Lattice) -> float:
         return float(count)
     if isinstance(shape, Sphere):
         return 4.0 / 3.0 * math.pi * (shape.radius / dp) ** 3  # (dp^3 may underflow)
-    if isinstance(shape, Mesh):
-        return enclosed_volume(shape.triangles / dp)
+    if isinstance(shape, Mesh):  # (the volume is the file's times the scales')
+        volume = shape.data.volume_bound * abs(math.prod(shape.scale))
+        return (volume ** (1.0 / 3.0) / dp) ** 3  # (dp^3 may underflow)
     v = np.asarray(shape.vertices, dtype=np.float64) / dp
     return abs(np.linalg.det(v[1:] - v[0])) / 6.0
 

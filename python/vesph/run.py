@@ -75,6 +75,7 @@ def run_metadata(sim: Simulation | DistributedSimulation) -> dict:
         "vesph_version": _version(),
         "scene": sim.scene.to_dict(),
         "scene_file": str(sim.scene.source),
+        "mesh_files": sim.scene.mesh_files(),
         "backend": sim.backend,
         "device": sim.device,
         "cpu_build": cpu_build() if sim.backend == "cpu" else None,
@@ -226,6 +227,12 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
         state = loaded[0] if root else None
         header, meta = ranks.bcast(loaded[1:] if root else None)
         scene = scene_from_dict(header["scene"], source=header.get("scene_file", str(out)))
+        now = scene.mesh_files()
+        for path, digest in (header.get("mesh_files") or {}).items():
+            if now.get(path) != digest:
+                raise ResumeError(f"{out}: the mesh file {path} changed since the run started "
+                                  f"(its sha256 is not the run's): a resume needs the file the "
+                                  f"run was made from")
         end_time = end_time if end_time is not None else header.get("end_time")
         if fmt and header.get("format") and fmt != header["format"]:
             raise ResumeError(f"{out}: the run writes {header['format']} frames; a resume "
@@ -322,7 +329,8 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
     def save_checkpoint() -> None:
         wait_writes()
         header = {"scene": scene.to_dict(), "scene_file": str(scene.source), "end_time": t_end,
-                  "format": fmt, "time": sim.time, "step": sim.step_count,
+                  "mesh_files": meta["mesh_files"], "format": fmt, "time": sim.time,
+                  "step": sim.step_count,
                   "backend": sim.backend, "ranks": ranks.size,
                   "frames": meta["frames"], "resumed": meta.get("resumed", 0)}
         state = sim.save_state()  # collective in a decomposed run: the global state on rank 0

@@ -316,7 +316,7 @@ def _mesh_path(value: Any) -> str:
     makes a scene file's own relative paths relative to its folder first)."""
     if not isinstance(value, (str, os.PathLike)) or not str(value):
         raise PydanticCustomError("vesph_type", "expected the path of a mesh file")
-    return os.path.abspath(os.fspath(value))
+    return os.path.abspath(os.path.expanduser(os.fspath(value)))
 
 
 def _scale3(value: Any) -> Any:
@@ -349,7 +349,6 @@ class Mesh(_Model):
                       "axes through the origin), applied after the scale; [90, 0, 0] turns a "
                       "y-up file (glTF, most OBJ exports) z-up.")
     translate: Vec3 = _f((0.0, 0.0, 0.0), "Shift (m) applied last.")
-    _triangles: Any = PrivateAttr(default=None)
 
     @field_validator("path")
     @classmethod
@@ -362,23 +361,27 @@ class Mesh(_Model):
             raise PydanticCustomError("vesph_value", "{reason}", {"reason": str(exc)}) from None
         return v
 
-    @model_validator(mode="after")
-    def _place(self):
-        from .meshfill import placed_triangles, read_mesh
+    @property
+    def data(self):
+        """The mesh as read (meshfill.MeshData), from the file (cached)."""
+        from .meshfill import MeshFileError, read_mesh
 
-        vertices, faces = read_mesh(self.path)
-        self._triangles = placed_triangles(vertices, faces, self.scale, self.rotate,
-                                           self.translate)
-        return self
+        try:
+            return read_mesh(self.path)
+        except MeshFileError as exc:  # (the file went since the scene was validated)
+            raise SceneError(f"{self.path}: {exc}") from None
 
     @property
     def triangles(self) -> np.ndarray:
-        """The placed surface: triangles (F, 3, 3) in metres, float64."""
-        return self._triangles
+        """The placed surface: triangles (F, 3, 3) in metres, float64 (cached)."""
+        from .meshfill import placed
+
+        self.data  # noqa: B018 - (a file gone since validation: SceneError)
+        return placed(self.path, self.scale, self.rotate, self.translate)
 
     def bounds(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
         """Axis-aligned bounding box (m)."""
-        pts = self._triangles.reshape(-1, 3)
+        pts = self.triangles.reshape(-1, 3)
         return tuple(map(float, pts.min(axis=0))), tuple(map(float, pts.max(axis=0)))
 
 
@@ -515,6 +518,8 @@ class Scene(_Model):
                     f"{show_value(s_lo)}..{show_value(s_hi)}",
                 )
                 detail = f"expected the {shape.type} inside the domain box {box}, got bounds {got}"
+                if shape.type == "mesh":
+                    detail += " (scale, rotate and translate place a mesh: its file's units?)"
                 key = f"fluid.shapes.{i}"
                 raise _at(key, detail)
         return self
@@ -611,6 +616,13 @@ class Scene(_Model):
     def source(self) -> str:
         """The file (or ``"<dict>"``) this scene was read from."""
         return self._source
+
+    def mesh_files(self) -> dict[str, str]:
+        """{path: sha256} of the mesh files its shapes and obstacles are filled from."""
+        from .meshfill import file_sha256
+
+        return {m.path: file_sha256(m.path) for m in (*self.fluid.shapes, *self.domain.obstacles)
+                if isinstance(m, Mesh)}
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-able data of the scene; ``scene_from_dict`` turns it back into a Scene."""
