@@ -429,3 +429,31 @@ def test_spread_lattice_renders_without_stripes(ctx):
     assert lo > 0.5 * hi, (lo, hi)
     face = res.smoothed_depth[core]
     assert face.max() - face.min() < 3 * dp
+
+
+def test_the_scene_pass_is_kept_while_the_camera_stays(ctx):
+    # The sky and box are drawn once for the frames of one camera; a new camera, box or
+    # settings draw them anew: each image is that of a fresh renderer.
+    from vesph.render.renderer import Renderer
+
+    dp = 0.02
+    cams = [auto_camera(np.zeros(3), np.full(3, 0.6), 4 / 3, azimuth=a) for a in (-35, 20)]
+    pos = ball((0.3, 0.3, 0.2), 0.1, dp)
+    box = (np.zeros(3), np.full(3, 0.6), ["z-", "x-", "y+"])
+    other = (np.zeros(3), np.full(3, 0.6), ["z-", "x+", "y-"])
+
+    def fresh(cam, box, **changes):
+        with Renderer(RenderSettings(width=160, height=120, **changes), ctx=ctx) as f:
+            f.set_box(*box)
+            return f.render(pos, cam, 0.75 * dp, dp).image
+
+    with Renderer(RenderSettings(width=160, height=120), ctx=ctx) as r:
+        r.set_box(*box)
+        for cam in cams + cams:
+            assert np.array_equal(r.render(pos, cam, 0.75 * dp, dp).image, fresh(cam, box))
+        r.set_box(*other)
+        assert np.array_equal(r.render(pos, cams[1], 0.75 * dp, dp).image,
+                              fresh(cams[1], other))
+        r.settings.wall_color = (0.2, 0.3, 0.2)
+        assert np.array_equal(r.render(pos, cams[1], 0.75 * dp, dp).image,
+                              fresh(cams[1], other, wall_color=(0.2, 0.3, 0.2)))

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import astuple, dataclass
 
 import numpy as np
 
@@ -70,6 +70,9 @@ class Renderer:
         self._box: tuple[np.ndarray, np.ndarray, list[str]] | None = None
         self._particles = None
         self._particle_vaos: tuple = ()
+        # The scene pass (sky, box) is drawn again only when this changes: the camera and
+        # the settings it was drawn with (None: the box changed).
+        self._scene_key = None
 
     # ---------------------------------------------------------------- setup
 
@@ -118,6 +121,7 @@ class Renderer:
         if unknown:
             raise VesphError(f"unknown wall names {unknown} (expected {sorted(FACES)})")
         self._box = (np.asarray(lo, np.float64), np.asarray(hi, np.float64), list(walls))
+        self._scene_key = None
 
     def _box_vao(self, camera: Camera):
         """(vao, buffer) of the walls whose inside faces the camera (the far ones), or None."""
@@ -147,6 +151,20 @@ class Renderer:
             self.p_box, [(buf, "3f 3f 1f", "in_position", "in_normal", "in_kind")]
         )
         return vao, buf
+
+    def _scene(self, camera: Camera) -> None:
+        """Pass 1: sky at infinity, then the far walls and the floor."""
+        ctx, mgl = self.ctx, self.mgl
+        self.scene_fbo.use()
+        self.scene_fbo.clear(depth=1.0)
+        ctx.disable(mgl.DEPTH_TEST | mgl.BLEND | mgl.CULL_FACE)
+        self.fullscreen[self.p_sky].render(mgl.TRIANGLES, vertices=3)
+        box = self._box_vao(camera)
+        if box is not None:
+            ctx.enable(mgl.DEPTH_TEST)
+            box[0].render(mgl.TRIANGLES)
+            for obj in box:
+                obj.release()
 
     def _upload(self, positions: np.ndarray) -> int:
         """Copy finite particle positions to the GPU; returns how many."""
@@ -246,17 +264,12 @@ class Renderer:
             "downsample": s.thickness_downsample,
         })
 
-        # 1. scene: sky at infinity, then the far walls and the floor.
-        self.scene_fbo.use()
-        self.scene_fbo.clear(depth=1.0)
-        ctx.disable(mgl.DEPTH_TEST | mgl.BLEND | mgl.CULL_FACE)
-        self.fullscreen[self.p_sky].render(mgl.TRIANGLES, vertices=3)
-        box = self._box_vao(camera)
-        if box is not None:
-            ctx.enable(mgl.DEPTH_TEST)
-            box[0].render(mgl.TRIANGLES)
-            for obj in box:
-                obj.release()
+        # 1. scene: sky, far walls and floor; kept while the camera and settings stay.
+        key = (view.tobytes(), proj.tobytes(), astuple(s))
+        if key != self._scene_key:
+            self._scene(camera)
+            self._scene_key = key
+        ctx.disable(mgl.BLEND | mgl.CULL_FACE)  # as the scene pass leaves them, drawn or kept
         clock.lap("scene")
 
         # 2. depth: nearest sphere surface per pixel.
@@ -280,7 +293,7 @@ class Renderer:
         clock.lap("thickness")
 
         # 4. smoothing of the depth.
-        smoothed = self._smooth(radius, spacing)
+        smoothed = self._smooth(self.fluid_depth, self.ping, self.ping_fbo)
         clock.lap("smoothing")
 
         # 5. composite.
@@ -308,26 +321,26 @@ class Renderer:
             result.frag_depth = _read_f4(self.fluid_zbuf)
         return result
 
-    def _smooth(self, radius: float, spacing: float):
-        """Run the smoothing passes; returns the texture holding the smoothed depth."""
+    def _smooth(self, src, ping, ping_fbo):
+        """Smooth the depth in texture ``src`` through the pair ``ping`` (its framebuffers
+        ``ping_fbo``); returns the texture holding the result (``src`` if no smoothing)."""
         s, mgl = self.settings, self.mgl
         iterations = {"bilateral": s.smoothing_iterations, "curvature_flow": s.curvature_iterations}
         steps = iterations.get(s.smoothing, 0)
         if steps <= 0:
-            return self.fluid_depth
-        src = self.fluid_depth
+            return src
         for i in range(steps):
             if s.smoothing == "bilateral":
                 passes = [(self.p_bilateral, {"direction": d}) for d in ((1, 0), (0, 1))]
             else:
                 passes = [(self.p_curvature, {"dt": s.curvature_dt})]
             for prog, extra in passes:
-                dst = 1 if src is self.ping[0] else 0
-                self.ping_fbo[dst].use()
+                dst = 1 if src is ping[0] else 0
+                ping_fbo[dst].use()
                 src.use(0)
                 _set_uniforms(prog, {"depth_tex": 0, **extra})
                 self.fullscreen[prog].render(mgl.TRIANGLES, vertices=3)
-                src = self.ping[dst]
+                src = ping[dst]
         return src
 
     def _checker_size(self) -> float:

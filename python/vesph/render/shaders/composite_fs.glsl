@@ -4,12 +4,12 @@
 // a = refracted scene colour attenuated by the thickness (Beer-Lambert) over the fluid colour,
 // b = reflected environment colour, F = Schlick's Fresnel term.
 #include "common.glsl"
+#include "surface.glsl"
 in vec2 v_uv;
 uniform sampler2D scene_color;   // sky, floor and walls
 uniform sampler2D scene_depth;   // their linear eye depth
 uniform sampler2D fluid_depth;   // smoothed linear eye depth of the fluid, 0 = none
 uniform sampler2D thickness_tex; // fluid thickness along each ray, world units
-uniform vec2 focal;              // (P00, P11) of the projection
 uniform mat3 view_to_world;      // camera rotation
 uniform vec3 light_dir;          // world-space direction towards the light
 uniform vec3 fluid_color;        // colour of thick fluid (scattered light)
@@ -22,24 +22,6 @@ uniform float shininess;         // alpha
 uniform float ambient;
 out vec4 out_color;
 
-// Eye-space point seen through pixel px at linear depth d.
-vec3 eye_point(ivec2 px, float d, vec2 size) {
-    vec2 ndc = (vec2(px) + 0.5) / size * 2.0 - 1.0;
-    return vec3(ndc / focal * d, -d);
-}
-
-// One-sided difference towards the neighbour with the smaller depth jump, so normals
-// at silhouettes come from the surface itself, not from the step to what lies behind.
-vec3 tangent(ivec2 px, ivec2 step, vec3 p, vec2 size) {
-    float df = texelFetch(fluid_depth, px + step, 0).r;
-    float db = texelFetch(fluid_depth, px - step, 0).r;
-    vec3 fwd = df > 0.0 ? eye_point(px + step, df, size) - p : vec3(0.0);
-    vec3 bwd = db > 0.0 ? p - eye_point(px - step, db, size) : vec3(0.0);
-    if (df <= 0.0) return bwd;
-    if (db <= 0.0) return fwd;
-    return abs(fwd.z) < abs(bwd.z) ? fwd : bwd;
-}
-
 void main() {
     ivec2 px = ivec2(gl_FragCoord.xy);
     vec2 size = vec2(textureSize(fluid_depth, 0));
@@ -50,12 +32,8 @@ void main() {
         return;
     }
     vec3 p = eye_point(px, d, size);
-    vec3 tx = tangent(px, ivec2(1, 0), p, size);
-    vec3 ty = tangent(px, ivec2(0, 1), p, size);
-    vec3 n = cross(tx, ty);
-    n = dot(n, n) > 0.0 ? normalize(n) : vec3(0.0, 0.0, 1.0);
+    vec3 n = surface_normal(fluid_depth, px, p, size);
     vec3 v = normalize(-p);
-    if (dot(n, v) < 0.0) n = -n;
     vec3 n_world = view_to_world * n;
     vec3 l = normalize(light_dir);
 
