@@ -457,3 +457,280 @@ def test_the_scene_pass_is_kept_while_the_camera_stays(ctx):
         r.settings.wall_color = (0.2, 0.3, 0.2)
         assert np.array_equal(r.render(pos, cams[1], 0.75 * dp, dp).image,
                               fresh(cams[1], other, wall_color=(0.2, 0.3, 0.2)))
+
+
+# --------------------------------------------------------------------------- obstacles
+
+
+def shell(center, radius, dp, layers=3):
+    """An obstacle as vesph builds one: the lattice points inside a sphere within
+    ``layers`` spacings of its surface (the deeper ones left out)."""
+    p = ball((0, 0, 0), radius, dp)
+    return (p[np.linalg.norm(p, axis=1) > radius - layers * dp] + center).astype(np.float32)
+
+
+def render_with(ctx, positions, camera, obstacles=None, dp=0.01, **settings):
+    from vesph.render.renderer import Renderer
+
+    s = RenderSettings(**{"width": 320, "height": 240, **settings})
+    with Renderer(s, ctx=ctx) as r:
+        r.set_obstacles(obstacles, s.obstacle_radius_factor * dp)
+        return r.render(positions, camera, s.radius_factor * dp, dp, buffers=True)
+
+
+RED = {"obstacle_color": (1.0, 0.0, 0.0)}
+
+
+def red_pixels(image):
+    img = image.astype(int)
+    return (img[..., 0] > img[..., 1] + 60) & (img[..., 0] > img[..., 2] + 60)
+
+
+def pixel_radius(shape):
+    """Distance of every pixel centre from the image centre, pixels."""
+    ys, xs = np.indices(shape)
+    return np.hypot(xs + 0.5 - shape[1] / 2, ys + 0.5 - shape[0] / 2)
+
+
+def test_obstacle_is_an_opaque_solid_where_it_projects(ctx):
+    dp, radius, dist = 0.01, 0.1, 1.0
+    cam = Camera((0.0, -dist, 0.0), (0.0, 0.0, 0.0), fov=40, near=0.1, far=10)
+    res = render_with(ctx, np.zeros((0, 3), np.float32), cam, shell((0, 0, 0), radius, dp),
+                      **RED)
+    red = red_pixels(res.image)
+    r_px = projected_radius_px(radius, dist, 40, 240)
+    assert np.count_nonzero(red) == pytest.approx(math.pi * r_px**2, rel=0.12)
+    # Red inside the ball's outline and nowhere else (sky, floor: not obstacle-coloured).
+    rad = pixel_radius(red.shape)
+    px_per_dp = r_px / radius * dp
+    assert red[rad < r_px - px_per_dp].all()
+    assert not red[rad > r_px + px_per_dp].any()
+    # A solid surface: the front of the ball, not the spheres of its shell, one depth
+    # per pixel with no holes to the far side of the (hollow) shell.
+    depth = res.obstacle_depth
+    core = rad < 0.7 * r_px
+    front = dist - np.sqrt(np.maximum(radius**2 - (rad * radius / r_px) ** 2, 0.0))
+    assert np.abs(depth[core] - front[core]).max() < 1.5 * dp
+    assert np.count_nonzero(depth) == np.count_nonzero(red)
+    # Lit: brighter towards the light (up, towards the camera, to the left).
+    g = res.image[..., 0].astype(int)
+    assert g[120 - int(0.5 * r_px), 160] > g[120 + int(0.5 * r_px), 160] + 20
+
+
+def test_obstacle_and_fluid_hide_what_lies_behind_them(ctx):
+    dp, dist = 0.01, 1.0
+    cam = Camera((0.0, -dist, 0.0), (0.0, 0.0, 0.0), fov=40, near=0.1, far=10)
+    obstacle = shell((0, 0, 0), 0.1, dp)
+    opaque = {"fluid_color": (0.0, 0.0, 1.0), "absorption": (1e4, 1e4, 1e4), "specular": 0.0,
+              "fresnel_f0": 0.0, **RED}
+
+    def blue(im):  # the opaque blue fluid (the sky is blue too, but not this blue)
+        return (im[..., 2] > 150) & (im[..., 0] < 60) & (im[..., 1] < 60)
+
+    # A fluid blob in front: fluid-coloured, the fluid's depth.
+    near = ball((0, -0.2, 0), 0.04, dp)
+    res = render_with(ctx, near, cam, obstacle, **opaque)
+    assert blue(res.image)[120, 160] and not red_pixels(res.image)[120, 160]
+    assert res.depth[120, 160] == pytest.approx(dist - 0.24, abs=1.5 * dp)
+    assert red_pixels(res.image)[120, 135]  # the ball beside the blob (33 px, 17 px)
+    # The same blob behind the ball: hidden by it, not in the fluid's buffers there.
+    far = ball((0, 0.2, 0), 0.04, dp)
+    res = render_with(ctx, far, cam, obstacle, **opaque)
+    assert red_pixels(res.image)[120, 160] and not blue(res.image).any()
+    assert res.depth[120, 160] == 0.0 and res.thickness[120, 160] == 0.0
+    # A big blob behind the ball, seen around it: fluid beside the ball, ball over it.
+    big = ball((0, 0.45, 0), 0.3, dp)
+    big = big[np.abs(big[:, 1] - 0.45) < 0.1]  # a 0.2 m thick slab of it
+    res = render_with(ctx, big, cam, obstacle, **opaque)
+    assert blue(res.image)[120, 110] and red_pixels(res.image)[120, 160]
+
+
+def test_fluid_thickness_stops_at_an_obstacle(ctx):
+    # A fluid slab before the ball and a thick one behind it: where the ball is, the
+    # fluid's thickness is the front slab's, not both; beside it, both.
+    dp, dist = 0.01, 1.0
+    c, s = math.cos(0.5), math.sin(0.5)  # rotated: no ray threads the lattice's columns
+    rot = np.array([[c, 0, -s], [0, 1, 0], [s, 0, c]])
+    slab = ball((0, 0, 0), 0.3, dp)
+    front = slab[np.abs(slab[:, 1]) < 0.02] @ rot.T + [0, -0.2, 0]
+    back = slab[np.abs(slab[:, 1]) < 0.1] @ rot.T + [0, 0.3, 0]
+    pos = np.concatenate([front, back]).astype(np.float32)
+    cam = Camera((0.0, -dist, 0.0), (0.0, 0.0, 0.0), fov=40, near=0.1, far=10)
+    with_ball = render_with(ctx, pos, cam, shell((0, 0, 0), 0.1, dp))
+    alone = render_with(ctx, pos, cam)
+    core = (slice(112, 129), slice(152, 169))
+    assert with_ball.thickness[core].mean() == pytest.approx(0.04, rel=0.2)
+    assert alone.thickness[core].mean() == pytest.approx(0.24, rel=0.2)
+    beside = (slice(112, 129), slice(40, 57))
+    assert np.allclose(with_ball.thickness[beside], alone.thickness[beside])
+    # The ball seen through the front slab (the default orange through blue), and what
+    # lies behind the ball not at all: the picture of the front slab alone before it.
+    assert with_ball.depth[120, 160] > 0
+    r, g, b = with_ball.image[120, 160].astype(int)
+    assert r > b + 30 and alone.image[120, 160, 2] > alone.image[120, 160, 0] + 30
+    front_only = render_with(ctx, front.astype(np.float32), cam, shell((0, 0, 0), 0.1, dp))
+    diff = with_ball.image[core].astype(int) - front_only.image[core].astype(int)
+    assert np.abs(diff).max() <= 2
+
+
+def test_fluid_behind_an_obstacle_does_not_refract_it(ctx):
+    # Refraction shifts the scene seen through the fluid; an obstacle in front of the
+    # fluid is not part of what lies behind it, so no obstacle colour in the fluid beside
+    # the obstacle (the ring of it the shift drew there).
+    dp, dist = 0.01, 1.0
+    cam = Camera((0.0, -dist, 0.0), (0.0, 0.0, 0.0), fov=40, near=0.1, far=10)
+    c, s = math.cos(0.5), math.sin(0.5)
+    slab = ball((0, 0, 0), 0.3, dp)
+    slab = slab[np.abs(slab[:, 1]) < 0.03] @ np.array([[c, 0, -s], [0, 1, 0], [s, 0, c]]).T
+    rng = np.random.default_rng(1)  # a rough surface, so its normals shift the background
+    slab = (slab + [0, 0.3, 0] + rng.normal(0, 0.3 * dp, slab.shape)).astype(np.float32)
+    res = render_with(ctx, slab, cam, shell((0, -0.3, 0), 0.05, dp), refraction=0.08,
+                      absorption=(1.0, 1.0, 1.0), **RED)
+    r_px = projected_radius_px(0.05 + 0.25 * dp, 0.7, 40, 240)  # spheres of 0.75 dp
+    rad = pixel_radius(res.image.shape[:2])
+    assert red_pixels(res.image)[rad < r_px - 2].all()
+    beside = (rad > r_px + 3) & (rad < r_px + 25)
+    assert np.all(res.depth[beside] > 0)  # fluid all around the ball
+    assert not red_pixels(res.image)[beside].any()
+    # The ball's colour where the fluid lies behind it: the fluid's colour beside it.
+    img = res.image.astype(int)
+    assert np.abs(img[beside].mean(axis=0) - img[rad > r_px + 25][:50].mean(axis=0)).max() < 60
+
+
+def test_no_obstacles_render_as_before(ctx):
+    # No obstacles, set or cleared, and particles that are all outside (the walls') are
+    # the same image, bit for bit, as a renderer never given any.
+    from vesph.render.renderer import Renderer
+
+    dp = 0.02
+    lo, hi = np.zeros(3), np.full(3, 0.6)
+    cam = auto_camera(lo, hi, 320 / 240)
+    pos = ball((0.3, 0.3, 0.2), 0.15, dp)
+    s = RenderSettings(width=320, height=240)
+    with Renderer(s, ctx=ctx) as r:
+        r.set_box(lo, hi, ["z-", "x-", "y+"])
+        plain = r.render(pos, cam, 0.75 * dp, dp).image
+        r.set_obstacles(np.zeros((0, 3)), 0.6 * dp)
+        assert np.array_equal(r.render(pos, cam, 0.75 * dp, dp).image, plain)
+        r.set_obstacles(shell((0.3, 0.3, 0.3), 0.1, dp), 0.6 * dp)
+        assert not np.array_equal(r.render(pos, cam, 0.75 * dp, dp).image, plain)
+        r.set_obstacles(None)
+        assert np.array_equal(r.render(pos, cam, 0.75 * dp, dp).image, plain)
+
+
+def test_obstacle_depth_follows_the_camera(ctx):
+    # The obstacles' depth is made with the scene pass: kept for the frames of one camera,
+    # made anew for a new camera, new obstacles or settings (the images of a fresh renderer).
+    from vesph.render.renderer import Renderer
+
+    dp = 0.01
+    obstacle = shell((0, 0, 0), 0.1, dp)
+    cams = [Camera((x, -1.0, 0.0), (0.0, 0.0, 0.0), fov=40, near=0.1, far=10)
+            for x in (0.0, 0.5)]
+    pos = ball((0, -0.2, 0), 0.04, dp)
+    s = RenderSettings(width=160, height=120)
+
+    def fresh(cam, solid, **changes):
+        with Renderer(RenderSettings(width=160, height=120, **changes), ctx=ctx) as f:
+            f.set_obstacles(solid, 0.6 * dp)
+            return f.render(pos, cam, 0.75 * dp, dp).image
+
+    with Renderer(s, ctx=ctx) as r:
+        r.set_obstacles(obstacle, 0.6 * dp)
+        images = [r.render(pos, cam, 0.75 * dp, dp).image for cam in cams + cams]
+        for cam, image in zip(cams + cams, images):
+            assert np.array_equal(image, fresh(cam, obstacle))
+        assert not np.array_equal(images[0], images[1])
+        moved = obstacle + np.float32(0.05)
+        r.set_obstacles(moved, 0.6 * dp)  # the camera of the last frame, cams[1]
+        assert np.array_equal(r.render(pos, cams[1], 0.75 * dp, dp).image,
+                              fresh(cams[1], moved))
+        r.settings.obstacle_color = (0.1, 0.9, 0.1)
+        assert np.array_equal(r.render(pos, cams[1], 0.75 * dp, dp).image,
+                              fresh(cams[1], moved, obstacle_color=(0.1, 0.9, 0.1)))
+
+def make_obstacle_run(tmp_path, boundary="all", fmt="vtp"):
+    """A run with a drop at the left and a ball obstacle at the right of the 0.6 m box.
+    boundary: "all" (walls and ball), "walls" (the wall particles alone), "missing" (named
+    in run.json, not on disk) or None (output.boundary = false)."""
+    run = tmp_path / f"run_{boundary}_{fmt}"
+    (run / "frames").mkdir(parents=True)
+    dp = 0.02
+    drop = ball((0.15, 0.3, 0.4), 0.08, dp)
+    write_frame(run / f"frames/fluid_000000.{fmt}", drop, {"id": np.arange(len(drop))}, fmt)
+    g = (np.arange(-3, 33) + 0.5) * dp  # three layers of wall particles beyond the box
+    lattice = np.stack(np.meshgrid(g, g, g, indexing="ij"), axis=-1).reshape(-1, 3)
+    outside = ((lattice < 0) | (lattice > 0.6)).any(axis=1)
+    walls = lattice[outside & (lattice[:, 2] < 0.6)]
+    parts = {"all": [walls, shell((0.42, 0.3, 0.2), 0.12, dp)], "walls": [walls]}
+    if boundary in parts:
+        pos = np.concatenate(parts[boundary]).astype(np.float32)
+        write_frame(run / f"frames/boundary.{fmt}", pos, {"id": np.arange(len(pos))}, fmt)
+    write_json_atomic(run / "run.json", {
+        "scene": {"name": "ball"},
+        "frames": [{"index": 0, "time": 0.0, "step": 0, "file": f"frames/fluid_000000.{fmt}"}],
+        "boundary_file": None if boundary is None else f"frames/boundary.{fmt}",
+        "domain": {"min": [0, 0, 0], "max": [0.6, 0.6, 0.6],
+                   "walls": ["z-", "x-", "x+", "y-", "y+"]},
+        "dp": dp, "h": 1.5 * dp, "fluid_count": len(drop),
+    })
+    return run
+
+
+@pytest.mark.parametrize("fmt", ["vtp", "ply"])
+def test_render_run_draws_the_obstacles(tmp_path, fmt):
+    from PIL import Image
+    from vesph.render import render_run
+
+    def still(run, **kw):
+        out = tmp_path / f"{run.name}_render"
+        (png,) = render_run(run, out_dir=out, frame=0, width=160, height=120, progress=False,
+                            camera_pos=(0.3, -1.2, 0.3), camera_target=(0.3, 0.3, 0.3),
+                            obstacle_color=(1.0, 0.0, 0.0), **kw)
+        return np.asarray(Image.open(png))
+
+    image = still(make_obstacle_run(tmp_path, "all", fmt))
+    red = red_pixels(image)
+    # Where the ball (centre 0.42, 0.3, 0.2, radius 0.12) projects: a disk right of and
+    # below the image centre, about 2 * 0.12 / 1.5 m of the view's 2 tan(20 deg) high.
+    cam = Camera((0.3, -1.2, 0.3), (0.3, 0.3, 0.3), fov=40)
+    view, proj = cam.view(), cam.projection(160 / 120)
+    clip = proj @ view @ np.array([0.42, 0.3, 0.2, 1.0])
+    cx, cy = (clip[0] / clip[3] + 1) * 80, (1 - clip[1] / clip[3]) * 60
+    r_px = projected_radius_px(0.12, 1.5, 40, 120)
+    ys, xs = np.nonzero(red)
+    assert np.count_nonzero(red) == pytest.approx(math.pi * r_px**2, rel=0.2)
+    assert abs(xs.mean() + 0.5 - cx) < 1.5 and abs(ys.mean() + 0.5 - cy) < 1.5
+    assert np.hypot(xs + 0.5 - cx, ys + 0.5 - cy).max() < r_px + 2
+    # Without the ball: no red, and the wall particles (outside the box) are not drawn:
+    # the image of a run that wrote no boundary file, bit for bit.
+    none = still(make_obstacle_run(tmp_path, None, fmt))
+    assert not red_pixels(none).any()
+    assert np.array_equal(still(make_obstacle_run(tmp_path, "walls", fmt)), none)
+    # A boundary file named but gone: a warning, and the fluid is drawn all the same.
+    with pytest.warns(UserWarning, match=r"boundary\.\w+: boundary file not found"):
+        missing = still(make_obstacle_run(tmp_path, "missing", fmt))
+    assert np.array_equal(missing, none)
+
+
+def test_obstacle_settings_and_cli(tmp_path):
+    from vesph.render import add_render_arguments, render_particles, run_render_cli
+
+    with pytest.raises(VesphError, match="obstacle_color must be three numbers in 0..1"):
+        RenderSettings(obstacle_color=(1.0, 0.0, 2.0))
+    with pytest.raises(VesphError, match="obstacle_radius_factor must be positive"):
+        RenderSettings(obstacle_radius_factor=0.0)
+    run = make_obstacle_run(tmp_path)
+    parser = add_render_arguments(argparse.ArgumentParser())
+    args = parser.parse_args([str(run), "--frame", "0", "--width", "80", "--height", "60",
+                              "--obstacle-color", "0.1,0.2,0.9", "--no-progress"])
+    assert args.obstacle_color == (0.1, 0.2, 0.9)
+    assert run_render_cli(args) == 0
+    from PIL import Image
+
+    img = np.asarray(Image.open(run / "render/frame_000000.png")).astype(int)
+    assert np.count_nonzero(img[..., 2] > img[..., 0] + 80) > 50  # the blue ball
+    # From Python: render_particles(obstacles=...) frames and draws them too.
+    image = render_particles(ball((0, 0, 0.3), 0.05, 0.01), dp=0.01, width=96, height=64,
+                             obstacles=shell((0, 0, 0.1), 0.1, 0.01), **RED)
+    assert red_pixels(image).sum() > 200

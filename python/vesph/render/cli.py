@@ -63,6 +63,12 @@ def add_render_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPa
         help=f"Beer-Lambert absorption per metre (default {format_triple(d.absorption)})",
     )
     parser.add_argument(
+        "--obstacle-color",
+        type=_triple,
+        metavar="R,G,B",
+        help=f"colour of obstacles, 0..1 (default {format_triple(d.obstacle_color)})",
+    )
+    parser.add_argument(
         "--radius",
         type=float,
         metavar="R",
@@ -108,6 +114,7 @@ def run_render_cli(args: argparse.Namespace) -> int:
         fluid_color=args.fluid_color,
         absorption=args.absorption,
         particle_radius=args.radius,
+        obstacle_color=args.obstacle_color,
         video=not args.no_video,
         fps=args.fps,
         progress=not args.no_progress,

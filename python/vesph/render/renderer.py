@@ -2,10 +2,14 @@
 
 Passes, each a shader in shaders/:
   1. scene      sky gradient (sky_fs) then the floor and walls of the domain box (box_*),
-                colour + linear depth;
-  2. depth      sphere impostors (sphere_vs + depth_fs): nearest fluid surface per pixel,
-                linear eye depth and the exact gl_FragDepth of the ray-sphere hit;
-  3. thickness  the same impostors, additively blended chord lengths (thickness_fs);
+                colour + linear depth; then the obstacles, if any: their particles' sphere
+                depth (sphere_vs + depth_fs), smoothed as the fluid's, shaded as an opaque
+                solid (solid_fs) with its depth;
+  2. depth      sphere impostors (sphere_vs + depth_fs): nearest fluid surface per pixel in
+                front of the obstacles, linear eye depth and the exact gl_FragDepth of the
+                ray-sphere hit;
+  3. thickness  the same impostors, additively blended chord lengths (thickness_fs), of
+                the fluid in front of the obstacles;
   4. smoothing  separable bilateral filter (bilateral_fs) or curvature flow
                 (curvature_flow_fs) of the depth;
   5. composite  normals from the smoothed depth, Fresnel, Beer-Lambert, specular
@@ -45,6 +49,7 @@ class RenderResult:
     smoothed_depth: np.ndarray | None = None  # the same after smoothing
     thickness: np.ndarray | None = None  # fluid thickness along each ray, world units
     frag_depth: np.ndarray | None = None  # window-space depth buffer of the depth pass, [0, 1]
+    obstacle_depth: np.ndarray | None = None  # smoothed linear eye depth of the obstacles
     timings: dict[str, float] | None = None  # seconds per pass (render(..., profile=True))
 
 
@@ -70,8 +75,15 @@ class Renderer:
         self._box: tuple[np.ndarray, np.ndarray, list[str]] | None = None
         self._particles = None
         self._particle_vaos: tuple = ()
-        # The scene pass (sky, box) is drawn again only when this changes: the camera and
-        # the settings it was drawn with (None: the box changed).
+        # Obstacles: their particles (a buffer and its depth-pass vertex array), sphere
+        # radius, and the GL targets of their depth, made on the first set_obstacles.
+        self._obstacles: tuple = ()
+        self._obstacle_count = 0
+        self._obstacle_radius = 0.0
+        self._solid_targets: dict = {}
+        self._solid = None  # the texture holding their smoothed depth
+        # The scene pass (sky, box, obstacles) is drawn again only when this changes: the
+        # camera and the settings it was drawn with (None: the box or obstacles changed).
         self._scene_key = None
 
     # ---------------------------------------------------------------- setup
@@ -85,9 +97,11 @@ class Renderer:
         self.p_bilateral = program(ctx, "fullscreen_vs.glsl", "bilateral_fs.glsl")
         self.p_curvature = program(ctx, "fullscreen_vs.glsl", "curvature_flow_fs.glsl")
         self.p_composite = program(ctx, "fullscreen_vs.glsl", "composite_fs.glsl")
+        self.p_solid = program(ctx, "fullscreen_vs.glsl", "solid_fs.glsl")
         self.fullscreen = {
             p: ctx.vertex_array(p, [])
-            for p in (self.p_sky, self.p_bilateral, self.p_curvature, self.p_composite)
+            for p in (self.p_sky, self.p_bilateral, self.p_curvature, self.p_composite,
+                      self.p_solid)
         }
 
     def _targets(self) -> None:
@@ -114,6 +128,17 @@ class Renderer:
         self.thick_fbo = ctx.framebuffer([self.thickness])
         self.final = tex((w, h), 4, "f1")
         self.final_fbo = ctx.framebuffer([self.final])
+        self._tex = tex
+
+    def _solid_fbos(self) -> None:
+        """The obstacles' depth targets: raw sphere depth + depth buffer, a smoothing pair."""
+        if not self._solid_targets:
+            ctx, size, t = self.ctx, self.size, self._solid_targets
+            t["raw"], t["zbuf"] = self._tex(size), ctx.depth_texture(size)
+            t["fbo"] = ctx.framebuffer([t["raw"]], t["zbuf"])
+            for i in (0, 1):
+                t[f"ping{i}"] = self._tex(size)
+                t[f"ping_fbo{i}"] = ctx.framebuffer([t[f"ping{i}"]])
 
     def set_box(self, lo, hi, walls=("z-",)) -> None:
         """The domain box [lo, hi] and which of its faces are drawn ('x-', ..., 'z+')."""
@@ -152,9 +177,64 @@ class Renderer:
         )
         return vao, buf
 
-    def _scene(self, camera: Camera) -> None:
-        """Pass 1: sky at infinity, then the far walls and the floor."""
+    def set_obstacles(self, positions=None, radius: float | None = None) -> None:
+        """Solid bodies drawn in the scene pass: particles (M, 3) as spheres of ``radius``
+        (their depth smoothed into one surface), opaque, in ``obstacle_color``. None or no
+        particles: no obstacles. The fluid in front of them covers them, and they hide the
+        fluid behind them."""
+        for obj in self._obstacles:
+            obj.release()
+        self._obstacles, self._obstacle_count, self._scene_key = (), 0, None
+        pos = np.zeros((0, 3), "f4") if positions is None else positions
+        pos = np.ascontiguousarray(pos, dtype="f4").reshape(-1, 3)
+        pos = pos[np.isfinite(pos).all(axis=1)]
+        if not len(pos):
+            return
+        if radius is None or not 0.0 < radius < math.inf:
+            raise VesphError(f"obstacle particle radius must be positive, got {radius}")
+        buf = self.ctx.buffer(pos.tobytes())
+        vao = self.ctx.vertex_array(self.p_depth, [(buf, "3f/i", "in_center")])
+        self._obstacles, self._obstacle_count = (vao, buf), len(pos)
+        self._obstacle_radius = float(radius)
+        self._solid_fbos()
+
+    def _smoothing_uniforms(self, radius: float) -> None:
+        """The smoothing filters' lengths for spheres of ``radius``."""
+        s = self.settings
+        for p in (self.p_bilateral, self.p_curvature):
+            _set_uniforms(p, {
+                "world_radius": s.filter_radius * radius,
+                "depth_sigma": s.depth_sigma * radius,
+                "max_jump": s.curvature_max_jump * radius,
+            })
+
+    def _solid_depth(self) -> None:
+        """The obstacles' smoothed depth for the camera of the uniforms set: the depth pass
+        of their spheres, then the fluid's smoothing."""
+        mgl, t = self.mgl, self._solid_targets
+        _set_uniforms(self.p_depth, {"radius": self._obstacle_radius, "clip_solid": False})
+        self.fluid_depth.use(4)  # not the obstacles' own targets on the unit it could sample
+        self._smoothing_uniforms(self._obstacle_radius)
+        t["fbo"].use()
+        t["fbo"].clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        self.ctx.enable(mgl.DEPTH_TEST)
+        self._obstacles[0].render(mgl.TRIANGLE_STRIP, vertices=4, instances=self._obstacle_count)
+        self.ctx.disable(mgl.DEPTH_TEST)
+        self._solid = self._smooth(t["raw"], [t["ping0"], t["ping1"]],
+                                   [t["ping_fbo0"], t["ping_fbo1"]])
+
+    def _scene(self, camera: Camera, radius: float) -> None:
+        """Pass 1: sky at infinity, the far walls and the floor, then the obstacles (their
+        depth first, made with the uniforms of the obstacles' spheres, then those of the
+        fluid's of ``radius`` put back)."""
         ctx, mgl = self.ctx, self.mgl
+        solid = self._obstacle_count > 0
+        if solid:
+            ctx.disable(mgl.BLEND | mgl.CULL_FACE)
+            self._solid_depth()
+            _set_uniforms(self.p_depth, {"radius": radius})
+            self._smoothing_uniforms(radius)
+            self._solid.use(4)
         self.scene_fbo.use()
         self.scene_fbo.clear(depth=1.0)
         ctx.disable(mgl.DEPTH_TEST | mgl.BLEND | mgl.CULL_FACE)
@@ -165,6 +245,10 @@ class Renderer:
             box[0].render(mgl.TRIANGLES)
             for obj in box:
                 obj.release()
+        if solid:
+            ctx.enable(mgl.DEPTH_TEST)
+            _set_uniforms(self.p_solid, {"solid_depth": 4})
+            self.fullscreen[self.p_solid].render(mgl.TRIANGLES, vertices=3)
 
     def _upload(self, positions: np.ndarray) -> int:
         """Copy finite particle positions to the GPU; returns how many."""
@@ -243,6 +327,9 @@ class Renderer:
             "depth_sigma": s.depth_sigma * radius,
             "max_radius_px": s.max_filter_px,
             "max_jump": s.curvature_max_jump * radius,
+            "obstacle_color": s.obstacle_color,
+            "obstacle_specular": s.obstacle_specular,
+            "obstacle_shininess": s.obstacle_shininess,
         }
         for p in (
             self.p_sky,
@@ -252,6 +339,7 @@ class Renderer:
             self.p_bilateral,
             self.p_curvature,
             self.p_composite,
+            self.p_solid,
         ):
             _set_uniforms(p, uniforms)
         # The thickness spheres are larger (the same volume per particle, spread wider),
@@ -264,15 +352,21 @@ class Renderer:
             "downsample": s.thickness_downsample,
         })
 
-        # 1. scene: sky, far walls and floor; kept while the camera and settings stay.
+        # 1. scene: sky, far walls and floor, obstacles; kept while camera and settings stay.
+        solid = self._obstacle_count > 0
         key = (view.tobytes(), proj.tobytes(), astuple(s))
         if key != self._scene_key:
-            self._scene(camera)
+            self._scene(camera, radius)
             self._scene_key = key
         ctx.disable(mgl.BLEND | mgl.CULL_FACE)  # as the scene pass leaves them, drawn or kept
+        # The obstacles' depth (texture unit 4): the fluid passes keep to what is in front.
+        if solid:
+            self._solid.use(4)
+        for p in (self.p_depth, self.p_thick, self.p_composite):
+            _set_uniforms(p, {"clip_solid": solid, "solid_depth": 4})
         clock.lap("scene")
 
-        # 2. depth: nearest sphere surface per pixel.
+        # 2. depth: nearest sphere surface per pixel (in front of the obstacles).
         self.depth_fbo.use()
         self.depth_fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
         ctx.enable(mgl.DEPTH_TEST)
@@ -319,6 +413,8 @@ class Renderer:
             result.smoothed_depth = _read_f4(smoothed)
             result.thickness = _read_f4(self.thickness)
             result.frag_depth = _read_f4(self.fluid_zbuf)
+            if solid:
+                result.obstacle_depth = _read_f4(self._solid)
         return result
 
     def _smooth(self, src, ping, ping_fbo):
@@ -354,11 +450,14 @@ class Renderer:
         if self._own_ctx:
             self.ctx.release()
             return
+        done = set()  # each object once (self._solid is one of the obstacles' targets)
         for value in vars(self).values():
             group = value.values() if isinstance(value, dict) else value
             for obj in group if isinstance(group, (list, tuple, type({}.values()))) else [value]:
                 if obj is not self.ctx and hasattr(obj, "glo") and hasattr(obj, "release"):
-                    obj.release()
+                    if id(obj) not in done:
+                        done.add(id(obj))
+                        obj.release()
 
     def __enter__(self) -> Renderer:  # noqa: PYI034
         return self

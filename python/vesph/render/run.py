@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import os
 import re
+import warnings
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 import numpy as np
 
-from vesph.errors import VesphError
+from vesph.errors import VesphError, VesphWarning
 from vesph.io import (Frame, RunInfo, atomic_open, probe_output_dir, read_frame, read_run,
                       remove_temp_files, remove_unwritten)
 from vesph.render.camera import Camera, auto_camera, box_corners
@@ -38,6 +39,24 @@ def _bbox(positions: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     pos = pos[np.isfinite(pos).all(axis=1)]
     return (pos.min(axis=0), pos.max(axis=0)) if len(pos) else None
+
+
+def obstacle_particles(info: RunInfo) -> np.ndarray | None:
+    """The run's obstacles: its boundary particles strictly inside the domain box (the
+    walls' lie outside it), (M, 3); None without a boundary file or a domain in run.json.
+
+    A boundary file run.json names but that is gone is a warning (the fluid is still
+    drawn); a corrupt one raises FrameError naming it.
+    """
+    if info.boundary_file is None or not (info.domain_min and info.domain_max):
+        return None
+    if not info.boundary_file.exists():
+        warnings.warn(f"{info.boundary_file}: boundary file not found, obstacles not drawn",
+                      VesphWarning, stacklevel=2)
+        return None
+    pos = read_frame(info.boundary_file).positions
+    lo, hi = np.array(info.domain_min), np.array(info.domain_max)
+    return pos[np.all((pos > lo) & (pos < hi), axis=1)]
 
 
 def scene_box(info: RunInfo | None, frames: Sequence[Frame], radius: float):
@@ -95,14 +114,17 @@ def render_particles(
     walls: Sequence[str] = ("z-",),
     settings: RenderSettings | None = None,
     renderer: Renderer | None = None,
+    obstacles=None,
     **overrides,
 ) -> np.ndarray:
     """Render particles (N, 3) to an (H, W, 3) uint8 image.
 
     dp: particle spacing (estimated from the bounding box if None); radius: sphere radius
     (default radius_factor * dp); box: (lo, hi) of the drawn domain box (default: a floor
-    under the particles); overrides: RenderSettings fields (width=, fluid_color=, ...);
-    renderer: a Renderer to reuse across calls (its own settings are used).
+    under the particles); obstacles: particles (M, 3) of solid bodies, drawn opaque in
+    obstacle_color as spheres of obstacle_radius_factor * dp; overrides: RenderSettings
+    fields (width=, fluid_color=, ...); renderer: a Renderer to reuse across calls (its own
+    settings are used).
     """
     if renderer is not None:
         s = renderer.settings
@@ -111,19 +133,21 @@ def render_particles(
     pos = np.asarray(positions, dtype=np.float32).reshape(-1, 3)
     dp = dp or estimate_spacing(pos)
     radius = radius or s.particle_radius or s.radius_factor * dp
-    frame = Frame(pos, {})
+    solid = None if obstacles is None else np.asarray(obstacles, np.float32).reshape(-1, 3)
+    frames = [Frame(p, {}) for p in (pos, solid) if p is not None]
     if box is None:
-        lo, hi, walls, _ = scene_box(None, [frame], radius)
-        frame_box = _bbox(pos) or (lo, hi)
+        lo, hi, walls, _ = scene_box(None, frames, radius)
+        frame_box = _bbox(np.concatenate([f.positions for f in frames])) or (lo, hi)
     else:
         lo, hi = (np.asarray(b, float) for b in box)
         frame_box = (lo, hi)
-    fluid = [b for b in [_bbox(pos)] if b is not None]
+    fluid = [b for b in (_bbox(f.positions) for f in frames) if b is not None]
     cam = camera or make_camera(s, *frame_box, fluid)
     own = renderer is None
     r = renderer or Renderer(s)
     try:
         r.set_box(lo, hi, walls)
+        r.set_obstacles(solid, s.obstacle_radius_factor * dp)
         return r.render(pos, cam, radius, dp).image
     finally:
         if own:
@@ -157,6 +181,7 @@ def render_run(
     fluid_color=None,
     absorption=None,
     particle_radius: float | None = None,
+    obstacle_color=None,
     video: bool = True,
     fps: float | None = None,
     progress: bool = True,
@@ -166,8 +191,10 @@ def render_run(
 
     frame: render only the frame with this index (negative counts from the end) as a still,
     no video. out_dir defaults to RUN_DIR/render. The camera is auto-framed on the domain
-    box and the fluid unless camera_pos is given. Returns the written files (PNGs, then the
-    MP4). Raises FrameError naming a missing or corrupt frame file.
+    box and the fluid unless camera_pos is given. The run's obstacles (its boundary
+    particles inside the domain box) are drawn as an opaque solid in obstacle_color.
+    Returns the written files (PNGs, then the MP4). Raises FrameError naming a missing or
+    corrupt frame file.
     """
     from PIL import Image
 
@@ -183,6 +210,7 @@ def render_run(
         fluid_color=_vec(fluid_color),
         absorption=_vec(absorption),
         particle_radius=particle_radius,
+        obstacle_color=_vec(obstacle_color),
     )
     if video and frame is None and min(s.width, s.height) < 2:  # yuv420p: even sizes >= 2
         raise VesphError(f"a video needs images of at least 2x2 pixels, got {s.width}x"
@@ -199,11 +227,13 @@ def render_run(
     lo, hi, walls, frame_box = scene_box(info, [first, last], radius)
     fluid = [b for b in (_bbox(first.positions), _bbox(last.positions)) if b is not None]
     camera = make_camera(s, *frame_box, fluid)
+    solid = obstacle_particles(info)
 
     written: list[Path] = []
     writer, video_tmp, video_path = None, None, None
     with _renderer(s) as renderer:
         renderer.set_box(lo, hi, walls)
+        renderer.set_obstacles(solid, s.obstacle_radius_factor * dp)
         if video and frame is None:
             video_path = out / f"{_video_name(info)}.mp4"
             video_tmp = out / f".{video_path.stem}.partial.mp4"

@@ -75,6 +75,17 @@ class RenderSettings:
     wall_color: Vec3 = (0.80, 0.80, 0.82)
     checker_size: float | None = None  # world units; None: about a tenth of the box
 
+    # --- obstacles (the boundary particles inside the domain box), an opaque solid
+    obstacle_color: Vec3 = (0.80, 0.52, 0.34)
+    # Sphere radius of an obstacle's particles, in units of dp; their depth is smoothed as
+    # the fluid's is, so the body reads as one solid. Its shell is a few lattice layers
+    # with no particles inside, and spheres under sqrt(2)/2 dp leave gaps between the
+    # lattice's columns: a face seen along a lattice axis was drawn with holes through to
+    # the far side of the shell (20 of 3100 pixels of a ball at 0.6 dp, 230 at 0.5 dp).
+    obstacle_radius_factor: float = 0.75
+    obstacle_specular: float = 0.2  # k_s of the obstacle's highlight
+    obstacle_shininess: float = 40.0
+
     def __post_init__(self) -> None:
         if self.width < 1 or self.height < 1:
             raise VesphError(f"image size must be positive, got {self.width}x{self.height}")
@@ -91,7 +102,7 @@ class RenderSettings:
             if v is not None and not (len(v) == 3 and all(math.isfinite(c) for c in v)):
                 raise VesphError(f"{name} must be three finite numbers, got {format_triple(v)}")
         for name in ("fluid_color", "sky_top", "sky_horizon", "ground", "floor_a", "floor_b",
-                     "wall_color"):
+                     "wall_color", "obstacle_color"):
             rgb = getattr(self, name)
             if not (len(rgb) == 3 and all(0.0 <= c <= 1.0 for c in rgb)):  # NaN fails too
                 raise VesphError(
@@ -99,6 +110,9 @@ class RenderSettings:
         if not (len(self.absorption) == 3 and all(0.0 <= c < math.inf for c in self.absorption)):
             raise VesphError(f"absorption must be three numbers >= 0 per metre, got "
                              f"{format_triple(self.absorption)}")
+        if not 0.0 < self.obstacle_radius_factor < math.inf:
+            raise VesphError(f"obstacle_radius_factor must be positive, got "
+                             f"{self.obstacle_radius_factor}")
         if self.particle_radius is not None and not 0.0 < self.particle_radius < math.inf:
             raise VesphError(f"particle radius must be positive, got {self.particle_radius}")
         if self.smoothing not in SMOOTHING_METHODS:

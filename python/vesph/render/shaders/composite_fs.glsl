@@ -6,10 +6,12 @@
 #include "common.glsl"
 #include "surface.glsl"
 in vec2 v_uv;
-uniform sampler2D scene_color;   // sky, floor and walls
+uniform sampler2D scene_color;   // sky, floor, walls and obstacles
 uniform sampler2D scene_depth;   // their linear eye depth
 uniform sampler2D fluid_depth;   // smoothed linear eye depth of the fluid, 0 = none
 uniform sampler2D thickness_tex; // fluid thickness along each ray, world units
+uniform bool clip_solid;         // there are obstacles:
+uniform sampler2D solid_depth;   // their linear eye depth, 0 = none there
 uniform mat3 view_to_world;      // camera rotation
 uniform vec3 light_dir;          // world-space direction towards the light
 uniform vec3 fluid_color;        // colour of thick fluid (scattered light)
@@ -43,6 +45,16 @@ void main() {
     // Refraction: the background seen through the fluid, shifted along the normal.
     vec2 shift = n.xy * refraction * min(thickness / refraction_depth, 1.0);
     vec3 behind = texture(scene_color, v_uv - shift).rgb;
+    if (clip_solid) {
+        // An obstacle in front of the fluid is not seen through it: where one is among the
+        // four texels of that (bilinear) sample, the pixel's own background instead.
+        ivec2 q = ivec2(floor((v_uv - shift) * size - 0.5));
+        for (int i = 0; i < 4; ++i) {
+            ivec2 t = clamp(q + ivec2(i & 1, i >> 1), ivec2(0), ivec2(size) - 1);
+            float solid = texelFetch(solid_depth, t, 0).r;
+            if (solid > 0.0 && solid < d) behind = background;
+        }
+    }
     // Light scattered by the fluid body (half-Lambert, like the floor).
     vec3 body = fluid_color * (ambient + (1.0 - ambient) * (0.5 + 0.5 * dot(n_world, l)));
     vec3 a = mix(body, behind, transmitted);

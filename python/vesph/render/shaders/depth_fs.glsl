@@ -4,6 +4,8 @@ in vec3 v_center;
 in vec3 v_ray;
 uniform mat4 proj;
 uniform float radius;
+uniform bool clip_solid;       // hide what lies behind the obstacles
+uniform sampler2D solid_depth; // their linear eye depth, 0 = none there
 out float out_depth;     // linear eye depth of the sphere's front surface (> 0)
 
 void main() {
@@ -16,6 +18,10 @@ void main() {
     if (disc < 0.0) discard;
     vec3 p = (b - sqrt(disc)) * dir;
     out_depth = -p.z;
+    if (clip_solid) {
+        float solid = texelFetch(solid_depth, ivec2(gl_FragCoord.xy), 0).r;
+        if (solid > 0.0 && out_depth >= solid) discard;
+    }
     vec4 clip = proj * vec4(p, 1.0);
     gl_FragDepth = 0.5 * (clip.z / clip.w) + 0.5;
 }

@@ -1,4 +1,4 @@
-// Shared by the composite pass and others: a surface seen through a depth map
+// Shared by the composite and obstacle passes: a surface seen through a depth map
 // (linear eye depth per pixel, 0 = nothing there).
 uniform vec2 focal;  // (P00, P11) of the projection
 
