@@ -35,6 +35,9 @@ CASES = {
     # The Verlet integrator (one sweep per step): the dam break as shipped.
     "dam_break_verlet": {"simulation.dp": 0.01, "simulation.integrator": "verlet",
                          "simulation.density_update": "seed"},
+    # Boundary particles inside the domain (an obstacle), stick on; a fluid shape from a mesh.
+    "slime_ball": {"simulation.dp": 0.02},
+    "gel_torus": {"simulation.dp": 0.02},
 }
 SCENE_OF = {"dam_break_verlet": "dam_break"}  # cases that are a scene with other settings
 CHECKPOINTS = [1, 10, 100, 400, 1000]
