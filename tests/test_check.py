@@ -66,3 +66,17 @@ def test_bad_scenes_and_warnings_as_a_run_says_them(tmp_path):
     assert fast.returncode == 0
     assert "vesph: warning: simulation.dt = 0.01 s is" in fast.stderr
     assert "fixed dt = 0.01 s: 200 steps" in fast.stdout
+
+
+def test_the_cores_limits_and_the_end_frame():
+    """What the core refuses once the state is built (too many connection slots, too many
+    grid cells) check refuses too, in its words; an end time off the output times has the
+    end frame a run writes."""
+    slots = vesph("check", "sphere", "--set", "simulation.h_factor=3", "--set",
+                  "fluid.connection_radius=0.1", "--set", "simulation.dp=0.02")
+    assert slots.returncode == 2 and "connections per particle (at most 255)" in slots.stderr
+    cells = vesph("check", "sphere", "--set", "domain.max=[100,100,100]", "--set",
+                  "domain.walls=[]", "--backend", "cpu")
+    assert cells.returncode == 2 and "cells (at most 2000000000)" in cells.stderr
+    scene = load_scene(SCENES / "slime_ball.toml", overrides={"simulation.dp": 0.02})
+    assert summary(scene, backend="cpu", end_time=0.05)["frames"] == 4  # 0, .02, .04, .05

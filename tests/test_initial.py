@@ -352,22 +352,39 @@ def test_a_wide_domain_without_a_floor_allocates_no_lattice_of_it(walls):
 
 
 def test_angular_velocity_spins_a_shape_about_its_centre():
-    """A ball spun about z: each particle moves at angular_velocity x (x - centre), on top
-    of the shape's velocity; c0 covers the fastest particle; a fixed c0 below it is refused
-    on the key."""
+    """A ball spun about z: each particle moves at angular_velocity x (x - centre), the
+    centre the particles' mean, on top of the shape's velocity; c0 covers the fastest
+    particle; a fixed c0 below it is refused on the key, one above it is taken."""
     ball = {"type": "sphere", "center": [0.3, 0.3, 0.3], "radius": 0.1,
             "velocity": [0.5, 0.0, 0.0], "angular_velocity": [0.0, 0.0, 20.0]}
     scene = scene_from_dict({"simulation": {"dp": 0.02, "gravity": [0.0, 0.0, 0.0]},
                              "fluid": {"shapes": [ball]}})
     state = build_initial_state(scene)
-    x = state.fluid_positions.astype(np.float64) - ball["center"]
+    x = state.fluid_positions.astype(np.float64)
+    x -= x.mean(axis=0)
     v = state.fluid_velocities.astype(np.float64)
     expected = np.array(ball["velocity"]) + np.cross(ball["angular_velocity"], x)
     np.testing.assert_allclose(v, expected, atol=1e-6)
-    assert state.c0 == pytest.approx(10.0 * (0.5 + 20.0 * math.sqrt(3) * 0.1))
+    fastest = float(np.linalg.norm(expected, axis=1).max())
+    assert 0.5 + 20.0 * 0.08 < fastest < 0.5 + 20.0 * 0.1  # (the outermost particles)
+    assert state.c0 == pytest.approx(10.0 * fastest, rel=1e-6)
     with pytest.raises(SceneError, match=r"fluid\.shapes\.0\.angular_velocity: expected "
                                          r"particles slower than fluid\.c0 = 2 m/s"):
-        scene.with_overrides({"fluid.c0": 2.0})
+        build_initial_state(scene.with_overrides({"fluid.c0": 2.0}))
+    assert build_initial_state(scene.with_overrides({"fluid.c0": fastest * 1.01})).c0 > 0
+
+
+def test_a_spin_adds_no_momentum():
+    """A tetrahedron's particles' mean is not its bounding box's centre: spun about the
+    mean, the shape gets no linear momentum from its spin."""
+    tet = {"type": "tetrahedron", "vertices": [[0.1, 0.1, 0.1], [0.5, 0.1, 0.1],
+                                               [0.1, 0.5, 0.1], [0.1, 0.1, 0.5]],
+           "angular_velocity": [0.0, 0.0, 5.0]}
+    state = build_initial_state(scene_from_dict({"simulation": {"dp": 0.02},
+                                                 "fluid": {"shapes": [tet]}}))
+    v = state.fluid_velocities.astype(np.float64)
+    assert np.abs(v.mean(axis=0)).max() < 1e-6
+    assert np.abs(v).max() > 0.5
 
 
 def test_a_spinning_gel_keeps_spinning():

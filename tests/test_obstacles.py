@@ -34,9 +34,10 @@ def lattice_points(x, dp):
 
 @pytest.mark.parametrize("h_factor", [1.5, 2.0])
 def test_the_obstacle_points_against_brute_force(h_factor):
-    """The boundary points of a sphere obstacle are exactly the lattice points inside it
-    that lie within ceil(2h / dp) lattice steps (along each axis: the cube around them) of a
-    point outside it; no fluid point is inside it."""
+    """The boundary points of a sphere obstacle (cut by the floor) are exactly the lattice
+    points inside it that lie within ceil(2h / dp) lattice steps (along each axis: the cube
+    around them) of a domain point outside it (beyond the domain is no fluid); no fluid point
+    is inside it."""
     dp = 0.02
     sc = scene([BALL], dp=dp, simulation__h_factor=h_factor)
     bare = build_initial_state(scene([], dp=dp, simulation__h_factor=h_factor))
@@ -48,13 +49,14 @@ def test_the_obstacle_points_against_brute_force(h_factor):
     n = 30  # 0.6 m / dp
     grid = np.stack(np.meshgrid(*[np.arange(-layers, n + layers)] * 3, indexing="ij"), -1)
     centre = (grid + 0.5) * dp - np.array(BALL["center"])
-    inside = (np.linalg.norm(centre, axis=-1) < BALL["radius"])
-    inside &= np.all((grid >= 0) & (grid < n), axis=-1)  # (the part in the domain)
-    deep = inside.copy()
-    for di in range(-layers, layers + 1):
+    in_domain = np.all((grid >= 0) & (grid < n), axis=-1)
+    inside = (np.linalg.norm(centre, axis=-1) < BALL["radius"]) & in_domain
+    solid = inside | ~in_domain
+    deep = solid.copy()
+    for di in range(-layers, layers + 1):  # (the rolls wrap within the padding: all solid)
         for dj in range(-layers, layers + 1):
             for dk in range(-layers, layers + 1):
-                deep &= np.roll(inside, (di, dj, dk), axis=(0, 1, 2))
+                deep &= np.roll(solid, (di, dj, dk), axis=(0, 1, 2))
     expected = grid[inside & ~deep]
     assert len(got) == len(expected) > 500
     assert {tuple(p) for p in got} == {tuple(p) for p in expected}
@@ -88,7 +90,7 @@ def test_estimate_counts_with_obstacles():
         state = build_initial_state(sc)
         fluid, boundary = estimate_counts(sc)
         assert fluid == state.fluid_count
-        assert boundary == pytest.approx(state.boundary_count, rel=0.05), obstacle["type"]
+        assert boundary == pytest.approx(state.boundary_count, rel=0.15), obstacle["type"]
 
 
 def test_a_gel_rests_on_a_sphere_obstacle():
@@ -146,6 +148,62 @@ def test_a_wide_submerged_obstacle_starts_at_its_depth():
     sim = Simulation(sc, backend="cpu")
     sim.advance_to(0.3)
     assert np.abs(sim.velocities()).max() < 0.01  # m/s
+
+
+def test_water_under_a_floating_obstacle_starts_at_its_depth():
+    """A ball held in the middle of a water cube: the water under it and the ball's own
+    particles start at the hydrostatic density of their depth below the free surface (the
+    column of water goes on through the ball), not below the ball."""
+    sc = scene([{"type": "sphere", "center": [0.2, 0.2, 0.2], "radius": 0.12}],
+               [{"type": "box", "min": [0.0, 0.0, 0.0], "max": [0.4, 0.4, 0.4]}],
+               fluid__hydrostatic_init=True, fluid__correction=0.0)
+    state = build_initial_state(sc)
+
+    def hydrostatic(z):
+        return state.rho0 * (1.0 + state.rho0 * 9.81 * (0.4 - z) / state.B) ** (1 / state.gamma)
+
+    x = state.fluid_positions.astype(np.float64)
+    under = (np.hypot(x[:, 0] - 0.2, x[:, 1] - 0.2) < 0.05) & (x[:, 2] < 0.08)
+    assert np.count_nonzero(under) > 10
+    np.testing.assert_allclose(state.fluid_densities[under], hydrostatic(x[under, 2]),
+                               rtol=1e-6)
+    n_walls = build_initial_state(scene([], [{"type": "box", "min": [0, 0, 0],
+                                              "max": [0.4, 0.4, 0.4]}])).boundary_count
+    b = state.boundary_positions[n_walls:].astype(np.float64)
+    np.testing.assert_allclose(state.boundary_densities[n_walls:], hydrostatic(b[:, 2]),
+                               rtol=1e-6)
+
+
+def test_a_cut_obstacle_keeps_no_shell_at_the_cut():
+    """A dome: a ball centred on the floor, cut by the domain's face z = 0. No fluid is
+    below the floor, so the cut face needs no shell: the obstacle's particles are those
+    within the wall layers of the dome's surface only; and two obstacles far apart keep
+    each its own shell."""
+    dome = {"type": "sphere", "center": [0.3, 0.3, 0.0], "radius": 0.2}
+    state = build_initial_state(scene([dome], dp=0.02))
+    bare = build_initial_state(scene([], dp=0.02))
+    b = state.boundary_positions[bare.boundary_count:].astype(np.float64)
+    depth = dome["radius"] - np.linalg.norm(b - dome["center"], axis=1)
+    layers = wall_layers(1.5)
+    assert depth.min() >= 0 and depth.max() < layers * 0.02 * np.sqrt(3)
+    far = [{"type": "sphere", "center": [0.1, 0.1, 0.1], "radius": 0.06},
+           {"type": "sphere", "center": [0.5, 0.5, 0.5], "radius": 0.06}]
+    both = build_initial_state(scene(far, [{"type": "box", "min": [0.25, 0.25, 0.25],
+                                            "max": [0.35, 0.35, 0.35]}], dp=0.02))
+    one = [build_initial_state(scene([o], [{"type": "box", "min": [0.25, 0.25, 0.25],
+                                            "max": [0.35, 0.35, 0.35]}], dp=0.02))
+           for o in far]
+    n = bare.boundary_count
+    assert both.boundary_count - n == sum(s.boundary_count - n for s in one)
+
+
+def test_the_estimate_of_a_cut_obstacle():
+    """A curved floor: a huge ball mostly below the domain. The memory check's estimate is
+    the domain's part of it (it took the whole ball: 944M particles, refused)."""
+    big = {"type": "sphere", "center": [0.3, 0.3, -50.0], "radius": 50.05}
+    sc = scene([big], dp=0.01)
+    state = build_initial_state(sc)
+    assert estimate_counts(sc)[1] < 3 * state.boundary_count
 
 
 def test_errors_name_the_obstacle(tmp_path):

@@ -75,12 +75,13 @@ GridGeometry make_grid(const Vec3& box_min, const Vec3& box_max, float radius, i
   const double cx = cells(box_min.x, box_max.x), cy = cells(box_min.y, box_max.y),
                cz = cells(box_min.z, box_max.z);
   const double n = cx * cy * cz;
-  if (!(n <= 2.0e9)) {
-    char count[32];
+  if (!(n <= kMaxGridCells)) {
+    char count[32], most[32];
     std::snprintf(count, sizeof count, n < 1e15 ? "%.0f" : "%.3g", n);
-    throw InputError(std::string("the neighbour grid would have ") + count +
-                     " cells (at most 2000000000): the domain is too large for this particle "
-                     "spacing (domain.min, domain.max, simulation.dp)");
+    std::snprintf(most, sizeof most, "%.0f", kMaxGridCells);
+    throw InputError(std::string("the neighbour grid would have ") + count + " cells (at most " +
+                     most + "): the domain is too large for this particle spacing "
+                     "(domain.min, domain.max, simulation.dp)");
   }
   g.nx = static_cast<int>(cx);
   g.ny = static_cast<int>(cy);
@@ -134,9 +135,10 @@ void build_connections(InitialState& init, float radius) {
   uint32_t stride = 0;
   for (uint32_t c : count) stride = std::max(stride, c);
   if (p.merging) stride += kMergeSpareSlots;  // room for connections made on contact
-  if (stride > 255)
+  if (stride > kMaxConnectionSlots)
     throw InputError("fluid.connection_radius gives " + std::to_string(stride) +
-                     " connections per particle (at most 255)");
+                     " connections per particle (at most " +
+                     std::to_string(kMaxConnectionSlots) + ")");
   init.conn_stride = stride;
   init.conn_partner.assign(size_t(n_fluid) * stride, 0u);
   init.conn_rest.assign(size_t(n_fluid) * stride, 0.0f);

@@ -49,6 +49,7 @@ def summary(scene: Scene, backend: str = "auto", end_time: float | None = None
     }
     try:
         check_memory(scene, name)
+        _core_limits(scene, facts, name)
     except VesphError as exc:
         facts.update(fits=False, why=str(exc), fluid_particles=n_fluid,
                      boundary_particles=n_boundary, exact_counts=False)
@@ -61,15 +62,34 @@ def summary(scene: Scene, backend: str = "auto", end_time: float | None = None
     walls = wall_count(scene)
     adaptive = init.dt_fixed <= 0
     dt = init.cfl * init.h / init.c0 if adaptive else init.dt_fixed
+    interval = sim.output_interval
+    on_grid = math.floor(t_end / interval + 1e-9) + 1 if interval > 0 else 0
+    off_grid = interval > 0 and abs(t_end / interval - round(t_end / interval)) > 1e-9
     facts.update(
         fits=True, exact_counts=True, fluid_particles=init.fluid_count,
         boundary_particles=init.boundary_count, wall_particles=walls,
         obstacle_particles=init.boundary_count - walls, materials=len(init.materials),
         c0=init.c0, c0_from="fluid.c0" if fluid.c0 > 0 else "coef_sound",
         dt=dt, dt_adaptive=adaptive, steps=math.ceil(t_end / dt),
-        frames=(math.floor(t_end / sim.output_interval + 1e-9) + 1
-                if sim.output_interval > 0 else 0))
+        frames=on_grid + off_grid)  # (a run writes a frame at an end off the output times)
     return facts
+
+
+def _core_limits(scene: Scene, facts: dict[str, Any], name: str) -> None:
+    """The core's limits that a run meets once its initial state is built, in its words:
+    connection slots a particle and neighbour-grid cells."""
+    from .simulation import _core, grid_cells
+
+    core = _core()
+    if facts["connection_slots"] > core.max_connection_slots:
+        raise VesphError(f"{scene.source}: fluid.connection_radius gives "
+                         f"{facts['connection_slots']} connections per particle (at most "
+                         f"{core.max_connection_slots})")
+    cells = max(grid_cells(scene, name))
+    if cells > core.max_grid_cells:
+        raise VesphError(f"{scene.source}: the neighbour grid would have {cells} cells (at most "
+                         f"{core.max_grid_cells:.0f}): the domain is too large for this "
+                         f"particle spacing (domain.min, domain.max, simulation.dp)")
 
 
 def _size(n: float) -> str:

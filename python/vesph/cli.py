@@ -72,8 +72,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def _cmd_check(args: argparse.Namespace) -> int:
     from vesph.check import report, summary
+    from vesph.distributed import launched_rank
     from vesph.scene import load_scene, split_override
 
+    if launched_rank() != 0:  # under mpirun: rank 0 says it once
+        return 0
     overrides = dict(split_override(s) for s in args.set)
     scene = load_scene(scene_argument(args.scene), overrides=overrides)
     facts = summary(scene, backend=args.backend, end_time=args.end_time)

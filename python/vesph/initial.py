@@ -8,7 +8,9 @@ on each walled face that is outside the domain box, so edges and corners between
 walled faces are filled and open faces stay open.
 
 Particle ids are row order: shapes in order, within a shape x fastest, then y,
-then z. Boundary rows: x fastest, then y, then z.
+then z. Boundary rows: the walls' (z-major, then y, then x), then the obstacles'
+(``domain.obstacles``: the lattice points inside them within ``wall_layers`` steps of
+the fluid's side of their surface; z-major, then y, then x).
 """
 
 import math
@@ -17,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import SceneError, VesphWarning
+from .errors import SceneError, VesphWarning, show_value
 from .meshfill import fill_mesh
 from .scene import Box, Mesh, Scene, Sphere, Tetrahedron
 
@@ -221,11 +223,12 @@ def _boundary_points(lattice: _Lattice) -> np.ndarray:
 
 
 def _initial_velocities(shape, x: np.ndarray) -> np.ndarray:
-    """velocity + angular_velocity x (x - spin centre) of a shape's particles at x (K, 3)."""
+    """velocity + angular_velocity x (x - centre) of a shape's particles at x (K, 3), the
+    centre their mean (so the spin adds no linear momentum)."""
     v = np.broadcast_to(np.asarray(shape.velocity, np.float64), x.shape)
     if not any(shape.angular_velocity):
         return v
-    return v + np.cross(np.asarray(shape.angular_velocity, np.float64), x - shape.spin_centre())
+    return v + np.cross(np.asarray(shape.angular_velocity, np.float64), x - x.mean(axis=0))
 
 
 def _materials(scene: Scene) -> tuple[list[Material], list[int]]:
@@ -267,26 +270,52 @@ def _filled(shape, lattice: _Lattice, where: str, what: str) -> np.ndarray:
 
 def _obstacle_points(scene: Scene, lattice: _Lattice, layers: int
                      ) -> tuple[np.ndarray, np.ndarray]:
-    """(keys of every lattice point inside an obstacle, sorted; the boundary points (M, 3)
-    of the obstacles: those within `layers` lattice steps of a point outside all of them,
-    z-major, then j, then i). Deeper points are left out: no fluid particle reaches them."""
-    parts = [_filled(obstacle, lattice, f"{scene.source}: domain.obstacles.{index}",
-                     " inside the domain")
-             for index, obstacle in enumerate(scene.domain.obstacles)]
-    if not parts:
-        return np.zeros(0, dtype=np.int64), np.zeros((0, 3), dtype=np.int64)
-    ijk = np.concatenate(parts)
-    keys, first = np.unique(_keys(ijk, lattice), return_index=True)
-    ijk = ijk[first]
-    # A box of the obstacles' lattice points with `layers` empty points around them; a
-    # point is deep inside when every point within `layers` steps along each axis in turn
-    # (the cube around it) is inside too.
-    lo = ijk.min(axis=0) - layers
-    size = ijk.max(axis=0) + layers - lo + 1
-    inside = np.zeros(tuple(size[::-1]), dtype=bool)  # [k, j, i]
-    local = ijk - lo
-    inside[local[:, 2], local[:, 1], local[:, 0]] = True
-    deep = inside
+    """(the lattice points (K, 3) inside any obstacle, unique; the boundary points (M, 3) of
+    the obstacles: those within `layers` lattice steps of a domain point outside the
+    obstacle, z-major, then j, then i). Deeper points are left out: no fluid particle
+    reaches them."""
+    inside, shells = [], []
+    for index, obstacle in enumerate(scene.domain.obstacles):
+        ijk = _filled(obstacle, lattice, f"{scene.source}: domain.obstacles.{index}",
+                      " inside the domain")
+        inside.append(ijk)
+        shells.append(_shell(ijk, lattice.n, layers))
+    if not inside:
+        empty = np.zeros((0, 3), dtype=np.int64)
+        return empty, empty
+    # The union of the shells: a point deep in one obstacle but near another's surface is
+    # kept (the union's own shell is a part of it).
+    inside_ijk = _unique_points(np.concatenate(inside), lattice)
+    shell = _unique_points(np.concatenate(shells), lattice)
+    return inside_ijk, shell[np.lexsort((shell[:, 0], shell[:, 1], shell[:, 2]))]
+
+
+def _unique_points(ijk: np.ndarray, lattice: _Lattice) -> np.ndarray:
+    _, first = np.unique(_keys(ijk, lattice), return_index=True)
+    return ijk[np.sort(first)]
+
+
+def _shell(ijk: np.ndarray, n: np.ndarray, layers: int) -> np.ndarray:
+    """The points of a body (its lattice points ijk, in the domain 0 <= index < n) within
+    `layers` steps, along each axis in turn (the cube around them), of a domain point
+    outside it; beyond the domain counts as inside (no fluid there), on a grid of the body's
+    own box."""
+    lo = np.maximum(ijk.min(axis=0) - layers, 0)
+    hi = np.minimum(ijk.max(axis=0) + layers, n - 1)
+    size = hi - lo + 1
+    pad = layers  # (points beyond the domain: inside)
+    body = np.zeros(tuple(size[::-1] + 2 * pad), dtype=bool)  # [k, j, i]
+    local = ijk - lo + pad
+    body[local[:, 2], local[:, 1], local[:, 0]] = True
+    for axis, (a, b, m) in enumerate(zip(lo, hi, n)):  # [k, j, i]: axis 2 - axis
+        view = [slice(None)] * 3
+        if a == 0:
+            view[2 - axis] = slice(0, pad)
+            body[tuple(view)] = True
+        if b == m - 1:
+            view[2 - axis] = slice(pad + size[axis], None)
+            body[tuple(view)] = True
+    deep = body
     for axis in range(3):
         shifted = deep.copy()
         for step in range(1, layers + 1):
@@ -296,35 +325,39 @@ def _obstacle_points(scene: Scene, lattice: _Lattice, layers: int
             shifted[tuple(ahead)] &= deep[tuple(behind)]
             shifted[tuple(behind)] &= deep[tuple(ahead)]
         deep = shifted
-    k, j, i = np.nonzero(inside & ~deep)
-    return keys, np.stack([i, j, k], axis=1).astype(np.int64) + lo
+    keep = np.zeros_like(body)
+    keep[local[:, 2], local[:, 1], local[:, 0]] = True
+    k, j, i = np.nonzero(keep & ~deep)
+    return np.stack([i, j, k], axis=1).astype(np.int64) + lo - pad
 
 
 def _fluid_points(scene: Scene, lattice: _Lattice, blocked: np.ndarray) -> list[np.ndarray]:
     """Lattice points of each shape, without points an earlier shape already holds or an
     obstacle covers (``blocked``: their keys, unique)."""
-    keys_taken = blocked  # flat lattice index i + nx (j + ny k)
+    keys_taken = np.zeros(0, dtype=np.int64)  # flat lattice index i + nx (j + ny k)
     per_shape = []
     for index, shape in enumerate(scene.fluid.shapes):
         where = f"{scene.source}: fluid.shapes.{index}"
         ijk = _filled(shape, lattice, where, "")
         keys = _keys(ijk, lattice)
-        if len(keys_taken):
-            new = ~np.isin(keys, keys_taken, assume_unique=True)
-            if not new.any():
-                raise SceneError(
-                    f"{where}: the {shape.type} adds no particles, it lies inside "
-                    + ("earlier shapes (list it first to give it priority)" if not len(blocked)
-                       else "the obstacles (domain.obstacles)" if not index
-                       else "earlier shapes and the obstacles (domain.obstacles)"))
-            ijk, keys = ijk[new], keys[new]
+        free = ~np.isin(keys, keys_taken, assume_unique=True)
+        if not free.any():
+            raise SceneError(f"{where}: the {shape.type} adds no particles, it lies inside "
+                             f"earlier shapes (list it first to give it priority)")
+        clear = free & ~np.isin(keys, blocked, assume_unique=True)
+        if not clear.any():
+            raise SceneError(f"{where}: the {shape.type} adds no particles, it lies inside "
+                             + ("the obstacles (domain.obstacles)" if free.all() else
+                                "earlier shapes and the obstacles (domain.obstacles)"))
+        ijk, keys = ijk[clear], keys[clear]
         keys_taken = np.concatenate([keys_taken, keys])
         per_shape.append(ijk)
     return per_shape
 
 
-def sound_speed(scene: Scene, fluid_top: float) -> float:
-    """c0 (m/s): fluid.c0 if set, else coef_sound * max(sqrt(|g| H), fastest shape speed).
+def sound_speed(scene: Scene, fluid_top: float, v_max: float) -> float:
+    """c0 (m/s): fluid.c0 if set, else coef_sound * max(sqrt(|g| H), v_max), v_max the
+    fastest particle's initial speed.
 
     H = fluid_top - domain.min z is the largest fluid height or drop above the floor.
     """
@@ -332,7 +365,6 @@ def sound_speed(scene: Scene, fluid_top: float) -> float:
         return scene.fluid.c0
     g = float(np.linalg.norm(scene.simulation.gravity))
     height = max(fluid_top - scene.domain.min[2], 0.0)
-    v_max = max(s.max_speed() for s in scene.fluid.shapes)
     c0 = scene.fluid.coef_sound * max(math.sqrt(g * height), v_max)
     if c0 <= 0:
         raise SceneError(
@@ -340,6 +372,19 @@ def sound_speed(scene: Scene, fluid_top: float) -> float:
             " gravity whose fluid starts at rest, got 0"
         )
     return c0
+
+
+def _slower_than_c0(scene: Scene, speeds: list[float]) -> None:
+    """A spun shape's particles below a fixed c0 (the scene checks the shapes' velocity)."""
+    c0 = scene.fluid.c0
+    for index, (shape, speed) in enumerate(zip(scene.fluid.shapes, speeds)):
+        if c0 > 0 and speed >= c0:
+            raise SceneError(
+                f"{scene.source}: fluid.shapes.{index}.angular_velocity: expected particles "
+                f"slower than fluid.c0 = {c0:g} m/s (raise fluid.c0, or set it to 0 for "
+                f"coef_sound x the fastest particle), got "
+                f"{show_value(shape.angular_velocity)}: its fastest particle starts at "
+                f"{speed:g} m/s")
 
 
 def build_initial_state(scene: Scene) -> InitialState:
@@ -350,18 +395,21 @@ def build_initial_state(scene: Scene) -> InitialState:
     materials, material_of_shape = _materials(scene)
 
     layers = wall_layers(sim.h_factor)
-    blocked, obstacle_ijk = _obstacle_points(scene, lattice, layers)
-    per_shape = _fluid_points(scene, lattice, blocked)
+    in_obstacles, obstacle_ijk = _obstacle_points(scene, lattice, layers)
+    per_shape = _fluid_points(scene, lattice, np.sort(_keys(in_obstacles, lattice)))
     counts = [len(p) for p in per_shape]
     ijk = np.concatenate(per_shape)
     positions = lattice.positions(ijk)
-    velocities = np.concatenate([_initial_velocities(s, lattice.positions(p).astype(np.float64))
-                                 for s, p in zip(fluid.shapes, per_shape)]).astype(np.float32)
+    velocities = [_initial_velocities(s, lattice.positions(p).astype(np.float64))
+                  for s, p in zip(fluid.shapes, per_shape)]
+    speeds = [float(np.sqrt((v**2).sum(axis=1)).max()) for v in velocities]
+    _slower_than_c0(scene, speeds)
+    velocities = np.concatenate(velocities).astype(np.float32)
     material = np.repeat(np.array(material_of_shape, np.int32), counts)
 
     # Top of the fluid (m): highest particle centre + dp/2 = domain_min z + (k_max + 1) dp.
     fluid_top = float(lattice.lo[2] + (max(p[:, 2].max() for p in per_shape) + 1) * dp)
-    c0 = sound_speed(scene, fluid_top)
+    c0 = sound_speed(scene, fluid_top, max(speeds))
     B = c0 * c0 * fluid.rho0 / GAMMA
     gravity = np.array(sim.gravity, dtype=np.float64)
     densities = np.full(len(positions), fluid.rho0, dtype=np.float64)
@@ -369,7 +417,7 @@ def build_initial_state(scene: Scene) -> InitialState:
         # rho(z) = rho0 (1 + rho0 |g| (H - z) / B)^(1/gamma): P(z) = rho0 |g| (H - z), H the
         # free surface of the particle's own column of fluid (a drop above a pool, or a lower
         # column beside a higher one, does not press on it).
-        tops = _column_tops(ijk)
+        tops = _column_tops(ijk, in_obstacles)
         surface = lattice.lo[2] + (tops + 1) * dp
         depth = np.maximum(surface - positions[:, 2].astype(np.float64), 0.0)
         g = float(np.linalg.norm(gravity))
@@ -429,18 +477,23 @@ def build_initial_state(scene: Scene) -> InitialState:
     )
 
 
-def _column_tops(ijk: np.ndarray) -> np.ndarray:
-    """For each fluid lattice point (K, 3), the index k of its free surface: the top point of
-    the unbroken run of fluid points in its (i, j) column that holds it."""
-    order = np.lexsort((ijk[:, 2], ijk[:, 1], ijk[:, 0]))
-    s = ijk[order]
+def _column_tops(ijk: np.ndarray, solid: np.ndarray | None = None) -> np.ndarray:
+    """For each fluid lattice point (K, 3), the index k of its free surface: the highest
+    fluid point of the unbroken run of points in its (i, j) column that holds it, a run
+    going on through the points of `solid` (obstacles: the water over a submerged one
+    presses on the water under it)."""
+    solid = np.zeros((0, 3), dtype=np.int64) if solid is None else solid
+    points = np.concatenate([ijk, solid])
+    fluid_k = np.concatenate([ijk[:, 2], np.full(len(solid), -1, dtype=np.int64)])
+    order = np.lexsort((points[:, 2], points[:, 1], points[:, 0]))
+    s = points[order]
     starts = np.ones(len(s), dtype=bool)  # a run starts at a new column or after a gap in k
     starts[1:] = (s[1:, 0] != s[:-1, 0]) | (s[1:, 1] != s[:-1, 1]) | (s[1:, 2] != s[:-1, 2] + 1)
-    run = np.cumsum(starts) - 1
-    last = np.append(np.nonzero(starts)[0][1:], len(s)) - 1  # each run's top point
+    first = np.nonzero(starts)[0]
+    run_top = np.maximum.reduceat(fluid_k[order], first)  # each run's highest fluid point
     tops = np.empty(len(s), dtype=np.int64)
-    tops[order] = s[last[run], 2]
-    return tops
+    tops[order] = run_top[np.cumsum(starts) - 1]
+    return tops[:len(ijk)]
 
 
 def _wall_tops(ijk: np.ndarray, tops: np.ndarray, walls: np.ndarray, n: np.ndarray,
@@ -499,6 +552,17 @@ def _points_in(shape, lattice: _Lattice) -> float:
     return abs(np.linalg.det(v[1:] - v[0])) / 6.0
 
 
+def _box_points(shape, lattice: _Lattice) -> float:
+    """Lattice points of the domain in a shape's bounding box (what is cut off beyond the
+    domain holds none)."""
+    lo, hi = shape.bounds()
+    count = 1.0
+    for a in range(3):
+        first, last = lattice.index_range(lo[a], hi[a], a)
+        count *= max(last - first + 1, 0)
+    return count
+
+
 def _surface_points(shape, dp: float) -> float:
     """A shape's surface area over dp^2."""
     if isinstance(shape, Box):
@@ -519,13 +583,13 @@ def estimate_counts(scene: Scene) -> tuple[int, int]:
     The walls' count is exact; the fluid count is exact for boxes and the shape volume over
     dp^3 for spheres, tetrahedra and meshes (overlaps between shapes, and with obstacles,
     are not subtracted); an obstacle's, its surface area times the wall layers over dp^2
-    (at most its volume over dp^3).
+    (at most its volume over dp^3, or the domain's points in its bounding box).
     """
     lattice = _Lattice(scene)
     n_fluid = sum(_points_in(shape, lattice) for shape in scene.fluid.shapes)
     layers = wall_layers(scene.simulation.h_factor)
-    n_obstacles = sum(min(_points_in(o, lattice), layers * _surface_points(o, lattice.dp))
-                      for o in scene.domain.obstacles)
+    n_obstacles = sum(min(_points_in(o, lattice), layers * _surface_points(o, lattice.dp),
+                          _box_points(o, lattice)) for o in scene.domain.obstacles)
     return round(n_fluid), wall_count(scene) + round(n_obstacles)
 
 

@@ -221,9 +221,10 @@ class _ShapeBase(_Model):
     velocity: Vec3 = _f((0.0, 0.0, 0.0), "Initial velocity of the shape's particles (m/s).")
     angular_velocity: Vec3 = _f(
         (0.0, 0.0, 0.0), "Initial spin (rad/s, a vector along the axis) about the centre of "
-        "the shape's bounding box: a particle at x starts at velocity + angular_velocity x "
-        "(x - centre). XSPH smooths a spin away (it is not rotation invariant): a spinning "
-        "gel wants xsph_eps = 0 with simulation.density_update = 'symplectic'.")
+        "the shape's particles (their mean position: the spin adds no momentum): a particle "
+        "at x starts at velocity + angular_velocity x (x - centre). XSPH smooths a spin "
+        "away (it is not rotation invariant): a spinning gel wants xsph_eps = 0 with "
+        "simulation.density_update = 'symplectic'.")
     correction: Fraction | None = _f(
         None, "Per-shape correction coefficient c (1); unset = fluid.correction."
     )
@@ -234,18 +235,6 @@ class _ShapeBase(_Model):
     plasticity_rate: NonNegative | None = _f(
         None, "Per-shape plasticity rate (1/s); unset = fluid.plasticity_rate.")
     merge: StrictBool | None = _f(None, "Per-shape merging on/off; unset = fluid.merge.")
-
-    def spin_centre(self) -> np.ndarray:
-        """The point the shape spins about: its bounding box's centre (m)."""
-        lo, hi = self.bounds()
-        return (np.asarray(lo, np.float64) + np.asarray(hi, np.float64)) / 2.0
-
-    def max_speed(self) -> float:
-        """The fastest initial speed of its particles, at most (m/s): |velocity| + |angular
-        velocity| x the half diagonal of its bounding box."""
-        lo, hi = self.bounds()
-        return math.hypot(*self.velocity) + math.hypot(*self.angular_velocity) * math.dist(
-            lo, hi) / 2.0
 
 
 _TYPE_TEXT = ("The shape: 'sphere', 'box', 'tetrahedron' or 'mesh'; required in every "
@@ -566,12 +555,7 @@ class Scene(_Model):
                           f"set it to 0 for coef_sound x the fastest shape), got "
                           f"{show_value(shape.velocity)}: {speed:g} m/s")
                 raise _at(f"fluid.shapes.{i}.velocity", detail)
-            if c0 > 0 and shape.max_speed() >= c0:
-                detail = (f"expected particles slower than fluid.c0 = {c0:g} m/s (raise "
-                          f"fluid.c0, or set it to 0 for coef_sound x the fastest shape), got "
-                          f"{show_value(shape.angular_velocity)}: up to "
-                          f"{shape.max_speed():g} m/s at the shape's corners")
-                raise _at(f"fluid.shapes.{i}.angular_velocity", detail)
+
         return self
 
     @model_validator(mode="after")
@@ -760,6 +744,13 @@ def _key_hint(key: str) -> str:
     close = difflib.get_close_matches(name, sorted(tables.get(table, ())), n=1, cutoff=0.75)
     if close:
         return f" (did you mean {dotted(table, close[0])}?)"
+    if table not in tables:  # a misspelt table (domain.obstacle.0.radius)
+        near = difflib.get_close_matches(table, [t for t in tables if name in tables[t]], n=1,
+                                         cutoff=0.75)
+        if near and len(near[0].split(".")) == len(table.split(".")):
+            names = iter(near[0].split("."))
+            fixed = [p if p.isdigit() else next(names) for p in path]
+            return f" (did you mean {'.'.join([*fixed, name])}?)"
     elsewhere = [t for t in tables if t != table and name in tables[t]]
     return f" (did you mean {dotted(elsewhere[0], name)}?)" if elsewhere else ""
 

@@ -274,9 +274,9 @@ def memory_need(scene: Scene, name: str) -> tuple[int, tuple[int, int], int]:
     # the CPU): its fluid and wall offsets (4 + 4 B) and wall flags (1 B); on the host of a
     # CUDA run the walls' offsets and their sort's counts (4 + 4 B; the GPU checks its own).
     # Before those, the grid of the initial connections: 4 B a cell (offsets). A grid of
-    # more than 2e9 cells the core refuses itself, with the domain and dp named.
+    # more than max_grid_cells the core refuses itself, with the domain and dp named.
     cells, connection_cells = grid_cells(scene, name)
-    if max(cells, connection_cells) <= 2e9:
+    if max(cells, connection_cells) <= _core().max_grid_cells:
         need += max((8 if cuda else 9) * cells, 4 * connection_cells)
     return need, (n_fluid, n_boundary), cells
 

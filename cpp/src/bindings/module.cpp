@@ -387,6 +387,8 @@ NB_MODULE(_core, m) {
   m.attr("max_boundary_connections") = kMaxBoundaryConnections;
   m.attr("merge_spare_slots") = kMergeSpareSlots;
   m.attr("connection_radius_slack") = kConnectionRadiusSlack;
+  m.attr("max_connection_slots") = kMaxConnectionSlots;
+  m.attr("max_grid_cells") = kMaxGridCells;
   m.def("cuda_compiled", &cuda_compiled);
   m.def("cuda_device_count", &cuda_device_count);
   m.def("cuda_device_error", &cuda_device_error);

@@ -14,6 +14,10 @@
 
 namespace vesph {
 
+// Most cells a neighbour grid may have (make_grid refuses more: int cell indices, and the
+// memory of a domain far larger than its particles need).
+constexpr double kMaxGridCells = 2.0e9;
+
 struct GridGeometry {
   Vec3 origin;  // lower corner of cell (0, 0, 0)
   float cell;   // cell width (m)

@@ -14,6 +14,8 @@ constexpr int kMaxMaterials = 16;
 constexpr int kMaxBoundaryConnections = 16;
 // Slots beyond the initial connections kept free for merging.
 constexpr unsigned kMergeSpareSlots = 12;
+// Most connection slots a fluid particle may have (its count is a uint8).
+constexpr unsigned kMaxConnectionSlots = 255;
 // The initial connections take pairs to this fraction beyond the connection radius: on the
 // lattice whole shells of neighbours lie at it (dp, sqrt(2) dp, 2 dp), which float32
 // rounding of their positions would otherwise take about half of; far below the gap to the
