@@ -80,7 +80,8 @@ GridGeometry make_grid(const Vec3& box_min, const Vec3& box_max, float radius, i
     std::snprintf(count, sizeof count, n < 1e15 ? "%.0f" : "%.3g", n);
     std::snprintf(most, sizeof most, "%.0f", kMaxGridCells);
     throw InputError(std::string("the neighbour grid would have ") + count + " cells (at most " +
-                     most + "): the domain is too large for this particle spacing "
+                     most +
+                     "): the domain is too large for this particle spacing "
                      "(domain.min, domain.max, simulation.dp)");
   }
   g.nx = static_cast<int>(cx);
@@ -137,8 +138,8 @@ void build_connections(InitialState& init, float radius) {
   if (p.merging) stride += kMergeSpareSlots;  // room for connections made on contact
   if (stride > kMaxConnectionSlots)
     throw InputError("fluid.connection_radius gives " + std::to_string(stride) +
-                     " connections per particle (at most " +
-                     std::to_string(kMaxConnectionSlots) + ")");
+                     " connections per particle (at most " + std::to_string(kMaxConnectionSlots) +
+                     ")");
   init.conn_stride = stride;
   init.conn_partner.assign(size_t(n_fluid) * stride, 0u);
   init.conn_rest.assign(size_t(n_fluid) * stride, 0.0f);
