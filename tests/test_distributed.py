@@ -415,17 +415,12 @@ def test_connection_across_the_border_pulls(tmp_path):
     assert 0 < spread < spread_control  # the connections across the cut held them back
 
 
-def test_stuck_sphere_matches_one_rank(tmp_path):
-    res = _run_ranks(3, STICK, tmp_path, "stick")
-    sim = _single(STICK)
-    _assert_same(res, sim)
-    assert res["stats"]["boundary_connections"] > 0
-    assert res["stats"]["boundary_connections"] == sim.connection_stats()["boundary_connections"]
-
-
-def test_gel_on_an_obstacle_matches_one_rank(tmp_path):
-    res = _run_ranks(3, ON_OBSTACLE, tmp_path, "obstacle")
-    sim = _single(ON_OBSTACLE)
+@pytest.mark.parametrize("name", ["stick", "obstacle"])
+def test_stuck_gel_matches_one_rank(name, tmp_path):
+    """A gel stuck to the floor, and one stuck to an obstacle the cuts run through."""
+    spec = {"stick": STICK, "obstacle": ON_OBSTACLE}[name]
+    res = _run_ranks(3, spec, tmp_path, name)
+    sim = _single(spec)
     _assert_same(res, sim)
     assert res["stats"]["boundary_connections"] > 0
     assert res["stats"]["boundary_connections"] == sim.connection_stats()["boundary_connections"]
