@@ -231,3 +231,31 @@ def test_rendering_lists_every_render_option():
     listed = set(re.findall(r"`(--[a-z][a-z-]*)", paragraph))
     assert listed == options, (f"not in RENDERING.md: {sorted(options - listed)}; not an "
                                f"option: {sorted(listed - options)}")
+
+
+TOML_BLOCKS = [(f"{path.name}:{start}", text) for path in DOCS
+               for start, text in code_blocks(path, ("toml",))]
+
+
+@pytest.mark.parametrize("where,text", TOML_BLOCKS, ids=[w for w, _ in TOML_BLOCKS])
+def test_documented_toml_is_a_scene_or_part_of_one(where, text):
+    """Each TOML block of the docs is valid TOML, and what it shows validates as a scene: a
+    whole scene as it is, a lone [[fluid.shapes]] or [[domain.obstacles]] table inside the
+    shipped sphere scene (a mesh's file taken from scenes/, where the docs' example is)."""
+    tomllib = pytest.importorskip("tomllib")
+    from vesph.scene import builtin_scene_path, load_scene, scene_from_dict
+
+    data = tomllib.loads(text)
+    for shape in [*data.get("fluid", {}).get("shapes", []),
+                  *data.get("domain", {}).get("obstacles", [])]:
+        if shape.get("type") == "mesh" and not Path(shape["path"]).is_absolute():
+            pytest.importorskip("trimesh")
+            shape["path"] = str(ROOT / "scenes" / shape["path"])
+    if "fluid" in data and set(data["fluid"]) != {"shapes"}:
+        scene_from_dict(data)  # a whole scene
+        return
+    base = load_scene(builtin_scene_path("sphere")).to_dict()
+    if "fluid" in data:
+        base["fluid"]["shapes"] = data["fluid"]["shapes"]
+    base["domain"].update(data.get("domain", {}))
+    scene_from_dict(base)
