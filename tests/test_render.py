@@ -649,6 +649,35 @@ def test_obstacle_depth_follows_the_camera(ctx):
         assert np.array_equal(r.render(pos, cams[1], 0.75 * dp, dp).image,
                               fresh(cams[1], moved, obstacle_color=(0.1, 0.9, 0.1)))
 
+def test_two_renderers_with_obstacles_do_not_disturb_each_other():
+    """Renderers of their own contexts, one made and released between another's frames:
+    each draws in its own context (the obstacles' passes drew 820-4843 of 14,400 pixels
+    wrong after another context had been current)."""
+    from vesph.render.renderer import Renderer
+
+    dp = 0.02
+    obstacle = shell((0.0, 0.0, 0.0), 0.15, dp)
+    pos = ball((0.0, -0.2, 0.1), 0.08, dp)
+    cams = [Camera((x, -1.0, 0.4), (0.0, 0.0, 0.0), fov=40, near=0.1, far=10)
+            for x in (0.0, 0.6)]
+    s = RenderSettings(width=160, height=90)
+
+    def fresh(cam, radius):
+        with Renderer(s) as f:
+            f.set_obstacles(obstacle, 0.75 * dp)
+            return f.render(pos, cam, radius, dp).image
+
+    expected = fresh(cams[1], 0.9 * dp)
+    r = Renderer(s)
+    try:
+        r.set_obstacles(obstacle, 0.75 * dp)
+        r.render(pos, cams[1], 0.6 * dp, dp)
+        fresh(cams[0], 0.6 * dp)  # another context made current, then released
+        assert np.array_equal(r.render(pos, cams[1], 0.9 * dp, dp).image, expected)
+    finally:
+        r.release()
+
+
 def make_obstacle_run(tmp_path, boundary="all", fmt="vtp"):
     """A run with a drop at the left and a ball obstacle at the right of the 0.6 m box.
     boundary: "all" (walls and ball), "walls" (the wall particles alone), "missing" (named

@@ -70,8 +70,9 @@ class Renderer:
         self._own_ctx = ctx is None
         self.ctx = ctx or create_context()
         self.size = (s.width * s.supersample, s.height * s.supersample)
-        self._programs()
-        self._targets()
+        with self.ctx:  # (every GL call in its own context: another may be current)
+            self._programs()
+            self._targets()
         self._box: tuple[np.ndarray, np.ndarray, list[str]] | None = None
         self._particles = None
         self._particle_vaos: tuple = ()
@@ -145,8 +146,11 @@ class Renderer:
         unknown = [w for w in walls if w not in FACES]
         if unknown:
             raise VesphError(f"unknown wall names {unknown} (expected {sorted(FACES)})")
-        self._box = (np.asarray(lo, np.float64), np.asarray(hi, np.float64), list(walls))
-        self._scene_key = None
+        box = (np.array(lo, np.float64), np.array(hi, np.float64), list(walls))  # (copies)
+        old = self._box
+        if old is None or not (np.array_equal(old[0], box[0]) and np.array_equal(old[1], box[1])
+                               and old[2] == box[2]):
+            self._box, self._scene_key = box, None
 
     def _box_vao(self, camera: Camera):
         """(vao, buffer) of the walls whose inside faces the camera (the far ones), or None."""
@@ -182,6 +186,10 @@ class Renderer:
         (their depth smoothed into one surface), opaque, in ``obstacle_color``. None or no
         particles: no obstacles. The fluid in front of them covers them, and they hide the
         fluid behind them."""
+        with self.ctx:  # (current: another renderer's context may be)
+            self._set_obstacles(positions, radius)
+
+    def _set_obstacles(self, positions, radius: float | None) -> None:
         for obj in self._obstacles:
             obj.release()
         self._obstacles, self._obstacle_count, self._scene_key = (), 0, None
@@ -286,6 +294,11 @@ class Renderer:
         (default radius / radius_factor). buffers: also read back depth/thickness maps.
         profile: wait for the GPU after each pass and record its time in result.timings.
         """
+        with self.ctx:  # (current: another renderer's context may be)
+            return self._render(positions, camera, radius, spacing, buffers, profile)
+
+    def _render(self, positions, camera: Camera, radius: float, spacing: float | None,
+                buffers: bool, profile: bool) -> RenderResult:
         s, ctx, mgl = self.settings, self.ctx, self.mgl
         if not radius > 0.0:
             raise VesphError(f"particle radius must be positive, got {radius}")
@@ -451,6 +464,10 @@ class Renderer:
             self.ctx.release()
             return
         done = set()  # each object once (self._solid is one of the obstacles' targets)
+        with self.ctx:
+            self._release_objects(done)
+
+    def _release_objects(self, done: set) -> None:
         for value in vars(self).values():
             group = value.values() if isinstance(value, dict) else value
             for obj in group if isinstance(group, (list, tuple, type({}.values()))) else [value]:
