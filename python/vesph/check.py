@@ -14,7 +14,7 @@ import math
 import warnings
 from typing import Any
 
-from .errors import VesphError, VesphWarning
+from .errors import VesphWarning
 from .scene import Scene
 
 
@@ -26,8 +26,8 @@ def summary(scene: Scene, backend: str = "auto", end_time: float | None = None
     from .simulation import (
         _available_ram,
         _core,
-        check_memory,
         memory_need,
+        memory_refusal,
         resolve_backend,
         step_count_warning,
         warn_initial_state,
@@ -47,11 +47,10 @@ def summary(scene: Scene, backend: str = "auto", end_time: float | None = None
         "end_time": float(sim.end_time if end_time is None else end_time),
         "output_interval": sim.output_interval,
     }
-    try:
-        check_memory(scene, name)
-        _core_limits(scene, facts, name)
-    except VesphError as exc:
-        facts.update(fits=False, why=str(exc), fluid_particles=n_fluid,
+    why = (memory_refusal(scene, need, (n_fluid, n_boundary), cells, avail)
+           or _core_limits(scene, facts, name))
+    if why is not None:
+        facts.update(fits=False, why=why, fluid_particles=n_fluid,
                      boundary_particles=n_boundary, exact_counts=False)
         return facts
     init = build_initial_state(scene)
@@ -75,21 +74,21 @@ def summary(scene: Scene, backend: str = "auto", end_time: float | None = None
     return facts
 
 
-def _core_limits(scene: Scene, facts: dict[str, Any], name: str) -> None:
-    """The core's limits that a run meets once its initial state is built, in its words:
-    connection slots a particle and neighbour-grid cells."""
+def _core_limits(scene: Scene, facts: dict[str, Any], name: str) -> str | None:
+    """Which of the core's limits a run meets once its initial state is built, in its
+    words (connection slots a particle, neighbour-grid cells), or None."""
     from .simulation import _core, grid_cells
 
     core = _core()
     if facts["connection_slots"] > core.max_connection_slots:
-        raise VesphError(f"{scene.source}: fluid.connection_radius gives "
-                         f"{facts['connection_slots']} connections per particle (at most "
-                         f"{core.max_connection_slots})")
+        return (f"{scene.source}: fluid.connection_radius gives {facts['connection_slots']} "
+                f"connections per particle (at most {core.max_connection_slots})")
     cells = max(grid_cells(scene, name))
     if cells > core.max_grid_cells:
-        raise VesphError(f"{scene.source}: the neighbour grid would have {cells} cells (at most "
-                         f"{core.max_grid_cells:.0f}): the domain is too large for this "
-                         f"particle spacing (domain.min, domain.max, simulation.dp)")
+        return (f"{scene.source}: the neighbour grid would have {cells} cells (at most "
+                f"{core.max_grid_cells:.0f}): the domain is too large for this particle "
+                f"spacing (domain.min, domain.max, simulation.dp)")
+    return None
 
 
 def _size(n: float) -> str:
@@ -121,7 +120,7 @@ def report(facts: dict[str, Any]) -> str:
         frames = (f"{f['frames']} frames (every {f['output_interval']:g} s)" if f["frames"]
                   else "no frames (output_interval = 0)")
         how = ("fluid.c0" if f["c0_from"] == "fluid.c0" else
-               "coef_sound x max(sqrt(g H), the fastest shape's speed)")
+               "coef_sound x max(sqrt(g H), the fastest particle's speed)")
         lines += [f"  sound       c0 = {f['c0']:.4g} m/s ({how})",
                   f"  time        0 -> {f['end_time']:g} s, {step} {f['steps']:,} steps; "
                   f"{frames}"]

@@ -325,10 +325,7 @@ def _shell(ijk: np.ndarray, n: np.ndarray, layers: int) -> np.ndarray:
             shifted[tuple(ahead)] &= deep[tuple(behind)]
             shifted[tuple(behind)] &= deep[tuple(ahead)]
         deep = shifted
-    keep = np.zeros_like(body)
-    keep[local[:, 2], local[:, 1], local[:, 0]] = True
-    k, j, i = np.nonzero(keep & ~deep)
-    return np.stack([i, j, k], axis=1).astype(np.int64) + lo - pad
+    return ijk[~deep[local[:, 2], local[:, 1], local[:, 0]]]
 
 
 def _fluid_points(scene: Scene, lattice: _Lattice, blocked: np.ndarray) -> list[np.ndarray]:

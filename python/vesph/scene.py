@@ -555,7 +555,6 @@ class Scene(_Model):
                           f"set it to 0 for coef_sound x the fastest shape), got "
                           f"{show_value(shape.velocity)}: {speed:g} m/s")
                 raise _at(f"fluid.shapes.{i}.velocity", detail)
-
         return self
 
     @model_validator(mode="after")
@@ -719,8 +718,8 @@ def _submodel(model: type[BaseModel], name: str) -> type[BaseModel] | None:
 def _key_tables() -> dict[str, set[str]]:
     """The keys of each table of a scene: "" (the top level), "simulation", "fluid",
     "fluid.shapes" and "domain.obstacles" (every shape type's), "domain", "output"."""
-    tables = {"": set(Scene.model_fields), "fluid.shapes": set(_ALL_SHAPE_KEYS),
-              "domain.obstacles": set(_ALL_OBSTACLE_KEYS)}
+    tables = {"": set(Scene.model_fields),
+              **{listed: set(keys) for listed, (_, keys) in _SHAPE_LISTS.items()}}
     for name, field in Scene.model_fields.items():
         if isinstance(field.annotation, type) and issubclass(field.annotation, BaseModel):
             tables[name] = set(field.annotation.model_fields)

@@ -241,17 +241,25 @@ def check_memory(scene: Scene, backend: str) -> None:
     core takes (2^31 - 1). `backend` may be "auto".
     A CUDA run is checked for its initial state only, built in RAM: the CUDA backend
     checks the GPU's free memory itself before allocating."""
-    need, (n_fluid, n_boundary), cells = memory_need(scene, resolve_backend(backend))
-    avail = _available_ram()
+    why = memory_refusal(scene, *memory_need(scene, resolve_backend(backend)),
+                         _available_ram())
+    if why is not None:
+        raise VesphError(why)
+
+
+def memory_refusal(scene: Scene, need: int, counts: tuple[int, int], cells: int,
+                   avail: int | None) -> str | None:
+    """Why check_memory refuses a run of memory_need's (need, counts, cells) on a host with
+    `avail` bytes free (None: unknown), or None."""
+    n = sum(counts)
     if avail is not None and need > avail:
-        raise VesphError(
-            f"{scene.source}: about {n_fluid + n_boundary:,} particles and {cells:,} grid "
-            f"cells need {need / 2**30:.1f} GiB of memory; {avail / 2**30:.1f} GiB available")
+        return (f"{scene.source}: about {n:,} particles and {cells:,} grid cells need "
+                f"{need / 2**30:.1f} GiB of memory; {avail / 2**30:.1f} GiB available")
     # Where the RAM would hold more, the core would refuse them once built.
-    if n_fluid + n_boundary > 1.001 * 2**31:  # (past the estimate's rounding of spheres)
-        raise VesphError(
-            f"{scene.source}: about {n_fluid + n_boundary:,} particles; the core indexes "
-            f"particles in int32, at most 2,147,483,647 (a larger simulation.dp)")
+    if n > 1.001 * 2**31:  # (past the estimate's rounding of spheres)
+        return (f"{scene.source}: about {n:,} particles; the core indexes particles in "
+                f"int32, at most 2,147,483,647 (a larger simulation.dp)")
+    return None
 
 
 def memory_need(scene: Scene, name: str) -> tuple[int, tuple[int, int], int]:

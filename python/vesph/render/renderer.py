@@ -463,11 +463,11 @@ class Renderer:
         if self._own_ctx:
             self.ctx.release()
             return
-        done = set()  # each object once (self._solid is one of the obstacles' targets)
         with self.ctx:
-            self._release_objects(done)
+            self._release_objects()
 
-    def _release_objects(self, done: set) -> None:
+    def _release_objects(self) -> None:
+        done = set()  # each object once (self._solid is one of the obstacles' targets)
         for value in vars(self).values():
             group = value.values() if isinstance(value, dict) else value
             for obj in group if isinstance(group, (list, tuple, type({}.values()))) else [value]:
