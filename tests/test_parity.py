@@ -38,6 +38,8 @@ CASES = {
     # Boundary particles inside the domain (an obstacle), stick on; a fluid shape from a mesh.
     "slime_ball": {"simulation.dp": 0.02},
     "gel_torus": {"simulation.dp": 0.02},
+    # A physical viscosity (fluid.viscosity), walls and an obstacle as no-slip surfaces.
+    "honey": {"simulation.dp": 0.02},
 }
 SCENE_OF = {"dam_break_verlet": "dam_break"}  # cases that are a scene with other settings
 CHECKPOINTS = [1, 10, 100, 400, 1000]

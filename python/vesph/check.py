@@ -26,6 +26,7 @@ def summary(scene: Scene, backend: str = "auto", end_time: float | None = None
     from .simulation import (
         _available_ram,
         _core,
+        adaptive_step_limit,
         memory_need,
         memory_refusal,
         resolve_backend,
@@ -60,7 +61,7 @@ def summary(scene: Scene, backend: str = "auto", end_time: float | None = None
         warnings.warn(msg, VesphWarning, stacklevel=2)
     walls = wall_count(scene)
     adaptive = init.dt_fixed <= 0
-    dt = init.cfl * init.h / init.c0 if adaptive else init.dt_fixed
+    dt = adaptive_step_limit(init) if adaptive else init.dt_fixed
     interval = sim.output_interval
     on_grid = math.floor(t_end / interval + 1e-9) + 1 if interval > 0 else 0
     off_grid = interval > 0 and abs(t_end / interval - round(t_end / interval)) > 1e-9
@@ -70,6 +71,8 @@ def summary(scene: Scene, backend: str = "auto", end_time: float | None = None
         obstacle_particles=init.boundary_count - walls, materials=len(init.materials),
         c0=init.c0, c0_from="fluid.c0" if fluid.c0 > 0 else "coef_sound",
         dt=dt, dt_adaptive=adaptive, steps=math.ceil(t_end / dt),
+        dt_bound=None if not adaptive else
+        "CFL h / c0" if dt == init.cfl * init.h / init.c0 else "0.125 h^2 / nu",
         frames=on_grid + off_grid)  # (a run writes a frame at an end off the output times)
     return facts
 
@@ -115,7 +118,7 @@ def report(facts: dict[str, Any]) -> str:
              + (f"{f['connection_slots']} connection slots a particle" if f["connection_slots"]
                 else "no connections (Newtonian)")]
     if f["fits"]:
-        step = (f"adaptive dt <= CFL h / c0 = {f['dt']:.3g} s: at least" if f["dt_adaptive"]
+        step = (f"adaptive dt <= {f['dt_bound']} = {f['dt']:.3g} s: at least" if f["dt_adaptive"]
                 else f"fixed dt = {f['dt']:.3g} s:")
         frames = (f"{f['frames']} frames (every {f['output_interval']:g} s)" if f["frames"]
                   else "no frames (output_interval = 0)")

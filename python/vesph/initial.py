@@ -65,6 +65,7 @@ class InitialState:
     B: float  # Tait stiffness c0^2 rho0 / gamma (Pa)
     connection_radius: float  # initial connection radius, 0 resolved to h (m)
     artificial_viscosity: float  # Monaghan alpha (1)
+    viscosity: float  # kinematic viscosity nu (m^2/s); 0 = off
     density_diffusion: float  # delta-SPH coefficient (1)
     symplectic_density: bool  # drho/dt from v* in the second sweep (simulation.density_update)
     correction_dt_ref: float  # reference step of c (s); 0 = c per step as is
@@ -453,6 +454,7 @@ def build_initial_state(scene: Scene) -> InitialState:
         B=B,
         connection_radius=fluid.connection_radius or h,
         artificial_viscosity=fluid.artificial_viscosity,
+        viscosity=fluid.viscosity,
         density_diffusion=fluid.density_diffusion,
         symplectic_density=sim.density_update == "symplectic",
         verlet_steps=sim.verlet_steps if sim.integrator == "verlet" else 0,

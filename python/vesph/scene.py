@@ -434,6 +434,11 @@ class FluidConfig(_Model):
         "are not connected to connect to them (rest length = their distance), so touching "
         "gels become one.")
     artificial_viscosity: NonNegative = _f(0.0, "Monaghan artificial viscosity alpha (1); 0=off.")
+    viscosity: NonNegative = _f(
+        0.0, "Kinematic viscosity nu (m^2/s) of the fluid: a physical viscosity (Monaghan "
+        "2005), the same at any dp and time step, unlike XSPH's per-step smoothing; water "
+        "1e-6, olive oil ~1e-4, honey ~1e-2 (nu = dynamic viscosity / rho0). Walls see it "
+        "(no-slip). The adaptive step is at most 0.125 h^2 / nu. 0 = off.")
     density_diffusion: Fraction = _f(
         0.0, "Delta-SPH (Molteni-Colagrossi) density diffusion coefficient delta (1); 0 = off."
     )

@@ -90,7 +90,8 @@ def solver_parameters(init: InitialState, backend: str, threads: int | None,
         box_max=[float(v) for v in init.box_max], dt_fixed=init.dt_fixed, cfl=init.cfl,
         backend=backend, threads=int(threads or 0), device=int(device),
         grid_reach=grid_reach(init, backend),
-        symplectic_density=bool(init.symplectic_density), verlet_steps=int(init.verlet_steps))
+        symplectic_density=bool(init.symplectic_density), verlet_steps=int(init.verlet_steps),
+        viscosity=float(init.viscosity))
 
 
 def resolve_backend(backend: str) -> str:
@@ -116,17 +117,28 @@ def resolve_backend(backend: str) -> str:
     return backend
 
 
+def adaptive_step_limit(initial) -> float:
+    """The longest adaptive step (s): CFL h / c0 and, with a viscosity nu, 0.125 h^2 / nu
+    (the core's time_step.h)."""
+    dt = initial.cfl * initial.h / initial.c0
+    if initial.viscosity > 0.0:
+        dt = min(dt, 0.125 * initial.h**2 / initial.viscosity)
+    return dt
+
+
 def time_step_collapse(initial, dt: float) -> str | None:
     """A one-line reason when the adaptive step has fallen under 1% of the acoustic step
-    CFL h / c0 — which needs accelerations above 10^4 c0^2 / h: a local blow-up, after which
-    a run would crawl on forever — else None. Fixed steps are never reported."""
+    CFL h / c0 (or the viscous bound, when shorter) — which needs accelerations above
+    10^4 c0^2 / h: a local blow-up, after which a run would crawl on forever — else None.
+    Fixed steps are never reported."""
     if initial.dt_fixed > 0.0:
         return None
-    floor = 0.01 * initial.cfl * initial.h / initial.c0
+    floor = 0.01 * adaptive_step_limit(initial)
     if dt >= floor:
         return None
-    return (f"the time step collapsed to {dt:.3g} s, under 1% of the acoustic step "
-            f"{100.0 * floor:.3g} s (CFL h / c0): a local blow-up")
+    return (f"the time step collapsed to {dt:.3g} s, under 1% of the longest adaptive step "
+            f"{100.0 * floor:.3g} s (CFL h / c0{', 0.125 h^2 / nu' * (initial.viscosity > 0)}):"
+            f" a local blow-up")
 
 
 def fixed_step_warning(initial) -> str | None:
@@ -175,9 +187,11 @@ def step_count_warning(initial, start: float, end_time: float) -> str | None:
         steps, why = span / initial.dt_fixed, (
             f"{span:g} s of simulated time at simulation.dt = {initial.dt_fixed:.3g} s")
     else:
-        dt = initial.cfl * initial.h / initial.c0
+        dt = adaptive_step_limit(initial)
+        bound = ("CFL h / c0" if dt == initial.cfl * initial.h / initial.c0
+                 else "0.125 h^2 / nu (fluid.viscosity)")
         steps, why = span / dt, (
-            f"{span:g} s of simulated time at an adaptive step of at most CFL h / c0 = "
+            f"{span:g} s of simulated time at an adaptive step of at most {bound} = "
             f"{dt:.3g} s (c0 = {initial.c0:.3g} m/s)")
     if not steps > MANY_STEPS:
         return None

@@ -142,7 +142,7 @@ TEST(Lanes, EachLaneWalksItsOwnRow) {
 TEST(Lanes, PairTermsEqualTheFloatCodeBitForBit) {
   std::mt19937 rng(5);
   std::uniform_real_distribution<float> u(-1.0f, 1.0f), rho(990.0f, 1010.0f);
-  for (int variant = 0; variant < 4; ++variant) {
+  for (int variant = 0; variant < 6; ++variant) {
     SphParams p{};
     p.dp = 0.01f;
     p.h = 0.015f;
@@ -151,6 +151,7 @@ TEST(Lanes, PairTermsEqualTheFloatCodeBitForBit) {
     p.alpha = variant & 1 ? 0.01f : 0.0f;
     p.delta = variant & 2 ? 0.1f : 0.0f;
     p.symplectic_density = variant == 3;
+    p.nu = variant >= 4 ? 1e-3f : 0.0f;  // 4: nu alone, 5: nu with alpha
     const WendlandC2 k = WendlandC2::make(p.h);
     ForceAccumulator want[8];
     for (auto& f : want) f = ForceAccumulator{0.0f, Vec3{0.0f, 0.0f, 0.0f}, MuMax{}};

@@ -142,6 +142,59 @@ TEST(MomentumFormulas, PressureAndViscosityAnalytic) {
   }
 }
 
+// The physical viscosity (p.nu): V_ij = -2 (d + 2) nu (v_ij . x_ij) / (rho_ij (r^2 + 0.01 h^2))
+// beside P/rho^2 for every pair, approaching or receding (alpha's Pi only for approaching
+// ones); antisymmetric in (i, j), so the pair's forces cancel; zero for a rigid rotation
+// (v_ij perpendicular to x_ij).
+TEST(MomentumFormulas, PhysicalViscosityAnalytic) {
+  SphParams p = water();
+  p.nu = 2e-3f;
+  const WendlandC2 k = WendlandC2::make(p.h);
+  const Vec3 x_ij{0.008f, 0.003f, -0.005f};
+  const double r2 = 0.008 * 0.008 + 0.003 * 0.003 + 0.005 * 0.005, r = std::sqrt(r2);
+  const PairGeometry g = make_pair(k, x_ij, norm2(x_ij));
+  const float rho_i = 1000.0f, rho_j = 1100.0f, qi = 0.004f, qj = 0.009f;
+  const double f = f_ref(p.h, r), den = r2 + 0.01 * p.h * p.h;
+  for (const Vec3 v_ij : {Vec3{-0.6f, 0.1f, 0.3f}, Vec3{0.6f, -0.1f, -0.3f}}) {
+    const double vx = 0.008 * v_ij.x + 0.003 * v_ij.y - 0.005 * v_ij.z;
+    const double coef = qi + qj - 10.0 * 2e-3 * vx / (0.5 * (rho_i + rho_j) * den);
+    MuMax mu;
+    const Vec3 a = momentum_term(p, g, v_ij, rho_i, qi, rho_j, qj, &mu);
+    const double s = -p.mass * coef * f;
+    EXPECT_NEAR(a.x, s * 0.008, 1e-5 * std::fabs(s * 0.008)) << vx;
+    EXPECT_NEAR(a.y, s * 0.003, 1e-5 * std::fabs(s * 0.003)) << vx;
+    EXPECT_NEAR(a.z, s * -0.005, 1e-5 * std::fabs(s * 0.005)) << vx;
+    // j's side of the pair (x_ji = -x_ij, v_ji = -v_ij, same densities): the opposite force.
+    const PairGeometry gj = make_pair(k, -1.0f * x_ij, norm2(x_ij));
+    const Vec3 aj = momentum_term(p, gj, -1.0f * v_ij, rho_j, 0.0f, rho_i, 0.0f, &mu);
+    const Vec3 ai = momentum_term(p, g, v_ij, rho_i, 0.0f, rho_j, 0.0f, &mu);
+    EXPECT_NEAR(ai.x + aj.x, 0.0, 1e-6 * std::fabs(ai.x));
+    EXPECT_NEAR(ai.z + aj.z, 0.0, 1e-6 * std::fabs(ai.z));
+    EXPECT_GT(std::fabs(ai.x), 0.0f);
+  }
+  // A rigid rotation: v_ij = w x x_ij is perpendicular to x_ij, no viscous force.
+  const Vec3 w{0.0f, 0.0f, 30.0f};
+  const Vec3 v_rot{w.y * x_ij.z - w.z * x_ij.y, w.z * x_ij.x - w.x * x_ij.z,
+                   w.x * x_ij.y - w.y * x_ij.x};
+  MuMax mu;
+  const Vec3 a = momentum_term(p, g, v_rot, rho_i, 0.0f, rho_j, 0.0f, &mu);
+  EXPECT_LT(norm(a), 1e-6f * p.mass * std::fabs(float(f)) * 30.0f * float(r2) / float(den));
+}
+
+// The viscous step bound: an adaptive step is at most 0.125 h^2 / nu (fixed steps are kept).
+TEST(TimeStepFormulas, ViscousDiffusionBoundsTheAdaptiveStep) {
+  SphParams p = water();
+  const TimeStepRule rule{0.0, 0.2};
+  const double acoustic = 0.2 * p.h / p.c0;
+  EXPECT_NEAR(next_time_step(p, rule, 1e30f), acoustic, 1e-9 * acoustic);
+  p.nu = 1.0f;  // 0.125 h^2 / nu well under CFL h / c0
+  const double dt_nu = 0.125 * double(p.h) * p.h / 1.0;
+  ASSERT_LT(dt_nu, acoustic);
+  EXPECT_NEAR(next_time_step(p, rule, 1e30f), dt_nu, 1e-9 * dt_nu);
+  EXPECT_NEAR(initial_time_step(p, rule), dt_nu, 1e-9 * dt_nu);
+  EXPECT_DOUBLE_EQ(next_time_step(p, TimeStepRule{1e-3, 0.2}, 1e30f), 1e-3);
+}
+
 // Connection control (connections_takahashi2016.h): a connection between two materials
 // takes the mean of their breaking stretch, yield ratio and creep rate; a breaking stretch
 // set on one side only applies as set.
@@ -263,7 +316,8 @@ class Reference {
     const double g = len(d3(p_.gravity));
     s_.dt = rule_.dt_fixed > 0.0
                 ? rule_.dt_fixed
-                : rule_.cfl * std::min(h_ / c0_, g > 0.0 ? std::sqrt(h_ / g) : 1e300);
+                : std::min(rule_.cfl * std::min(h_ / c0_, g > 0.0 ? std::sqrt(h_ / g) : 1e300),
+                           nu_bound());
   }
 
   const RefState& state() const { return s_; }
@@ -309,6 +363,7 @@ class Reference {
         const double mu = h_ * vx / (r2 + eta2);
         if (p_.alpha > 0.0f && vx < 0.0)
           coef += -p_.alpha * c0_ * mu / (0.5 * (s_.rho[i] + s_.rho[j]));
+        coef += -10.0 * double(p_.nu) * vx / (0.5 * (s_.rho[i] + s_.rho[j]) * (r2 + eta2));
         a = a + (-m_ * coef * f) * x_ij;
         mu_max = std::max(mu_max, std::fabs(mu));
       }
@@ -438,13 +493,16 @@ class Reference {
     s_.v = v;
     s_.rho = rho;
     s_.step += 1;
-    s_.dt = rule_.dt_fixed > 0.0 ? rule_.dt_fixed : rule_.cfl * std::min(min_bound, h_ / c0_);
+    s_.dt = rule_.dt_fixed > 0.0 ? rule_.dt_fixed
+                                 : std::min(rule_.cfl * std::min(min_bound, h_ / c0_), nu_bound());
   }
 
   SphParams p_;
   TimeStepRule rule_;
   size_t nf_ = 0;
   double h_, c0_, rho0_, m_;
+  // The viscous diffusion bound of an adaptive step, 0.125 h^2 / nu (none without nu).
+  double nu_bound() const { return p_.nu > 0.0f ? 0.125 * h_ * h_ / double(p_.nu) : 1e300; }
   RefState s_;
 };
 
@@ -625,13 +683,14 @@ void compare_with_reference(const InitialState& init, int steps) {
   }
 }
 
-// Two materials with different c, eps and connection control; alpha, delta-SPH, c's
+// Two materials with different c, eps and connection control; alpha, delta-SPH, nu, c's
 // reference step and stick on: every term of SPEC §1 in one scene.
 Scene full_scene(uint32_t seed) {
   Scene sc = cluster_scene(seed, 4, 4, 3, true);
   SphParams& p = sc.p;
   p.alpha = 0.05f;
   p.delta = 0.1f;
+  p.nu = 2e-4f;
   p.dt_ref = 2e-4f;
   p.stick = 1;
   // Material 1 breaks at 1.05 r0 (material 0 never: the pair's breaking stretch is 1.05);
@@ -666,6 +725,7 @@ TEST(StepReference, VerletStepsMatchTheReference) {
   Scene sc = cluster_scene(13, 4, 4, 3, true);
   sc.p.alpha = 0.05f;
   sc.p.delta = 0.1f;
+  sc.p.nu = 2e-4f;
   sc.p.verlet = 1;
   sc.p.verlet_steps = 40;
   sc.p.materials[0] = sc.p.materials[1] = Material{0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0};

@@ -46,6 +46,9 @@ struct SphParams {
   // Optional terms (0 = off).
   float alpha;     // Monaghan artificial viscosity
   float delta;     // Molteni-Colagrossi density diffusion
+  // Kinematic viscosity nu (m^2/s) of the fluid, Monaghan's (2005) form of a physical
+  // viscosity (wcsph_pair.h: momentum_term); walls see it too (no-slip).
+  float nu = 0.0f;
   // 0 (the seed's step): drho/dt from v in the first sweep, with the force — explicit Euler
   // for the pressure-density coupling, which only damping (XSPH, delta-SPH, viscosity)
   // keeps stable. 1: drho/dt from v* in the second sweep (symplectic Euler), stable alone.

@@ -72,9 +72,14 @@ VESPH_HD VESPH_INLINE F density_diffusion_term(const SphParams& p, const PairGeo
          rho_j;
 }
 
-// a_i += -m_j (P_i / rho_i^2 + P_j / rho_j^2 + Pi_ij) grad_i W_ij        (seed Eq. 4)
+// a_i += -m_j (P_i / rho_i^2 + P_j / rho_j^2 + Pi_ij + V_ij) grad_i W_ij  (seed Eq. 4)
 // with Monaghan's Pi_ij = -alpha c0 mu_ij / rho_ij for approaching pairs (alpha = 0: off),
-// mu_ij = h v_ij . x_ij / (r^2 + 0.01 h^2), rho_ij = (rho_i + rho_j) / 2.
+// mu_ij = h v_ij . x_ij / (r^2 + 0.01 h^2), rho_ij = (rho_i + rho_j) / 2, and a physical
+// viscosity V_ij = -2 (d + 2) nu (v_ij . x_ij) / (rho_ij (r^2 + 0.01 h^2)), d = 3, for every
+// pair (nu = 0: off): Monaghan's (2005, Rep. Prog. Phys. 68, 1703) physical viscosity, Pi's
+// form with alpha c0 h = 2 (d + 2) nu. A central force: it conserves linear and angular
+// momentum and leaves a rigid rotation alone; its continuum limit is nu laplacian(v) plus a
+// bulk term in div v.
 template <class F>
 VESPH_HD VESPH_INLINE Vec3T<F> momentum_term(const SphParams& p, const PairGeometryT<F>& g,
                                              const Vec3T<F>& v_ij, F rho_i, F p_over_rho2_i,
@@ -95,6 +100,7 @@ VESPH_HD VESPH_INLINE Vec3T<F> momentum_term(const SphParams& p, const PairGeome
       coef = select(vx < 0.0f, viscous(), coef);
     }
   }
+  if (p.nu > 0.0f) coef = coef + (-10.0f * p.nu) * vx / (0.5f * (rho_i + rho_j) * den);
   return (-p.mass * coef * g.f) * g.x_ij;
 }
 

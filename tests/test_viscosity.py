@@ -1,0 +1,143 @@
+"""The physical viscosity (fluid.viscosity, kinematic nu): its decay rate against the
+analytic solution of a viscous shear layer between no-slip walls, conservation of linear
+and angular momentum (a central force: a rigid spin is left alone), the viscous time step
+bound, and its refusals."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vesph.errors import SceneError
+from vesph.scene import scene_from_dict
+from vesph.simulation import Simulation
+
+# A channel 0.4 x 0.2 x 0.1 m between walls on every face, no gravity: the lower half
+# moves at +U along x, the upper half at -U (c = 0, no XSPH: Newtonian water with a
+# viscosity, the stable symplectic density update).
+LX, LY, LZ, U = 0.4, 0.2, 0.1, 0.05
+
+
+def shear_scene(nu: float, dp: float = 0.005) -> dict:
+    half = {"type": "box", "min": [0.0, 0.0, 0.0], "max": [LX, LY, LZ / 2],
+            "velocity": [U, 0.0, 0.0]}
+    top = dict(half, min=[0.0, 0.0, LZ / 2], max=[LX, LY, LZ], velocity=[-U, 0.0, 0.0])
+    return {
+        "simulation": {"dp": dp, "gravity": [0.0, 0.0, 0.0], "output_interval": 0.0,
+                       "density_update": "symplectic"},
+        "fluid": {"c0": 2.0, "correction": 0.0, "xsph_eps": 0.0, "viscosity": nu,
+                  "shapes": [half, top]},
+        "domain": {"min": [0.0, 0.0, 0.0], "max": [LX, LY, LZ],
+                   "walls": ["x-", "x+", "y-", "y+", "z-", "z+"]},
+    }
+
+
+def shear_amplitude(sim: Simulation) -> float:
+    """The sin(2 pi z / LZ) mode of v_x in the channel's middle (a quarter of its length
+    and a fifth of its width from the walls: the flow there is a plain shear layer)."""
+    x, v = sim.positions().astype(np.float64), sim.velocities().astype(np.float64)
+    mid = (np.abs(x[:, 0] - LX / 2) < LX / 4) & (np.abs(x[:, 1] - LY / 2) < LY / 5)
+    mode = np.sin(2.0 * np.pi * x[mid, 2] / LZ)
+    return float((v[mid, 0] * mode).sum() / (mode * mode).sum())
+
+
+def test_shear_layer_decays_at_the_analytic_rate():
+    """Between no-slip walls at z = 0 and LZ the square-wave profile's sin(2 pi z / LZ) mode
+    (the others are sin(2 (2k + 1) pi z / LZ), at least 9 times faster) decays as
+    exp(-nu k^2 t), k = 2 pi / LZ. The rate fitted over t in [0.01, 0.05] s (after the first
+    steps smooth the jump) at 20 particles across the channel is within 20% of nu k^2
+    (measured 0.86 nu k^2; 0.93 at twice the resolution: first order, as SPH's walls are),
+    and without the viscosity the mode barely decays."""
+    nu = 2.5e-3
+    k2 = (2.0 * np.pi / LZ) ** 2
+    sim = Simulation(scene_from_dict(shear_scene(nu)), backend="cpu")
+    assert shear_amplitude(sim) == pytest.approx(4.0 * U / np.pi, rel=0.02)  # the square wave's
+    times = np.linspace(0.01, 0.05, 5)
+    amps = []
+    for t in times:
+        sim.advance_to(t)
+        amps.append(shear_amplitude(sim))
+    rate = -np.polyfit(times, np.log(amps), 1)[0]
+    assert rate == pytest.approx(nu * k2, rel=0.20)
+    # Without it (and no XSPH, no alpha) nothing but the walls' pressure damps the layer.
+    sim = Simulation(scene_from_dict(shear_scene(0.0)), backend="cpu")
+    first = shear_amplitude(sim)
+    sim.advance_to(0.05)
+    assert shear_amplitude(sim) > 0.9 * first
+
+
+def free_scene(nu: float, shapes: list[dict]) -> dict:
+    return {"simulation": {"dp": 0.02, "gravity": [0.0, 0.0, 0.0], "output_interval": 0.0,
+                           "density_update": "symplectic"},
+            "fluid": {"c0": 20.0, "correction": 0.0, "xsph_eps": 0.0, "viscosity": nu,
+                      "shapes": shapes},
+            "domain": {"walls": []}}
+
+
+def test_viscosity_leaves_a_rigid_spin_alone():
+    """A ball spun at 5 rad/s with no walls or gravity, nu = 0.01 m^2/s (honey; the spin's
+    viscous time R^2 / nu = 1 s): the force is along x_ij, and v_ij . x_ij = 0 in a rigid
+    rotation, so the angular momentum is kept to 1% over 0.1 s and no momentum appears."""
+    ball = {"type": "sphere", "center": [0.3, 0.3, 0.3], "radius": 0.1,
+            "angular_velocity": [0.0, 0.0, 5.0]}
+    sim = Simulation(scene_from_dict(free_scene(1e-2, [ball])), backend="cpu")
+    spins = []
+    for t in (0.0, 0.1):
+        sim.advance_to(t)
+        x, v = sim.positions().astype(np.float64), sim.velocities().astype(np.float64)
+        spins.append(np.cross(x - x.mean(axis=0), v).sum(axis=0))
+    assert spins[1][2] == pytest.approx(spins[0][2], rel=0.01)
+    assert np.abs(v.sum(axis=0)).max() < 1e-4 * abs(spins[0][2]) / 0.1
+
+
+def test_viscosity_conserves_momentum_and_damps_a_collision():
+    """Two boxes of honey thrown at each other with no walls or gravity: the viscous force
+    is antisymmetric, so the total momentum is kept to float32 round-off, and it dissipates:
+    the relative motion's kinetic energy falls more than without the viscosity."""
+    left = {"type": "box", "min": [0.1, 0.1, 0.1], "max": [0.2, 0.2, 0.2],
+            "velocity": [0.5, 0.1, 0.0]}
+    right = {"type": "box", "min": [0.24, 0.12, 0.1], "max": [0.34, 0.22, 0.2],
+             "velocity": [-0.5, 0.0, 0.05]}
+
+    def collide(nu):
+        sim = Simulation(scene_from_dict(free_scene(nu, [left, right])), backend="cpu")
+        v0 = sim.velocities().astype(np.float64)
+        sim.advance_to(0.1)
+        v = sim.velocities().astype(np.float64)
+        rel = v - v.mean(axis=0)
+        return v0, v, 0.5 * (rel * rel).sum()
+
+    v0, v, e_visc = collide(5e-3)
+    assert np.abs(v - v0).max() > 0.1  # they met
+    assert np.abs(v.sum(axis=0) - v0.sum(axis=0)).max() < 2e-5 * np.abs(v0).sum()
+    _, _, e_free = collide(0.0)
+    assert e_visc < 0.7 * e_free
+
+
+def test_viscous_time_step_bound():
+    """The adaptive step is at most 0.125 h^2 / nu (Morris et al. 1997): at nu = 1 m^2/s
+    that is shorter than CFL h / c0, and every step keeps to it; vesph check names it."""
+    from vesph.check import report, summary
+    from vesph.simulation import adaptive_step_limit
+
+    nu = 1.0
+    ball = {"type": "sphere", "center": [0.3, 0.3, 0.3], "radius": 0.08}
+    scene = scene_from_dict(free_scene(nu, [ball]))
+    sim = Simulation(scene, backend="cpu")
+    h = sim.initial.h
+    bound = 0.125 * h * h / nu
+    assert bound < sim.initial.cfl * h / sim.initial.c0
+    assert adaptive_step_limit(sim.initial) == pytest.approx(bound)
+    assert sim.dt == pytest.approx(bound, rel=1e-6)
+    for _ in range(5):
+        sim.step()
+        assert sim.dt <= bound * (1 + 1e-6)
+    assert "0.125 h^2 / nu" in report(summary(scene))
+
+
+@pytest.mark.parametrize("value", [-1e-3, float("inf"), float("nan"), "honey"])
+def test_viscosity_refused_at_its_key(value):
+    data = free_scene(0.0, [{"type": "sphere", "center": [0.3, 0.3, 0.3], "radius": 0.08}])
+    data["fluid"]["viscosity"] = value
+    with pytest.raises(SceneError, match=r"fluid\.viscosity"):
+        scene_from_dict(data)
