@@ -143,8 +143,8 @@ stage_reach() {
   bench_gpu cuda_reach3_clip 100k,1M VESPH_GRID_REACH=3 VESPH_GRID_CLIP=1
 }
 stage_tests() {
-  VESPH_PARITY_OUT=$R/parity.json python3 -m pytest -q -m gpu tests/ > "$R/tests.log" 2>&1
-  tail -3 "$R/tests.log"
+  VESPH_PARITY_OUT=$R/parity.json python3 -m pytest -q -rs -m gpu tests/ > "$R/tests.log" 2>&1
+  tail -4 "$R/tests.log"
 }
 # tests_mb10: the parity tests with the sweeps for 10 blocks/SM (the default from 300k fluid,
 # which the tests' small scenes never reach).

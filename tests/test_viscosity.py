@@ -41,29 +41,40 @@ def shear_amplitude(sim: Simulation) -> float:
     return float((v[mid, 0] * mode).sum() / (mode * mode).sum())
 
 
-def test_shear_layer_decays_at_the_analytic_rate():
-    """Between no-slip walls at z = 0 and LZ the square-wave profile's sin(2 pi z / LZ) mode
-    (the others are sin(2 (2k + 1) pi z / LZ), at least 9 times faster) decays as
-    exp(-nu k^2 t), k = 2 pi / LZ. The rate fitted over t in [0.01, 0.05] s (after the first
-    steps smooth the jump) at 20 particles across the channel is within 20% of nu k^2
-    (measured 0.86 nu k^2; 0.93 at twice the resolution: first order, as SPH's walls are),
-    and without the viscosity the mode barely decays."""
-    nu = 2.5e-3
-    k2 = (2.0 * np.pi / LZ) ** 2
-    sim = Simulation(scene_from_dict(shear_scene(nu)), backend="cpu")
-    assert shear_amplitude(sim) == pytest.approx(4.0 * U / np.pi, rel=0.02)  # the square wave's
+def shear_decay(nu: float, backend: str = "cpu") -> tuple[float, float, float]:
+    """The mode's amplitude at t = 0 and its decay rate fitted over t in [0.01, 0.05] s (after
+    the first steps smooth the jump), and the amplitude at 0.05 s."""
+    sim = Simulation(scene_from_dict(shear_scene(nu)), backend=backend)
+    first = shear_amplitude(sim)
     times = np.linspace(0.01, 0.05, 5)
     amps = []
     for t in times:
         sim.advance_to(t)
         amps.append(shear_amplitude(sim))
-    rate = -np.polyfit(times, np.log(amps), 1)[0]
-    assert rate == pytest.approx(nu * k2, rel=0.20)
+    return first, -np.polyfit(times, np.log(amps), 1)[0], amps[-1]
+
+
+def test_shear_layer_decays_at_the_analytic_rate():
+    """Between no-slip walls at z = 0 and LZ the square-wave profile's sin(2 pi z / LZ) mode
+    (the others are sin(2 (2k + 1) pi z / LZ), at least 9 times faster) decays as
+    exp(-nu k^2 t), k = 2 pi / LZ. With 20 particles across the channel the fitted rate is
+    within 20% of nu k^2 (measured 0.86 nu k^2; 0.93 at twice the resolution: first order,
+    as SPH's walls are), and without the viscosity the mode barely decays."""
+    nu = 2.5e-3
+    first, rate, _ = shear_decay(nu)
+    assert first == pytest.approx(4.0 * U / np.pi, rel=0.02)  # the square wave's mode
+    assert rate == pytest.approx(nu * (2.0 * np.pi / LZ) ** 2, rel=0.20)
     # Without it (and no XSPH, no alpha) nothing but the walls' pressure damps the layer.
-    sim = Simulation(scene_from_dict(shear_scene(0.0)), backend="cpu")
-    first = shear_amplitude(sim)
-    sim.advance_to(0.05)
-    assert shear_amplitude(sim) > 0.9 * first
+    first, _, last = shear_decay(0.0)
+    assert last > 0.9 * first
+
+
+@pytest.mark.gpu
+def test_shear_layer_decays_alike_on_the_gpu():
+    """The CUDA backend's viscous decay rate is the CPU's (the same pair function)."""
+    _, rate_cpu, _ = shear_decay(2.5e-3)
+    _, rate_gpu, _ = shear_decay(2.5e-3, backend="cuda")
+    assert rate_gpu == pytest.approx(rate_cpu, rel=1e-3)
 
 
 def free_scene(nu: float, shapes: list[dict]) -> dict:
