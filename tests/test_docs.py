@@ -240,8 +240,8 @@ TOML_BLOCKS = [(f"{path.name}:{start}", text) for path in DOCS
 @pytest.mark.parametrize("where,text", TOML_BLOCKS, ids=[w for w, _ in TOML_BLOCKS])
 def test_documented_toml_is_a_scene_or_part_of_one(where, text):
     """Each TOML block of the docs is valid TOML, and what it shows validates as a scene: a
-    whole scene as it is, a lone [[fluid.shapes]] or [[domain.obstacles]] table inside the
-    shipped sphere scene (a mesh's file taken from scenes/, where the docs' example is)."""
+    whole scene as it is, a lone [[fluid.shapes]] or [[domain.obstacles]] table, or [fluid]
+    keys without shapes, inside the shipped sphere scene (a mesh's file taken from scenes/, where the docs' example is)."""
     tomllib = pytest.importorskip("tomllib")
     from vesph.scene import builtin_scene_path, load_scene, scene_from_dict
 
@@ -251,11 +251,11 @@ def test_documented_toml_is_a_scene_or_part_of_one(where, text):
         if shape.get("type") == "mesh" and not Path(shape["path"]).is_absolute():
             pytest.importorskip("trimesh")
             shape["path"] = str(ROOT / "scenes" / shape["path"])
-    if "fluid" in data and set(data["fluid"]) != {"shapes"}:
+    fluid = data.get("fluid", {})
+    if "shapes" in fluid and set(fluid) != {"shapes"}:
         scene_from_dict(data)  # a whole scene
         return
     base = load_scene(builtin_scene_path("sphere")).to_dict()
-    if "fluid" in data:
-        base["fluid"]["shapes"] = data["fluid"]["shapes"]
+    base["fluid"].update(fluid)  # its shapes, or [fluid] keys without shapes
     base["domain"].update(data.get("domain", {}))
     scene_from_dict(base)
