@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import vesph
-from vesph.validate import common, conservation, dam_break, still_water
+from vesph.validate import common, conservation, dam_break, still_water, viscous_shear
 
 QUICK = common.Settings(mode="quick", backend="cpu", threads=2, out=None, plots=False)
 
@@ -144,11 +144,25 @@ def test_momentum_conserved_in_free_collision():
     assert ke[-1] < 0.5 * ke[0]  # they really collided (XSPH damps the bounce)
 
 
+def test_viscous_shear_decays_at_stokes_rate_and_converges():
+    """The viscous shear layer (fluid.viscosity): its sin(2 pi z / L) mode starts at the
+    square wave's 4 U / pi and decays at 0.86 nu k^2 with 20 particles across the channel
+    (within 20% here), 0.75 nu k^2 with 10: the error shrinks with dp (to 0.56 of it)."""
+    coarse = viscous_shear.run_one(0.01, QUICK)
+    fine = viscous_shear.run_one(0.005, QUICK)
+    assert fine["series"]["amplitude"][0] == pytest.approx(fine["amplitude_0_expected"],
+                                                           rel=0.02)
+    assert fine["rate_ratio"] == pytest.approx(1.0, abs=0.20)
+    assert abs(fine["rate_ratio"] - 1.0) < 0.7 * abs(coarse["rate_ratio"] - 1.0)
+    assert fine["stopped"] is None and fine["removed"] == 0
+
+
 def test_results_file_and_report(tmp_path):
     # The JSON of a case is valid and the report names the mode and backend it came from.
     from vesph.validate import CASES, report
 
-    assert set(CASES) == {"dam_break", "still_water", "drops", "pyramid", "conservation"}
+    assert set(CASES) == {"dam_break", "still_water", "drops", "pyramid", "conservation",
+                          "viscous_shear"}
     settings = common.Settings(mode="quick", backend="cpu", threads=1, out=tmp_path / "v",
                                plots=False)
     result = conservation.momentum_run("c=0, eps=0.5", settings, t_end=0.02)

@@ -1,6 +1,6 @@
-"""The physical viscosity (fluid.viscosity, kinematic nu): its decay rate against the
-analytic solution of a viscous shear layer between no-slip walls, conservation of linear
-and angular momentum (a central force: a rigid spin is left alone), the viscous time step
+"""The physical viscosity (fluid.viscosity, kinematic nu): a shear layer that decays only
+with it (its rate against Stokes' and its convergence: test_validation.py), conservation of
+linear and angular momentum (a central force: a rigid spin is left alone), the viscous time step
 bound, and its refusals."""
 
 from __future__ import annotations
@@ -11,69 +11,45 @@ import pytest
 from vesph.errors import SceneError
 from vesph.scene import scene_from_dict
 from vesph.simulation import Simulation
-
-# A channel 0.4 x 0.2 x 0.1 m between walls on every face, no gravity: the lower half
-# moves at +U along x, the upper half at -U (c = 0, no XSPH: Newtonian water with a
-# viscosity, the stable symplectic density update).
-LX, LY, LZ, U = 0.4, 0.2, 0.1, 0.05
+from vesph.validate import common, viscous_shear
 
 
-def shear_scene(nu: float, dp: float = 0.005) -> dict:
-    half = {"type": "box", "min": [0.0, 0.0, 0.0], "max": [LX, LY, LZ / 2],
-            "velocity": [U, 0.0, 0.0]}
-    top = dict(half, min=[0.0, 0.0, LZ / 2], max=[LX, LY, LZ], velocity=[-U, 0.0, 0.0])
-    return {
-        "simulation": {"dp": dp, "gravity": [0.0, 0.0, 0.0], "output_interval": 0.0,
-                       "density_update": "symplectic"},
-        "fluid": {"c0": 2.0, "correction": 0.0, "xsph_eps": 0.0, "viscosity": nu,
-                  "shapes": [half, top]},
-        "domain": {"min": [0.0, 0.0, 0.0], "max": [LX, LY, LZ],
-                   "walls": ["x-", "x+", "y-", "y+", "z-", "z+"]},
-    }
+def shear_decay(overrides: dict, backend: str = "cpu") -> tuple[float, float, float]:
+    """scenes/viscous_shear.toml (validate/viscous_shear.py: a channel between no-slip walls,
+    its halves sliding past each other): its sin(2 pi z / L) mode's amplitude at t = 0, its
+    decay rate fitted over t in [0.01, 0.05] s, and the amplitude at 0.05 s."""
+    sc = common.scene("viscous_shear", overrides)
+    sim = Simulation(sc, backend=backend)
+    lo, hi = sc.domain.min, sc.domain.max
 
+    def amplitude():
+        return viscous_shear.mode_amplitude(sim.positions().astype(np.float64),
+                                            sim.velocities().astype(np.float64), lo, hi)
 
-def shear_amplitude(sim: Simulation) -> float:
-    """The sin(2 pi z / LZ) mode of v_x in the channel's middle (a quarter of its length
-    and a fifth of its width from the walls: the flow there is a plain shear layer)."""
-    x, v = sim.positions().astype(np.float64), sim.velocities().astype(np.float64)
-    mid = (np.abs(x[:, 0] - LX / 2) < LX / 4) & (np.abs(x[:, 1] - LY / 2) < LY / 5)
-    mode = np.sin(2.0 * np.pi * x[mid, 2] / LZ)
-    return float((v[mid, 0] * mode).sum() / (mode * mode).sum())
-
-
-def shear_decay(nu: float, backend: str = "cpu") -> tuple[float, float, float]:
-    """The mode's amplitude at t = 0 and its decay rate fitted over t in [0.01, 0.05] s (after
-    the first steps smooth the jump), and the amplitude at 0.05 s."""
-    sim = Simulation(scene_from_dict(shear_scene(nu)), backend=backend)
-    first = shear_amplitude(sim)
+    first = amplitude()
     times = np.linspace(0.01, 0.05, 5)
     amps = []
     for t in times:
         sim.advance_to(t)
-        amps.append(shear_amplitude(sim))
-    return first, -np.polyfit(times, np.log(amps), 1)[0], amps[-1]
+        amps.append(amplitude())
+    return first, viscous_shear.fitted_rate(times, amps), amps[-1]
 
 
-def test_shear_layer_decays_at_the_analytic_rate():
-    """Between no-slip walls at z = 0 and LZ the square-wave profile's sin(2 pi z / LZ) mode
-    (the others are sin(2 (2k + 1) pi z / LZ), at least 9 times faster) decays as
-    exp(-nu k^2 t), k = 2 pi / LZ. With 20 particles across the channel the fitted rate is
-    within 20% of nu k^2 (measured 0.86 nu k^2; 0.93 at twice the resolution: first order,
-    as SPH's walls are), and without the viscosity the mode barely decays."""
-    nu = 2.5e-3
-    first, rate, _ = shear_decay(nu)
-    assert first == pytest.approx(4.0 * U / np.pi, rel=0.02)  # the square wave's mode
-    assert rate == pytest.approx(nu * (2.0 * np.pi / LZ) ** 2, rel=0.20)
-    # Without it (and no XSPH, no alpha) nothing but the walls' pressure damps the layer.
-    first, _, last = shear_decay(0.0)
+def test_shear_layer_without_viscosity_barely_decays():
+    """The viscous shear case with nu = 0 (no XSPH, no alpha): only the walls' pressure
+    damps the layer, under 10% in 0.05 s, against 35% with the scene's nu (its decay rate
+    against Stokes': test_validation.py)."""
+    first, _, last = shear_decay({"simulation.dp": 0.01, "fluid.viscosity": 0.0})
     assert last > 0.9 * first
+    first, _, last = shear_decay({"simulation.dp": 0.01})
+    assert last < 0.75 * first
 
 
 @pytest.mark.gpu
 def test_shear_layer_decays_alike_on_the_gpu():
     """The CUDA backend's viscous decay rate is the CPU's (the same pair function)."""
-    _, rate_cpu, _ = shear_decay(2.5e-3)
-    _, rate_gpu, _ = shear_decay(2.5e-3, backend="cuda")
+    _, rate_cpu, _ = shear_decay({})
+    _, rate_gpu, _ = shear_decay({}, backend="cuda")
     assert rate_gpu == pytest.approx(rate_cpu, rel=1e-3)
 
 

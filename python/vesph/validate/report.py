@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import CASES, common, conservation, dam_break, drops, pyramid, still_water
+from . import CASES, common, conservation, dam_break, drops, pyramid, still_water, viscous_shear
 
 
 def _pct(v, digits: int = 1, sign: bool = False) -> str:
@@ -501,12 +501,53 @@ def _conservation(r: dict, rel: str) -> str:
     return "\n".join(line for line in lines if line is not None)
 
 
+def _viscous_shear(r: dict, rel: str) -> str:
+    runs = r["runs"]
+    rows = [[f"{x['dp']:g}", str(x["particles_across"]), f"{x['fluid']:,}", str(x["steps"]),
+             f"{x['rate']:.3f}", f"{x['rate_expected']:.3f}", f"{x['rate_ratio']:.3f}",
+             f"{x['wall_s']:.0f} s" + _stopped(x)] for x in runs]
+    last = runs[-1]
+    errs = [abs(x["rate_ratio"] - 1.0) for x in runs]
+    order = ""
+    if len(runs) > 1 and errs[0] > 0 and errs[-1] > 0:
+        p = np.log(errs[0] / errs[-1]) / np.log(runs[-1]["particles_across"]
+                                                / runs[0]["particles_across"])
+        order = (f" The rate's error falls from {_pct(errs[0])} to {_pct(errs[-1])} as the "
+                 f"channel goes from {runs[0]['particles_across']} to "
+                 f"{last['particles_across']} particles across: order {p:.1f} in dp.")
+    return "\n".join([
+        "## 6. Viscous shear layer: the physical viscosity against Stokes' decay",
+        "",
+        "Beyond the paper: `fluid.viscosity` (a kinematic nu, Monaghan's 2005 form, "
+        "docs/PHYSICS.md). `scenes/viscous_shear.toml`: a channel of height L = 0.1 m "
+        "between no-slip walls (0.4 x 0.2 m, walls on all six faces, no gravity), the lower "
+        f"half of the water at +{last['U']:g} m/s along x, the upper half at "
+        f"-{last['U']:g} m/s, nu = {last['nu']:g} m^2/s, c = 0, no XSPH, no artificial "
+        "viscosity. The profile's sin(2 pi z / L) mode decays as exp(-nu k^2 t), "
+        "k = 2 pi / L, whatever the square wave's faster modes do; its amplitude is "
+        "projected from v_x in the channel's middle (away from its ends and side walls) and "
+        f"its rate fitted over t in [{r['fit_from']:g}, 0.05] s.",
+        "",
+        _table(["dp (m)", "particles across L", "fluid", "steps", "rate (1/s)",
+                "nu k^2 (1/s)", "rate / nu k^2", "wall"], rows),
+        "",
+        _images(r, rel),
+        "",
+        f"**What it shows.** At the finest resolution the decay rate is "
+        f"{last['rate_ratio']:.3f} of Stokes' nu k^2.{order} The shortfall at coarse "
+        "resolution is largest where the no-slip condition is least exact: it comes from "
+        "the wall particles' zero velocity in the same pair term, whose kernel sum is cut "
+        "by the wall; it shrinks as dp does (the table).",
+    ])
+
+
 SECTIONS = {
     dam_break.NAME: _dam_break,
     still_water.NAME: _still_water,
     drops.NAME: _drops,
     pyramid.NAME: _pyramid,
     conservation.NAME: _conservation,
+    viscous_shear.NAME: _viscous_shear,
 }
 
 
@@ -522,8 +563,10 @@ def _tests_section() -> str:
         "profile within 4% of hydrostatic at dp = 0.01 (measured about 2%); kinetic + "
         "potential energy of the paper's drop never above E0 by more than float32 "
         "round-off; linear momentum of the free collision conserved to 1e-6 of sum |m v| "
-        "(measured 2.5e-7). The paper's drop behaviours (bounce, stick, spreading with c) "
-        "are asserted in `tests/test_physics.py` and not repeated.",
+        "(measured 2.5e-7); the viscous shear layer's decay rate within 20% of Stokes' at "
+        "20 particles across the channel (measured 0.86 nu k^2) and its error shrinking "
+        "from 10 to 20 (to 0.56 of it). The paper's drop behaviours (bounce, stick, "
+        "spreading with c) are asserted in `tests/test_physics.py` and not repeated.",
     ])
 
 
@@ -537,7 +580,8 @@ def write(out: Path, doc: Path) -> None:
         "",
         "The physics measured against reference data (issue 5): the dam break against "
         "Martin & Moyce, still water against hydrostatics, the paper's behaviours as "
-        "numbers, conservation and the energy budget. **Generated** by `make validate` "
+        "numbers, conservation and the energy budget, and the physical viscosity against "
+        "Stokes' decay of a shear layer. **Generated** by `make validate` "
         "(`python -m vesph.validate`) from the JSON results in "
         f"[`{rel}/`]({rel}/) (one file per case, every measured series included); do not "
         "edit by hand.",
