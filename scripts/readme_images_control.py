@@ -1,13 +1,15 @@
-"""Renders the README's connection-control pictures (issue 7) and prints the numbers that
-show each behaviour: the gel bar that tears, the two gel spheres that merge, the plastic
-sphere that stays flat, the stiff gel dropped on the soft one.
+"""Renders the README's connection-control pictures (issue 7) and the viscous honey's, and
+prints the numbers that show each behaviour: the gel bar that tears, the two gel spheres
+that merge, the plastic sphere that stays flat, the stiff gel dropped on the soft one, the
+honey that sits on a ball (fluid.viscosity) where a runnier one slides off.
 
-    python scripts/readme_images_control.py [RUNS_DIR] [docs/images]
+    python scripts/readme_images_control.py [RUNS_DIR] [docs/images] [PICTURE,...]
 
 Run it from the repository root; RUNS_DIR defaults to runs/. A run missing there (no
 finished run.json) is made first, on the CPU, with the `vesph run` command printed (RUNS
 below: scene and --set overrides); delete a run directory to make it again. Writes
-docs/images/control_*.png (three 640x480 stills each, labelled with the time).
+docs/images/control_*.png and honey.png (three 640x480 stills each, labelled with the
+time).
 """
 
 from __future__ import annotations
@@ -48,18 +50,26 @@ RUNS = {
         "fluid.yield_ratio=0", "fluid.plasticity_rate=0"]),
     "two_gels": ("scenes/two_gels.toml", [
         "simulation.dp=0.015", "simulation.output_interval=0.02"]),
+    "honey": ("scenes/honey.toml", ["simulation.output_interval=0.05"]),
+    # The control: a runnier honey (only its numbers are used).
+    "honey_runny": ("scenes/honey.toml", [
+        "simulation.output_interval=0.05", "fluid.viscosity=0.02"]),
 }
 
-# picture: (run, times of the three stills (s), camera)
+# picture (docs/images/<picture>.png): (run, times of the three stills (s), camera)
 STRIPS = {
-    "gel_tear": ("gel_tear", (0.0, 0.07, 0.2),
+    "control_gel_tear": ("gel_tear", (0.0, 0.07, 0.2),
                  {"camera_pos": (0.35, -0.38, 0.5), "camera_target": (0.35, 0.23, 0.23)}),
-    "gel_merge": ("gel_merge", (0.0, 0.06, 1.5),
+    "control_gel_merge": ("gel_merge", (0.0, 0.06, 1.5),
                   {"camera_pos": (0.33, -0.5, 0.42), "camera_target": (0.33, 0.3, 0.2)}),
-    "plastic_sphere": ("plastic_sphere", (0.1, 0.3, 1.5),
+    "control_plastic_sphere": ("plastic_sphere", (0.1, 0.3, 1.5),
                        {"camera_pos": (0.3, -0.55, 0.5), "camera_target": (0.3, 0.3, 0.2)}),
-    "two_gels": ("two_gels", (0.1, 0.2, 1.5),
-                 {"camera_pos": (0.3, -0.42, 0.3), "camera_target": (0.3, 0.3, 0.14)}),
+    "control_two_gels": ("two_gels", (0.1, 0.2, 1.5),
+                         {"camera_pos": (0.3, -0.42, 0.3), "camera_target": (0.3, 0.3, 0.14)}),
+    "honey": ("honey", (0.3, 0.9, 1.6),
+              {"camera_pos": (0.3, -0.42, 0.42), "camera_target": (0.3, 0.3, 0.14),
+               "fluid_color": (0.85, 0.50, 0.08), "absorption": (1.5, 5.0, 16.0),
+               "obstacle_color": (0.55, 0.58, 0.63)}),
 }
 
 
@@ -166,35 +176,54 @@ def measure(runs: Path) -> dict[str, str]:
     return lines
 
 
+def honey_numbers(runs: Path) -> str:
+    """The highest fluid over time (the ball's top is at 0.24 m), thick and runny honey."""
+    out = []
+    for name in ("honey", "honey_runny"):
+        tops = {t: np.nanmax(frame_at(runs / name, t)[2][:, 2]) for t in (0.5, 1.0, 1.5)}
+        nu = initial_sim(name).initial.viscosity
+        out.append(f"nu = {nu:g}: top of the fluid " + ", ".join(
+            f"{z * 100:.1f} cm at {t:g} s" for t, z in tops.items()))
+    return "; ".join(out)
+
+
 def save_small(image: Image.Image, path: Path, limit: int = 400_000) -> None:
     image.save(path, optimize=True)
     if path.stat().st_size > limit:
         image.quantize(colors=256, method=Image.Quantize.MEDIANCUT).save(path, optimize=True)
 
 
-def main(runs: Path, out: Path) -> None:
+def main(runs: Path, out: Path, only: list[str] | None = None) -> None:
+    """Every picture, or the pictures `only` names (and the runs they and their numbers
+    need)."""
     out.mkdir(parents=True, exist_ok=True)
+    strips = {k: v for k, v in STRIPS.items() if only is None or k in only}
     for name in RUNS:
-        ensure_run(runs, name)
+        if only is None or any(name.startswith(strips[p][0]) for p in strips):
+            ensure_run(runs, name)
     tmp = out / ".stills"
-    for picture, (name, times, camera) in STRIPS.items():
+    for picture, (name, times, camera) in strips.items():
         run = runs / name
         stills, labels = [], []
         for t in times:
             index, time, _ = frame_at(run, t)
             stills.append(still(run, index, tmp, **camera))
             labels.append(f"t = {time:.2f} s")
-        save_small(labelled_row(stills, labels), out / f"control_{picture}.png")
+        save_small(labelled_row(stills, labels), out / f"{picture}.png")
     for p in sorted(tmp.rglob("*.png")):
         p.unlink()
     for d in sorted(tmp.rglob("*"), reverse=True):
         d.rmdir()
     tmp.rmdir()
-    for name, line in measure(runs).items():
-        print(f"{name}: {line}")
-    print("wrote", *sorted(str(p) for p in out.glob("control_*.png")))
+    if all(p in strips for p in STRIPS if p.startswith("control_")):
+        for name, line in measure(runs).items():
+            print(f"{name}: {line}")
+    if "honey" in strips:
+        print(f"honey: {honey_numbers(runs)}")
+    print("wrote", *sorted(str(out / f"{p}.png") for p in strips))
 
 
 if __name__ == "__main__":
     main(Path(sys.argv[1] if len(sys.argv) > 1 else "runs"),
-         Path(sys.argv[2] if len(sys.argv) > 2 else "docs/images"))
+         Path(sys.argv[2] if len(sys.argv) > 2 else "docs/images"),
+         sys.argv[3].split(",") if len(sys.argv) > 3 else None)

@@ -114,24 +114,24 @@ TEST(DensityDiffusion, AnalyticValueAndDirection) {
   }
 }
 
-// SPEC §1 momentum: a_i = -sum_j m (P_i / rho_i^2 + P_j / rho_j^2 + Pi_ij) grad_i W_ij, with
-// Monaghan's Pi_ij = -alpha c0 mu_ij / rho_ij for approaching pairs only,
-// mu_ij = h v_ij . x_ij / (r^2 + 0.01 h^2), rho_ij the mean density; and mu_max records
-// |mu_ij| for the CFL step.
-TEST(MomentumFormulas, PressureAndViscosityAnalytic) {
-  SphParams p = water();
-  p.alpha = 0.5f;
+// SPEC §1 momentum: a_i = -sum_j m (P_i / rho_i^2 + P_j / rho_j^2 + Pi_ij + V_ij) grad_i W_ij,
+// with Monaghan's Pi_ij = -alpha c0 mu_ij / rho_ij for approaching pairs only,
+// mu_ij = h v_ij . x_ij / (r^2 + 0.01 h^2), rho_ij the mean density, and the physical
+// viscosity V_ij = -2 (d + 2) nu (v_ij . x_ij) / (rho_ij (r^2 + 0.01 h^2)) for every pair,
+// approaching or receding; and mu_max records |mu_ij| for the CFL step. One pair, both
+// directions of v_ij.
+static void expect_momentum_term(const SphParams& p) {
   const WendlandC2 k = WendlandC2::make(p.h);
   const Vec3 x_ij{0.008f, 0.003f, -0.005f};
   const double r2 = 0.008 * 0.008 + 0.003 * 0.003 + 0.005 * 0.005, r = std::sqrt(r2);
   const PairGeometry g = make_pair(k, x_ij, norm2(x_ij));
   const float rho_i = 1000.0f, rho_j = 1100.0f;
   const float qi = 0.004f, qj = 0.009f;  // P / rho^2 of each (any values: linear in them)
-  const double f = f_ref(p.h, r), den = r2 + 0.01 * p.h * p.h;
+  const double f = f_ref(p.h, r), den = r2 + 0.01 * p.h * p.h, rho_ij = 0.5 * (rho_i + rho_j);
   for (const Vec3 v_ij : {Vec3{-0.6f, 0.1f, 0.3f}, Vec3{0.6f, -0.1f, -0.3f}}) {
     const double vx = 0.008 * v_ij.x + 0.003 * v_ij.y - 0.005 * v_ij.z;
-    double coef = qi + qj;
-    if (vx < 0.0) coef += -0.5 * p.c0 * (p.h * vx / den) / (0.5 * (rho_i + rho_j));
+    double coef = qi + qj - 10.0 * double(p.nu) * vx / (rho_ij * den);
+    if (vx < 0.0) coef += -double(p.alpha) * p.c0 * (p.h * vx / den) / rho_ij;
     MuMax mu;
     const Vec3 a = momentum_term(p, g, v_ij, rho_i, qi, rho_j, qj, &mu);
     const double s = -p.mass * coef * f;
@@ -142,28 +142,28 @@ TEST(MomentumFormulas, PressureAndViscosityAnalytic) {
   }
 }
 
-// The physical viscosity (p.nu): V_ij = -2 (d + 2) nu (v_ij . x_ij) / (rho_ij (r^2 + 0.01 h^2))
-// beside P/rho^2 for every pair, approaching or receding (alpha's Pi only for approaching
-// ones); antisymmetric in (i, j), so the pair's forces cancel; zero for a rigid rotation
-// (v_ij perpendicular to x_ij).
-TEST(MomentumFormulas, PhysicalViscosityAnalytic) {
+TEST(MomentumFormulas, PressureAndViscosityAnalytic) {
+  SphParams p = water();
+  p.alpha = 0.5f;
+  expect_momentum_term(p);
+  p.nu = 2e-3f;  // with the physical viscosity too
+  expect_momentum_term(p);
+}
+
+// The physical viscosity alone: antisymmetric in (i, j), so the pair's forces cancel;
+// zero for a rigid rotation (v_ij perpendicular to x_ij).
+TEST(MomentumFormulas, PhysicalViscosityIsCentralAndAntisymmetric) {
   SphParams p = water();
   p.nu = 2e-3f;
+  expect_momentum_term(p);
   const WendlandC2 k = WendlandC2::make(p.h);
   const Vec3 x_ij{0.008f, 0.003f, -0.005f};
-  const double r2 = 0.008 * 0.008 + 0.003 * 0.003 + 0.005 * 0.005, r = std::sqrt(r2);
+  const double r2 = 0.008 * 0.008 + 0.003 * 0.003 + 0.005 * 0.005;
+  const double f = f_ref(p.h, std::sqrt(r2)), den = r2 + 0.01 * p.h * p.h;
   const PairGeometry g = make_pair(k, x_ij, norm2(x_ij));
-  const float rho_i = 1000.0f, rho_j = 1100.0f, qi = 0.004f, qj = 0.009f;
-  const double f = f_ref(p.h, r), den = r2 + 0.01 * p.h * p.h;
+  const float rho_i = 1000.0f, rho_j = 1100.0f;
+  MuMax mu;
   for (const Vec3 v_ij : {Vec3{-0.6f, 0.1f, 0.3f}, Vec3{0.6f, -0.1f, -0.3f}}) {
-    const double vx = 0.008 * v_ij.x + 0.003 * v_ij.y - 0.005 * v_ij.z;
-    const double coef = qi + qj - 10.0 * 2e-3 * vx / (0.5 * (rho_i + rho_j) * den);
-    MuMax mu;
-    const Vec3 a = momentum_term(p, g, v_ij, rho_i, qi, rho_j, qj, &mu);
-    const double s = -p.mass * coef * f;
-    EXPECT_NEAR(a.x, s * 0.008, 1e-5 * std::fabs(s * 0.008)) << vx;
-    EXPECT_NEAR(a.y, s * 0.003, 1e-5 * std::fabs(s * 0.003)) << vx;
-    EXPECT_NEAR(a.z, s * -0.005, 1e-5 * std::fabs(s * 0.005)) << vx;
     // j's side of the pair (x_ji = -x_ij, v_ji = -v_ij, same densities): the opposite force.
     const PairGeometry gj = make_pair(k, -1.0f * x_ij, norm2(x_ij));
     const Vec3 aj = momentum_term(p, gj, -1.0f * v_ij, rho_j, 0.0f, rho_i, 0.0f, &mu);
@@ -176,7 +176,6 @@ TEST(MomentumFormulas, PhysicalViscosityAnalytic) {
   const Vec3 w{0.0f, 0.0f, 30.0f};
   const Vec3 v_rot{w.y * x_ij.z - w.z * x_ij.y, w.z * x_ij.x - w.x * x_ij.z,
                    w.x * x_ij.y - w.y * x_ij.x};
-  MuMax mu;
   const Vec3 a = momentum_term(p, g, v_rot, rho_i, 0.0f, rho_j, 0.0f, &mu);
   EXPECT_LT(norm(a), 1e-6f * p.mass * std::fabs(float(f)) * 30.0f * float(r2) / float(den));
 }
