@@ -101,16 +101,18 @@ def test_viscosity_conserves_momentum_and_damps_a_collision():
     assert e_visc < 0.7 * e_free
 
 
-def test_viscous_time_step_bound():
+@pytest.mark.parametrize("backend", ["cpu", pytest.param("cuda", marks=pytest.mark.gpu)])
+def test_viscous_time_step_bound(backend):
     """The adaptive step is at most 0.125 h^2 / nu (Morris et al. 1997): at nu = 1 m^2/s
-    that is shorter than CFL h / c0, and every step keeps to it; vesph check names it."""
+    that is shorter than CFL h / c0, and every step keeps to it (on the GPU too, which
+    computes the step on the device); vesph check names it."""
     from vesph.check import report, summary
     from vesph.simulation import adaptive_step_limit
 
     nu = 1.0
     ball = {"type": "sphere", "center": [0.3, 0.3, 0.3], "radius": 0.08}
     scene = scene_from_dict(free_scene(nu, [ball]))
-    sim = Simulation(scene, backend="cpu")
+    sim = Simulation(scene, backend=backend)
     h = sim.initial.h
     bound = 0.125 * h * h / nu
     assert bound < sim.initial.cfl * h / sim.initial.c0
