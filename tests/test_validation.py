@@ -157,6 +157,18 @@ def test_viscous_shear_decays_at_stokes_rate_and_converges():
     assert fine["stopped"] is None and fine["removed"] == 0
 
 
+def test_viscous_term_tends_to_nu_laplacian_as_h_over_dp_grows():
+    """The viscous term's SPH sum on a lattice in a shear flow (validate.viscous_shear):
+    0.92 of nu laplacian(v) at h = 1.5 dp, whatever dp (80 and 40 per wavelength agree to
+    0.3%), 0.97 at 2 dp, 0.98 at 3 dp: the factor 2 (d + 2) = 10 is the continuum's (8, the
+    2D factor, would give 0.79 at 3 dp)."""
+    ratio = viscous_shear.lattice_operator_ratio
+    assert ratio(1.5, 80) == pytest.approx(0.924, abs=0.003)
+    assert ratio(1.5, 40) == pytest.approx(ratio(1.5, 80), abs=0.003)
+    assert ratio(1.5, 80) < ratio(2.0, 80) < ratio(3.0, 80) < 1.0
+    assert ratio(3.0, 80) > 0.98
+
+
 def test_results_file_and_report(tmp_path):
     # The JSON of a case is valid and the report names the mode and backend it came from.
     from vesph.validate import CASES, report

@@ -103,9 +103,10 @@ def test_viscosity_conserves_momentum_and_damps_a_collision():
 
 @pytest.mark.parametrize("backend", ["cpu", pytest.param("cuda", marks=pytest.mark.gpu)])
 def test_viscous_time_step_bound(backend):
-    """The adaptive step is at most 0.125 h^2 / nu (Morris et al. 1997): at nu = 1 m^2/s
-    that is shorter than CFL h / c0, and every step keeps to it (on the GPU too, which
-    computes the step on the device); vesph check names it."""
+    """The adaptive step is at most CFL 0.5 h^2 / nu (0.1 h^2 / nu at CFL 0.2): at
+    nu = 1 m^2/s that is shorter than CFL h / c0, every step keeps to it (on the GPU too,
+    which computes the step on the device), a smaller CFL shortens it; vesph check names
+    it."""
     from vesph.check import report, summary
     from vesph.simulation import adaptive_step_limit
 
@@ -114,14 +115,56 @@ def test_viscous_time_step_bound(backend):
     scene = scene_from_dict(free_scene(nu, [ball]))
     sim = Simulation(scene, backend=backend)
     h = sim.initial.h
-    bound = 0.125 * h * h / nu
+    bound = 0.2 * 0.5 * h * h / nu
     assert bound < sim.initial.cfl * h / sim.initial.c0
     assert adaptive_step_limit(sim.initial) == pytest.approx(bound)
     assert sim.dt == pytest.approx(bound, rel=1e-6)
     for _ in range(5):
         sim.step()
         assert sim.dt <= bound * (1 + 1e-6)
-    assert "0.125 h^2 / nu" in report(summary(scene))
+    assert "CFL 0.5 h^2 / nu" in report(summary(scene))
+    slower = Simulation(scene.with_overrides({"simulation.cfl": 0.1}), backend=backend)
+    assert slower.dt == pytest.approx(bound / 2, rel=1e-6)
+
+
+def test_a_step_at_the_viscous_bound_is_stable():
+    """The viscous shear layer at nu = 0.1 m^2/s and dp = 0.01, where the viscous bound sets
+    the step: 300 steps at it and the flow only decays (max speed below the start's
+    0.05 m/s). At a fixed 0.125 h^2 / nu (Morris et al.'s bound, this code's before) it
+    reached 21.9 m/s by step 100 and left the box by step 200; at 0.118 it grows from step
+    ~250; at 0.11 and 0.1 it decays: this kernel's explicit limit is about 0.115 h^2 / nu."""
+    sc = common.scene("viscous_shear", {"simulation.dp": 0.01, "fluid.viscosity": 0.1})
+    sim = Simulation(sc, backend="cpu")
+    assert sim.dt == pytest.approx(0.1 * sim.initial.h**2 / 0.1, rel=1e-6)  # the bound
+    v0 = np.abs(sim.velocities()).max()
+    sim.step(300)
+    assert np.abs(sim.velocities()).max() < v0
+
+
+def test_a_fixed_step_over_the_viscous_limit_warns():
+    from vesph.simulation import fixed_step_warning
+
+    sc = common.scene("viscous_shear", {"simulation.dp": 0.01, "fluid.viscosity": 0.1})
+    init = Simulation(sc, backend="cpu").initial
+    limit = 0.115 * init.h**2 / 0.1
+    over = sc.with_overrides({"simulation.dt": 1.1 * limit})
+    msg = fixed_step_warning(Simulation(over, backend="cpu").initial)
+    assert msg is not None and "explicit viscous limit" in msg and "fluid.viscosity" in msg
+    under = sc.with_overrides({"simulation.dt": 0.9 * limit})
+    assert fixed_step_warning(Simulation(under, backend="cpu").initial) is None
+
+
+def test_verlet_refuses_a_viscosity():
+    """The Verlet leapfrog amplifies a diffusion term at any step: refused at the key,
+    pointing to the Euler step (which runs it)."""
+    from vesph.scene import load_scene, builtin_scene_path
+
+    with pytest.raises(SceneError, match=r"fluid\.viscosity: simulation\.integrator = "
+                       r"'verlet' cannot run a viscosity.*integrator = 'euler'"):
+        load_scene(builtin_scene_path("dam_break"), overrides={"fluid.viscosity": 1e-6})
+    load_scene(builtin_scene_path("dam_break"), overrides={
+        "fluid.viscosity": 1e-6, "simulation.integrator": "euler",
+        "simulation.density_update": "symplectic"})
 
 
 @pytest.mark.parametrize("value", [-1e-3, float("inf"), float("nan"), "honey"])

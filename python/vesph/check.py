@@ -72,7 +72,7 @@ def summary(scene: Scene, backend: str = "auto", end_time: float | None = None
         c0=init.c0, c0_from="fluid.c0" if fluid.c0 > 0 else "coef_sound",
         dt=dt, dt_adaptive=adaptive, steps=math.ceil(t_end / dt),
         dt_bound=None if not adaptive else
-        "CFL h / c0" if dt == init.cfl * init.h / init.c0 else "0.125 h^2 / nu",
+        "CFL h / c0" if dt == init.cfl * init.h / init.c0 else "CFL 0.5 h^2 / nu",
         frames=on_grid + off_grid)  # (a run writes a frame at an end off the output times)
     return facts
 

@@ -208,7 +208,8 @@ class SimulationConfig(_Model):
         "integrates) or 'verlet' (DualSPHysics' Verlet scheme for Newtonian water: v and rho "
         "leap over two steps from the derivatives of the middle one, x += dt v + dt^2 a / 2, "
         "an Euler step every verlet_steps steps; one neighbour sweep per step instead of two. "
-        "Needs xsph_eps = 0, correction = 0, merge and stick off, density_update = 'seed'.",
+        "Needs xsph_eps = 0, correction = 0, merge and stick off, viscosity = 0, "
+        "density_update = 'seed'.",
     )
     verlet_steps: integer(ge=1, le=2**31 - 1) = _f(  # the core's int
         40, "Verlet: an Euler step every N steps (the first included), which keeps the "
@@ -438,7 +439,9 @@ class FluidConfig(_Model):
         0.0, "Kinematic viscosity nu (m^2/s) of the fluid: a physical viscosity (Monaghan "
         "2005), the same at any dp and time step, unlike XSPH's per-step smoothing; water "
         "1e-6, olive oil ~1e-4, honey ~1e-2 (nu = dynamic viscosity / rho0). Walls see it "
-        "(no-slip). The adaptive step is at most 0.125 h^2 / nu. 0 = off.")
+        "(no-slip). The adaptive step is at most CFL 0.5 h^2 / nu (0.1 h^2 / nu at the "
+        "default CFL). Needs simulation.integrator = 'euler' (the Verlet leapfrog is unstable "
+        "for a viscous term). 0 = off.")
     density_diffusion: Fraction = _f(
         0.0, "Delta-SPH (Molteni-Colagrossi) density diffusion coefficient delta (1); 0 = off."
     )
@@ -576,7 +579,8 @@ class Scene(_Model):
     @model_validator(mode="after")
     def _integrator_fits(self):
         """The Verlet step is one neighbour sweep: nothing may need the second (XSPH, the
-        connection correction, merging, stick) or integrate rho in it (symplectic)."""
+        connection correction, merging, stick) or integrate rho in it (symplectic); and its
+        leapfrog is unstable for a physical viscosity."""
         if self.simulation.integrator != "verlet":
             return self
 
@@ -591,6 +595,11 @@ class Scene(_Model):
                    sim.density_update)
         if self.domain.stick:
             refuse("domain.stick", "false (fluid-wall connections)", True)
+        if fluid.viscosity > 0.0:  # a diffusion term: the leapfrog amplifies it at any step
+            raise _at("fluid.viscosity", "simulation.integrator = 'verlet' cannot run a "
+                      "viscosity (its leapfrog is unstable for a diffusion term at any step): "
+                      f"expected 0, got {show_value(fluid.viscosity)}; use integrator = 'euler' "
+                      "with density_update = 'symplectic'")
         for key, off in (("xsph_eps", 0.0), ("correction", 0.0), ("merge", False)):
             if getattr(fluid, key) != off and any(getattr(s, key) is None for s in fluid.shapes):
                 refuse(f"fluid.{key}", show_value(off), getattr(fluid, key))

@@ -117,12 +117,19 @@ def resolve_backend(backend: str) -> str:
     return backend
 
 
+# The viscous bound's factor: an adaptive step is at most CFL VISCOUS_STEP h^2 / nu (0.1 h^2 /
+# nu at the default CFL 0.2; the core's time_step.h). The explicit step is unstable above
+# about VISCOUS_LIMIT h^2 / nu (h = 1.5 dp: the lattice operator's largest eigenvalue).
+VISCOUS_STEP = 0.5
+VISCOUS_LIMIT = 0.115
+
+
 def adaptive_step_limit(initial) -> float:
-    """The longest adaptive step (s): CFL h / c0 and, with a viscosity nu, 0.125 h^2 / nu
-    (the core's time_step.h)."""
+    """The longest adaptive step (s): CFL h / c0 and, with a viscosity nu,
+    CFL 0.5 h^2 / nu (the core's time_step.h)."""
     dt = initial.cfl * initial.h / initial.c0
     if initial.viscosity > 0.0:
-        dt = min(dt, 0.125 * initial.h**2 / initial.viscosity)
+        dt = min(dt, initial.cfl * VISCOUS_STEP * initial.h**2 / initial.viscosity)
     return dt
 
 
@@ -137,19 +144,27 @@ def time_step_collapse(initial, dt: float) -> str | None:
     if dt >= floor:
         return None
     return (f"the time step collapsed to {dt:.3g} s, under 1% of the longest adaptive step "
-            f"{100.0 * floor:.3g} s (CFL h / c0{', 0.125 h^2 / nu' * (initial.viscosity > 0)}):"
+            f"{100.0 * floor:.3g} s (CFL h / c0{', CFL 0.5 h^2 / nu' * (initial.viscosity > 0)}):"
             f" a local blow-up")
 
 
 def fixed_step_warning(initial) -> str | None:
     """A one-line warning when a fixed time step exceeds the acoustic limit h / c0 (CFL
-    number 1), where an explicit WCSPH step cannot be stable; else None."""
+    number 1), where an explicit WCSPH step cannot be stable, or, with a viscosity, the
+    explicit viscous limit VISCOUS_LIMIT h^2 / nu; else None."""
     limit = initial.h / initial.c0
-    if initial.dt_fixed <= limit:
-        return None
-    return (f"simulation.dt = {initial.dt_fixed:.3g} s is {initial.dt_fixed / limit:.3g}x the "
-            f"acoustic limit h / c0 = {limit:.3g} s: an explicit WCSPH step that long is "
-            f"unstable (set simulation.dt = 0 for the adaptive CFL step)")
+    if initial.dt_fixed > limit:
+        return (f"simulation.dt = {initial.dt_fixed:.3g} s is {initial.dt_fixed / limit:.3g}x "
+                f"the acoustic limit h / c0 = {limit:.3g} s: an explicit WCSPH step that long "
+                f"is unstable (set simulation.dt = 0 for the adaptive CFL step)")
+    if initial.viscosity > 0.0 and initial.dt_fixed > 0.0:
+        limit = VISCOUS_LIMIT * initial.h**2 / initial.viscosity
+        if initial.dt_fixed > limit:
+            return (f"simulation.dt = {initial.dt_fixed:.3g} s is {initial.dt_fixed / limit:.3g}x "
+                    f"the explicit viscous limit {VISCOUS_LIMIT} h^2 / nu = {limit:.3g} s "
+                    f"(fluid.viscosity): the viscous term grows instead of damping (set "
+                    f"simulation.dt = 0 for the adaptive step, which keeps under it)")
+    return None
 
 
 def precision_warning(initial) -> str | None:
@@ -189,7 +204,7 @@ def step_count_warning(initial, start: float, end_time: float) -> str | None:
     else:
         dt = adaptive_step_limit(initial)
         bound = ("CFL h / c0" if dt == initial.cfl * initial.h / initial.c0
-                 else "0.125 h^2 / nu (fluid.viscosity)")
+                 else "CFL 0.5 h^2 / nu (fluid.viscosity)")
         steps, why = span / dt, (
             f"{span:g} s of simulated time at an adaptive step of at most {bound} = "
             f"{dt:.3g} s (c0 = {initial.c0:.3g} m/s)")

@@ -180,18 +180,20 @@ TEST(MomentumFormulas, PhysicalViscosityIsCentralAndAntisymmetric) {
   EXPECT_LT(norm(a), 1e-6f * p.mass * std::fabs(float(f)) * 30.0f * float(r2) / float(den));
 }
 
-// The viscous step bound: an adaptive step is at most 0.125 h^2 / nu (fixed steps are kept).
+// The viscous step bound: an adaptive step is at most CFL 0.5 h^2 / nu (fixed steps are kept).
 TEST(TimeStepFormulas, ViscousDiffusionBoundsTheAdaptiveStep) {
   SphParams p = water();
   const TimeStepRule rule{0.0, 0.2};
   const double acoustic = 0.2 * p.h / p.c0;
   EXPECT_NEAR(next_time_step(p, rule, 1e30f), acoustic, 1e-9 * acoustic);
-  p.nu = 1.0f;  // 0.125 h^2 / nu well under CFL h / c0
-  const double dt_nu = 0.125 * double(p.h) * p.h / 1.0;
+  p.nu = 1.0f;  // CFL 0.5 h^2 / nu well under CFL h / c0
+  const double dt_nu = 0.2 * 0.5 * double(p.h) * p.h / 1.0;
   ASSERT_LT(dt_nu, acoustic);
   EXPECT_NEAR(next_time_step(p, rule, 1e30f), dt_nu, 1e-9 * dt_nu);
   EXPECT_NEAR(initial_time_step(p, rule), dt_nu, 1e-9 * dt_nu);
   EXPECT_DOUBLE_EQ(next_time_step(p, TimeStepRule{1e-3, 0.2}, 1e30f), 1e-3);
+  // It takes the CFL number: a smaller CFL shortens it too.
+  EXPECT_NEAR(next_time_step(p, TimeStepRule{0.0, 0.05}, 1e30f), dt_nu / 4, 1e-9 * dt_nu);
 }
 
 // Connection control (connections_takahashi2016.h): a connection between two materials
@@ -500,8 +502,10 @@ class Reference {
   TimeStepRule rule_;
   size_t nf_ = 0;
   double h_, c0_, rho0_, m_;
-  // The viscous diffusion bound of an adaptive step, 0.125 h^2 / nu (none without nu).
-  double nu_bound() const { return p_.nu > 0.0f ? 0.125 * h_ * h_ / double(p_.nu) : 1e300; }
+  // The viscous diffusion bound of an adaptive step, CFL 0.5 h^2 / nu (none without nu).
+  double nu_bound() const {
+    return p_.nu > 0.0f ? rule_.cfl * 0.5 * h_ * h_ / double(p_.nu) : 1e300;
+  }
   RefState s_;
 };
 
@@ -724,7 +728,6 @@ TEST(StepReference, VerletStepsMatchTheReference) {
   Scene sc = cluster_scene(13, 4, 4, 3, true);
   sc.p.alpha = 0.05f;
   sc.p.delta = 0.1f;
-  sc.p.nu = 2e-4f;
   sc.p.verlet = 1;
   sc.p.verlet_steps = 40;
   sc.p.materials[0] = sc.p.materials[1] = Material{0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0};

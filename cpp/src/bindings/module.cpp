@@ -121,14 +121,14 @@ class Solver {
     }
     set_material_flags(p);
     if (p.verlet) {  // a one-sweep step: nothing may need the second sweep
-      bool second_sweep = p.symplectic_density || p.stick || p.merging;
+      bool second_sweep = p.symplectic_density || p.stick || p.merging || p.nu > 0.0f;
       for (int m = 0; m < p.n_materials; ++m)
         second_sweep =
             second_sweep || p.materials[m].xsph_eps > 0.0f || p.materials[m].correction > 0.0f;
       if (second_sweep)
         throw InputError(
-            "the Verlet integrator is for Newtonian fluid: no XSPH, connections, stick, merging "
-            "or symplectic density");
+            "the Verlet integrator is for Newtonian fluid: no XSPH, connections, stick, merging, "
+            "viscosity (its leapfrog is unstable for it) or symplectic density");
     }
     p.n_fluid = static_cast<uint32_t>(nf);
     p.n_owned = p.n_fluid;

@@ -503,18 +503,17 @@ def _conservation(r: dict, rel: str) -> str:
 
 def _viscous_shear(r: dict, rel: str) -> str:
     runs = r["runs"]
+    lattice = [viscous_shear.lattice_operator_ratio(x["h"] / x["dp"], x["particles_across"])
+               for x in runs]
     rows = [[f"{x['dp']:g}", str(x["particles_across"]), f"{x['fluid']:,}", str(x["steps"]),
-             f"{x['rate']:.3f}", f"{x['rate_expected']:.3f}", f"{x['rate_ratio']:.3f}",
-             f"{x['wall_s']:.0f} s" + _stopped(x)] for x in runs]
+             f"{x['rate']:.3f}", f"{x['rate_expected']:.3f}", f"**{x['rate_ratio']:.3f}**",
+             f"{op:.3f}", f"{x['wall_s']:.0f} s" + _stopped(x)] for x, op in zip(runs, lattice)]
     last = runs[-1]
-    errs = [abs(x["rate_ratio"] - 1.0) for x in runs]
-    order = ""
-    if len(runs) > 1 and errs[0] > 0 and errs[-1] > 0:
-        p = np.log(errs[0] / errs[-1]) / np.log(runs[-1]["particles_across"]
-                                                / runs[0]["particles_across"])
-        order = (f" The rate's error falls from {_pct(errs[0])} to {_pct(errs[-1])} as the "
-                 f"channel goes from {runs[0]['particles_across']} to "
-                 f"{last['particles_across']} particles across: order {p:.1f} in dp.")
+    hf = last["h"] / last["dp"]
+    wide = {f: viscous_shear.lattice_operator_ratio(f, last["particles_across"])
+            for f in (2.0, 3.0)}
+    ratios = ", ".join(f"{x['rate_ratio']:.3f}" for x in runs)
+    across = ", ".join(str(x["particles_across"]) for x in runs)
     return "\n".join([
         "## 6. Viscous shear layer: the physical viscosity against Stokes' decay",
         "",
@@ -526,18 +525,31 @@ def _viscous_shear(r: dict, rel: str) -> str:
         "viscosity. The profile's sin(2 pi z / L) mode decays as exp(-nu k^2 t), "
         "k = 2 pi / L, whatever the square wave's faster modes do; its amplitude is "
         "projected from v_x in the channel's middle (away from its ends and side walls) and "
-        f"its rate fitted over t in [{r['fit_from']:g}, 0.05] s.",
+        f"its rate fitted over t in [{r['fit_from']:g}, 0.05] s. The last column is what "
+        "the discrete term itself gives in the interior: its SPH sum on an unbounded cubic "
+        "lattice in this flow, divided by nu laplacian(v) (no walls, no disorder; "
+        "`viscous_shear.lattice_operator_ratio`).",
         "",
         _table(["dp (m)", "particles across L", "fluid", "steps", "rate (1/s)",
-                "nu k^2 (1/s)", "rate / nu k^2", "wall"], rows),
+                "nu k^2 (1/s)", "rate / nu k^2", "lattice operator / nu laplacian", "wall"],
+               rows),
         "",
         _images(r, rel),
         "",
-        f"**What it shows.** At the finest resolution the decay rate is "
-        f"{last['rate_ratio']:.3f} of Stokes' nu k^2.{order} The shortfall at coarse "
-        "resolution is largest where the no-slip condition is least exact: it comes from "
-        "the wall particles' zero velocity in the same pair term, whose kernel sum is cut "
-        "by the wall; it shrinks as dp does (the table).",
+        f"**What it shows.** The measured decay rate rises toward Stokes' with resolution "
+        f"({ratios} of nu k^2 at {across} particles "
+        f"across), but this is not a convergence to the exact rate: at a fixed h = "
+        f"{hf:g} dp the SPH sum of the viscous term carries an error of its own that does "
+        f"not vanish with dp (the lattice column levels off at {lattice[-1]:.3f}), and "
+        "shrinks only as h / dp grows (at "
+        f"{last['particles_across']} across: {wide[2.0]:.3f} at h = 2 dp, {wide[3.0]:.3f} at "
+        "3 dp; the term's factor 2 (d + 2) = 10 is right in the continuum limit). The "
+        "coarse runs fall short of the lattice value by the walls' share (the no-slip "
+        "condition comes from the wall particles' zero velocity in the same pair term, whose "
+        "kernel sum the wall cuts); the finest run decays faster than the lattice operator "
+        "alone would, for a reason not isolated here (its particles leave the lattice as "
+        "the layers shear past each other, and the lattice number is for particles on it). "
+        "Read the table as: with h = 1.5 dp the viscosity acts as about 0.86-0.96 of nu.",
     ])
 
 

@@ -31,6 +31,29 @@ def mode_amplitude(x: np.ndarray, v: np.ndarray, box_min, box_max) -> float:
     return float((v[inner, 0] * mode).sum() / (mode * mode).sum())
 
 
+def lattice_operator_ratio(h_factor: float, per_wavelength: float) -> float:
+    """The viscous term's SPH sum at a particle of an unbounded cubic lattice (spacing dp,
+    h = h_factor dp) in the shear flow v = (sin(k z), 0, 0), k = 2 pi / (per_wavelength dp),
+    divided by nu laplacian(v) = -nu k^2 sin(k z): what the discrete operator gives in the
+    interior, walls and disorder aside (wcsph_pair.h's term, Wendland C2, the 0.01 h^2)."""
+    h = float(h_factor)  # in units of dp
+    reach = int(np.ceil(2.0 * h))
+    g = np.arange(-reach, reach + 1, dtype=np.float64)
+    x = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)  # x_j - x_i
+    r = np.linalg.norm(x, axis=1)
+    x, r = x[(r > 0) & (r < 2.0 * h)], r[(r > 0) & (r < 2.0 * h)]
+    q = r / h
+    grad = -5.0 * 21.0 / (16.0 * np.pi * h**5) * (1.0 - q / 2.0) ** 3  # grad_i W = x_ij grad
+    k = 2.0 * np.pi / per_wavelength
+    z0 = np.pi / (2.0 * k)  # sin(k z0) = 1
+    v_ij_x = 1.0 - np.sin(k * (z0 + x[:, 2]))  # v_i - v_j, x component
+    x_ij = -x
+    vx = v_ij_x * x_ij[:, 0]
+    # a_i = -sum_j m (-10 nu vx / (rho (r^2 + 0.01 h^2))) grad x_ij, m = rho = nu = 1
+    a_x = (10.0 * vx / (r**2 + 0.01 * h * h) * grad * x_ij[:, 0]).sum()
+    return float(a_x / -(k * k))
+
+
 def fitted_rate(t, amplitude, t_from: float = FIT_FROM) -> float:
     """-d ln(amplitude) / dt, least squares over t >= t_from."""
     t, a = np.asarray(t, float), np.asarray(amplitude, float)
@@ -88,12 +111,16 @@ def plot(result: dict, settings: common.Settings) -> list[str]:
     ax1.set(xlabel="t (s)", ylabel="amplitude / (4 U / pi)",
             title="the sin(2 pi z / L) mode of v_x")
     n_across = [r["particles_across"] for r in result["runs"]]
-    err = [abs(r["rate_ratio"] - 1.0) for r in result["runs"]]
-    ax2.loglog(n_across, err, "o-", label="|rate / (nu k^2) - 1|")
-    ref = err[0] * n_across[0] / np.array(n_across, float)
-    ax2.loglog(n_across, ref, "k:", lw=1, label="first order")
-    ax2.set(xlabel="particles across the channel (L / dp)", ylabel="relative error of the rate",
-            title="convergence")
+    h_factor = r["h"] / r["dp"]
+    ax2.semilogx(n_across, [x["rate_ratio"] for x in result["runs"]], "o-",
+                 label="measured decay rate / (nu k^2)")
+    fine = np.geomspace(min(n_across), max(n_across), 20)
+    for f, style in ((h_factor, "k--"), (3.0, "k:")):
+        ax2.semilogx(fine, [lattice_operator_ratio(f, n) for n in fine], style, lw=1,
+                     label=f"lattice operator / (nu laplacian), h = {f:g} dp")
+    ax2.axhline(1.0, color="0.6", lw=0.8)
+    ax2.set(xlabel="particles across the channel (L / dp)", ylabel="ratio to Stokes",
+            title="the rate against the discrete operator")
     for ax in (ax1, ax2):
         ax.legend(fontsize=7)
     return [common.save_figure(fig, settings, NAME)]
