@@ -11,7 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import CASES, common, conservation, dam_break, drops, pyramid, still_water, viscous_shear
+from . import (CASES, common, conservation, dam_break, drops, pyramid, still_water, viscous_shear,
+               viscous_spread)
 
 
 def _pct(v, digits: int = 1, sign: bool = False) -> str:
@@ -553,6 +554,44 @@ def _viscous_shear(r: dict, rel: str) -> str:
     ])
 
 
+def _viscous_spread(r: dict, rel: str) -> str:
+    runs = r["runs"]
+    marks = [t for t in (0.5, 1.0, 2.0, 5.0) if any(abs(t - u) < 1e-6 for u in
+                                                     runs[0]["series"]["t"])]
+
+    def at(x: dict, t: float) -> str:
+        ts = x["series"]["t"]
+        k = min(range(len(ts)), key=lambda i: abs(ts[i] - t))
+        return f"{x['front_ratio'][k]:.3f}" if abs(ts[k] - t) < 1e-6 else ""
+
+    rows = [[f"{x['dp']:g}", f"{x['fluid']:,}", str(x["steps"]), *[at(x, t) for t in marks],
+             _pct(x["max_abs_error_late"]) if x["max_abs_error_late"] is not None else "",
+             f"{x['exponent']:.3f}" if x["exponent"] is not None else "",
+             f"{x['thickness_end_dp']:.1f}", f"{x['reynolds_end']:.2g}",
+             f"{x['wall_s']:.0f} s" + _stopped(x)] for x in runs]
+    last = runs[-1]
+    return "\n".join([
+        "## 7. Viscous spreading: a viscous gravity current against Huppert (1982)",
+        "",
+        "Beyond the paper: `fluid.viscosity` with a free surface and a no-slip floor. "
+        f"`scenes/viscous_spread.toml`: a ball of liquid (radius 0.1 m, nu = {last['nu']:g} "
+        "m^2/s, c = 0, no XSPH) resting on the floor slumps and spreads; once the current is "
+        "thin and slow (lubrication) its front follows Huppert's similarity solution for a "
+        f"constant volume, r_N = {r['eta_n']:.3f} (g V^3 t / (3 nu))^(1/8), V = N dp^3. The "
+        "front: the largest distance from the ball's axis of a particle with 3 or more "
+        "neighbours within 2h. Columns: front / r_N at the times given, the largest "
+        f"|front / r_N - 1| for t >= {r['fit_from']:g} s, the exponent of r ~ t^a fitted there "
+        "(Huppert: 1/8 = 0.125), and at the end the current's mean thickness V / (pi r^2) in "
+        "particle spacings and its Reynolds number (front speed x thickness / nu).",
+        "",
+        _table(["dp (m)", "fluid", "steps", *[f"t = {t:g} s" for t in marks],
+                f"max err t >= {r['fit_from']:g}", "exponent", "thickness (dp)", "Re",
+                "wall"], rows),
+        "",
+        _images(r, rel),
+    ])
+
+
 SECTIONS = {
     dam_break.NAME: _dam_break,
     still_water.NAME: _still_water,
@@ -560,6 +599,7 @@ SECTIONS = {
     pyramid.NAME: _pyramid,
     conservation.NAME: _conservation,
     viscous_shear.NAME: _viscous_shear,
+    viscous_spread.NAME: _viscous_spread,
 }
 
 
@@ -593,7 +633,8 @@ def write(out: Path, doc: Path) -> None:
         "The physics measured against reference data (issue 5): the dam break against "
         "Martin & Moyce, still water against hydrostatics, the paper's behaviours as "
         "numbers, conservation and the energy budget, and the physical viscosity against "
-        "Stokes' decay of a shear layer. **Generated** by `make validate` "
+        "Stokes' decay of a shear layer and Huppert's viscous gravity current. "
+        "**Generated** by `make validate` "
         "(`python -m vesph.validate`) from the JSON results in "
         f"[`{rel}/`]({rel}/) (one file per case, every measured series included); do not "
         "edit by hand.",

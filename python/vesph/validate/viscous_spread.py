@@ -1,0 +1,111 @@
+"""Viscous spreading (fluid.viscosity with a free surface and a no-slip floor; beyond the
+paper): scenes/viscous_spread.toml, a ball of liquid with nu = 0.05 m^2/s resting on the
+floor, slumps into an axisymmetric viscous gravity current. Once it is thin (lubrication:
+Reynolds number << 1) its front follows Huppert's (1982, J. Fluid Mech. 121) similarity
+solution for a constant volume V,
+
+    r_N(t) = 0.894 (g V^3 t / (3 nu))^(1/8),
+
+0.894 = (1024 / (81 pi^3))^(1/8) from h^3 ~ (1 - r^2 / r_N^2) and the volume. The front is
+the largest distance from the ball's axis of a particle with at least 3 neighbours within
+2h (a detached droplet is not the current); V = N dp^3, the lattice's volume. Measured: the
+front against r_N over time, and the spreading exponent d ln r / d ln t fitted over
+t >= 1 s against 1/8."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import common
+
+NAME = "viscous_spread"
+TITLE = "Viscous spreading: a viscous gravity current against Huppert (1982)"
+ETA_N = (1024.0 / (81.0 * np.pi**3)) ** 0.125  # 0.8939
+RESOLUTIONS = {"quick": (0.01,), "full": (0.005, 0.0035, 0.0025)}
+TIMES = {"quick": (0.25, 0.5, 0.75, 1.0),
+         "full": (0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0)}
+FIT_FROM = 1.0
+
+
+def huppert_front(t, volume: float, nu: float, g: float = common.G):
+    """Huppert's r_N(t) (m) for a constant volume (m^3) of kinematic viscosity nu."""
+    return ETA_N * (g * volume**3 * np.asarray(t, float) / (3.0 * nu)) ** 0.125
+
+
+def front_radius(x: np.ndarray, axis_xy, radius: float) -> float:
+    """The largest distance from the vertical axis through axis_xy of a particle with at
+    least 3 neighbours within `radius` (only the outer particles are counted)."""
+    r = np.hypot(x[:, 0] - axis_xy[0], x[:, 1] - axis_xy[1])
+    outer = np.flatnonzero(r > 0.8 * r.max())
+    counts = common.neighbour_counts(x, radius, subset=outer)
+    held = outer[counts >= 3]
+    return float(r[held].max()) if len(held) else float("nan")
+
+
+def run_one(dp: float, settings: common.Settings) -> dict:
+    sc = common.scene(NAME, {"simulation.dp": dp})
+    nu = sc.fluid.viscosity
+    centre = sc.fluid.shapes[0].center
+    times = TIMES[settings.mode]
+    with common.Timer() as timer:
+        sim = common.simulation(sc, settings)
+        h = sim.initial.h
+
+        def measure(s):
+            x = s.positions().astype(np.float64)
+            return {"front": front_radius(x, centre, 2.0 * h), "top": float(x[:, 2].max()),
+                    "v_max": float(np.abs(s.velocities()).max())}
+
+        series, stopped = common.sample(sim, np.array(times), measure)
+    info = common.run_info(sim, timer.s)
+    volume = sim.initial_fluid_count * dp**3
+    t = np.array(series["t"])
+    ref = huppert_front(t, volume, nu)
+    ratio = np.array(series["front"]) / ref
+    late = t >= FIT_FROM - 1e-9
+    exponent = (float(np.polyfit(np.log(t[late]), np.log(np.array(series["front"])[late]), 1)[0])
+                if late.sum() >= 3 else None)
+    # The Reynolds number of the current at the end: front speed x mean thickness / nu.
+    speed = ETA_N * 0.125 * (common.G * volume**3 / (3.0 * nu)) ** 0.125 * t[-1] ** -0.875
+    thickness = volume / (np.pi * series["front"][-1] ** 2)
+    out = {**info, "stopped": stopped, "nu": nu, "volume": volume,
+           "front_huppert": common.round_series(ref.tolist()),
+           "front_ratio": common.round_series(ratio.tolist(), 4),
+           "max_abs_error_late": float(np.abs(ratio[late] - 1.0).max()) if late.any() else None,
+           "exponent": exponent, "thickness_end_dp": float(thickness / dp),
+           "reynolds_end": float(speed * thickness / nu),
+           "series": {k: common.round_series(v) for k, v in series.items()}}
+    settings.log(f"  viscous spread dp={dp}: N={info['fluid']}, front / Huppert "
+                 + ", ".join(f"{r:.3f}" for r in ratio)
+                 + (f", exponent {exponent:.3f}" if exponent is not None else "")
+                 + f", {timer.s:.1f} s")
+    return out
+
+
+def run(settings: common.Settings) -> dict:
+    with common.Timer() as timer:
+        runs = [run_one(dp, settings) for dp in RESOLUTIONS[settings.mode]]
+    return common.finish(NAME, settings, timer.s, runs[0]["device"], plot, runs=runs,
+                         fit_from=FIT_FROM, eta_n=ETA_N)
+
+
+def plot(result: dict, settings: common.Settings) -> list[str]:
+    plt = common.pyplot()
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.2))
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for n, r in enumerate(result["runs"]):
+        c = colors[n % len(colors)]
+        t = np.array(r["series"]["t"], float)
+        ax1.loglog(t, r["series"]["front"], "o-", ms=3, color=c, label=f"dp = {r['dp']:g}")
+        ax2.semilogx(t, r["front_ratio"], "o-", ms=3, color=c, label=f"dp = {r['dp']:g}")
+    r = result["runs"][-1]
+    tt = np.geomspace(0.2, max(r["series"]["t"]), 50)
+    ax1.loglog(tt, huppert_front(tt, r["volume"], r["nu"]), "k:", lw=1.5,
+               label="Huppert: 0.894 (g V^3 t / 3 nu)^(1/8)")
+    ax1.set(xlabel="t (s)", ylabel="front radius (m)", title="viscous gravity current")
+    ax2.axhline(1.0, color="k", lw=0.8)
+    ax2.axvline(result["fit_from"], color="0.6", lw=0.8)
+    ax2.set(xlabel="t (s)", ylabel="front / Huppert", title="front against the similarity solution")
+    for ax in (ax1, ax2):
+        ax.legend(fontsize=7)
+    return [common.save_figure(fig, settings, NAME)]
