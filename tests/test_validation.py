@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 import vesph
-from vesph.validate import common, conservation, dam_break, still_water, viscous_shear
+from vesph.validate import (common, conservation, dam_break, still_water, viscous_shear,
+                            viscous_spread)
 
 QUICK = common.Settings(mode="quick", backend="cpu", threads=2, out=None, plots=False)
 
@@ -169,12 +170,26 @@ def test_viscous_term_tends_to_nu_laplacian_as_h_over_dp_grows():
     assert ratio(3.0, 80) > 0.98
 
 
+@pytest.mark.slow
+def test_viscous_spread_front_near_huppert_at_first():
+    """The viscous gravity current at dp = 0.01 (4,224 particles) to t = 1 s: its front is
+    within 5% of Huppert's r_N at t = 0.5 s (measured 0.99) and within 15% at 1 s
+    (measured 1.075: it runs ahead of r_N later, at every resolution: VALIDATION.md
+    section 7, open), and it keeps spreading."""
+    r = viscous_spread.run_one(0.01, QUICK)
+    ratio = dict(zip(np.round(r["series"]["t"], 2), r["front_ratio"]))
+    assert ratio[0.5] == pytest.approx(1.0, abs=0.05)
+    assert ratio[1.0] == pytest.approx(1.0, abs=0.15)
+    assert np.all(np.diff(r["series"]["front"]) > 0)
+    assert r["stopped"] is None and r["reynolds_end"] < 0.1
+
+
 def test_results_file_and_report(tmp_path):
     # The JSON of a case is valid and the report names the mode and backend it came from.
     from vesph.validate import CASES, report
 
     assert set(CASES) == {"dam_break", "still_water", "drops", "pyramid", "conservation",
-                          "viscous_shear"}
+                          "viscous_shear", "viscous_spread"}
     settings = common.Settings(mode="quick", backend="cpu", threads=1, out=tmp_path / "v",
                                plots=False)
     result = conservation.momentum_run("c=0, eps=0.5", settings, t_end=0.02)

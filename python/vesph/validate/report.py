@@ -556,13 +556,14 @@ def _viscous_shear(r: dict, rel: str) -> str:
 
 def _viscous_spread(r: dict, rel: str) -> str:
     runs = r["runs"]
-    marks = [t for t in (0.5, 1.0, 2.0, 5.0) if any(abs(t - u) < 1e-6 for u in
+    marks = [t for t in (0.5, 1.0, 2.0, 5.0) if any(abs(t - u) < 1e-3 for u in
                                                      runs[0]["series"]["t"])]
 
     def at(x: dict, t: float) -> str:
         ts = x["series"]["t"]
         k = min(range(len(ts)), key=lambda i: abs(ts[i] - t))
-        return f"{x['front_ratio'][k]:.3f}" if abs(ts[k] - t) < 1e-6 else ""
+        q = x["front_ratio"][k]
+        return f"{q:.3f}" if abs(ts[k] - t) < 1e-3 and q is not None else ""
 
     rows = [[f"{x['dp']:g}", f"{x['fluid']:,}", str(x["steps"]), *[at(x, t) for t in marks],
              _pct(x["max_abs_error_late"]) if x["max_abs_error_late"] is not None else "",
@@ -589,7 +590,48 @@ def _viscous_spread(r: dict, rel: str) -> str:
                 "wall"], rows),
         "",
         _images(r, rel),
+        "",
+        _spread_findings(r),
     ])
+
+
+def _spread_findings(r: dict) -> str:
+    runs = r["runs"]
+    t = runs[0]["series"]["t"]
+    first_late = next(k for k, u in enumerate(t) if u >= r["fit_from"] - 1e-9)
+    at1 = [x["front_ratio"][first_late] for x in runs]
+    ends = [(x["t_end_measured"], x["front_ratio"][x["series"]["t"].index(
+        min(x["series"]["t"], key=lambda u: abs(u - x["t_end_measured"])))]) for x in runs]
+    spread = max(max(abs(a - b) for a, b in zip(x["front_ratio"], y["front_ratio"])
+                     if a is not None and b is not None)
+                 for x in runs for y in runs)
+    exps = [x["exponent"] for x in runs if x["exponent"] is not None]
+    dps = ", ".join(f"{x['dp']:g}" for x in runs)
+    ahead = [q for _, q in ends]
+    res = [x["reynolds_end"] for x in runs]
+    thick = [x["thickness_end_dp"] for x in runs]
+    return (
+        f"**What it shows.** The front is behind Huppert's solution while the ball slumps "
+        f"(front / r_N {min(x['front_ratio'][0] for x in runs):.2f}-"
+        f"{max(x['front_ratio'][0] for x in runs):.2f} at t = {t[0]:.2g} s), crosses it "
+        f"({min(x['front_ratio'][1] for x in runs):.2f}-{max(x['front_ratio'][1] for x in runs):.2f}"
+        f" at t = {t[1]:.2g} s) and runs ahead of it, more and more: "
+        f"{min(at1):.2f}-{max(at1):.2f} at t = {t[first_late]:.2g} s, "
+        + " / ".join(f"{q:.2f}" for _, q in ends) + " at the last time measured ("
+        + " / ".join(f"{u:.2g}" for u, _ in ends)
+        + f" s; dp = {dps}); it spreads as "
+        f"t^{min(exps):.2f}-t^{max(exps):.2f} instead of t^(1/8). The three resolutions agree "
+        f"with each other to {spread:.3f} in front / r_N at every time, so this is not a "
+        f"resolution error, and the lubrication limit holds (Reynolds number "
+        f"{min(res):.2g}-{max(res):.2g}; the current {min(thick):.1f}-{max(thick):.1f} "
+        "particle spacings thick at the last time measured). A current that slips on its "
+        "floor spreads faster than t^(1/8) (the no-slip floor is what sets 1/8): the wall "
+        "particles' viscous term is not the full no-slip condition for a thin current "
+        "sheared hardest at the floor. **Not met**: with h = 1.5 dp and the walls' "
+        "dynamic boundary particles, vesph's viscous liquids spread too fast on a floor "
+        f"({100 * (min(ahead) - 1):.0f}-{100 * (max(ahead) - 1):.0f}% ahead at the end here); "
+        "the shear-layer case (section 6), whose decaying mode has no velocity at its "
+        "walls, does not show it. Open (docs/PHYSICS.md).")
 
 
 SECTIONS = {
@@ -617,7 +659,9 @@ def _tests_section() -> str:
         "round-off; linear momentum of the free collision conserved to 1e-6 of sum |m v| "
         "(measured 2.5e-7); the viscous shear layer's decay rate within 20% of Stokes' at "
         "20 particles across the channel (measured 0.86 nu k^2) and its error shrinking "
-        "from 10 to 20 (to 0.56 of it). The paper's drop behaviours (bounce, stick, "
+        "from 10 to 20 (to 0.56 of it); the viscous gravity current's front within 5% of "
+        "Huppert's at t = 0.5 s and 15% at 1 s (dp = 0.01; measured 0.99 and 1.075). "
+        "The paper's drop behaviours (bounce, stick, "
         "spreading with c) are asserted in `tests/test_physics.py` and not repeated.",
     ])
 

@@ -34,9 +34,10 @@ def huppert_front(t, volume: float, nu: float, g: float = common.G):
 
 def front_radius(x: np.ndarray, axis_xy, radius: float) -> float:
     """The largest distance from the vertical axis through axis_xy of a particle with at
-    least 3 neighbours within `radius` (only the outer particles are counted)."""
+    least 3 neighbours within `radius` (only the outermost tenth is counted: a stray
+    particle far out does not hide the front)."""
     r = np.hypot(x[:, 0] - axis_xy[0], x[:, 1] - axis_xy[1])
-    outer = np.flatnonzero(r > 0.8 * r.max())
+    outer = np.flatnonzero(r >= np.percentile(r, 90.0))
     counts = common.neighbour_counts(x, radius, subset=outer)
     held = outer[counts >= 3]
     return float(r[held].max()) if len(held) else float("nan")
@@ -58,28 +59,41 @@ def run_one(dp: float, settings: common.Settings) -> dict:
 
         series, stopped = common.sample(sim, np.array(times), measure)
     info = common.run_info(sim, timer.s)
-    volume = sim.initial_fluid_count * dp**3
-    t = np.array(series["t"])
-    ref = huppert_front(t, volume, nu)
-    ratio = np.array(series["front"]) / ref
-    late = t >= FIT_FROM - 1e-9
-    exponent = (float(np.polyfit(np.log(t[late]), np.log(np.array(series["front"])[late]), 1)[0])
-                if late.sum() >= 3 else None)
-    # The Reynolds number of the current at the end: front speed x mean thickness / nu.
-    speed = ETA_N * 0.125 * (common.G * volume**3 / (3.0 * nu)) ** 0.125 * t[-1] ** -0.875
-    thickness = volume / (np.pi * series["front"][-1] ** 2)
-    out = {**info, "stopped": stopped, "nu": nu, "volume": volume,
-           "front_huppert": common.round_series(ref.tolist()),
-           "front_ratio": common.round_series(ratio.tolist(), 4),
-           "max_abs_error_late": float(np.abs(ratio[late] - 1.0).max()) if late.any() else None,
-           "exponent": exponent, "thickness_end_dp": float(thickness / dp),
-           "reynolds_end": float(speed * thickness / nu),
+    out = {**info, "stopped": stopped, "nu": nu,
+           "volume": sim.initial_fluid_count * dp**3,
            "series": {k: common.round_series(v) for k, v in series.items()}}
+    out.update(summarise(out))
+    ratio, exponent = out["front_ratio"], out["exponent"]
     settings.log(f"  viscous spread dp={dp}: N={info['fluid']}, front / Huppert "
-                 + ", ".join(f"{r:.3f}" for r in ratio)
+                 + ", ".join("-" if r is None else f"{r:.3f}" for r in ratio)
                  + (f", exponent {exponent:.3f}" if exponent is not None else "")
                  + f", {timer.s:.1f} s")
     return out
+
+
+def summarise(run: dict) -> dict:
+    """A run's measures from its series (dp, nu, volume, series): the front against
+    Huppert's at each time, the largest late error, the exponent fitted over t >= FIT_FROM,
+    and at the last time with a front the current's mean thickness (in dp) and Reynolds
+    number (Huppert's front speed x mean thickness / nu)."""
+    t = np.array(run["series"]["t"], float)
+    front = np.array([np.nan if f is None else f for f in run["series"]["front"]], float)
+    volume, nu, dp = run["volume"], run["nu"], run["dp"]
+    ref = huppert_front(t, volume, nu)
+    ratio = front / ref
+    late = (t >= FIT_FROM - 1e-9) & np.isfinite(front)
+    exponent = (float(np.polyfit(np.log(t[late]), np.log(front[late]), 1)[0])
+                if late.sum() >= 3 else None)
+    k = int(np.flatnonzero(np.isfinite(front))[-1])
+    speed = ETA_N * 0.125 * (common.G * volume**3 / (3.0 * nu)) ** 0.125 * t[k] ** -0.875
+    thickness = volume / (np.pi * front[k] ** 2)
+    return {"front_huppert": common.round_series(ref.tolist()),
+            "front_ratio": [None if not np.isfinite(v) else round(float(v), 4) for v in ratio],
+            "max_abs_error_late": float(np.nanmax(np.abs(ratio[late] - 1.0)))
+            if late.any() else None,
+            "exponent": exponent, "t_end_measured": float(t[k]),
+            "thickness_end_dp": float(thickness / dp),
+            "reynolds_end": float(speed * thickness / nu)}
 
 
 def run(settings: common.Settings) -> dict:
@@ -108,4 +122,5 @@ def plot(result: dict, settings: common.Settings) -> list[str]:
     ax2.set(xlabel="t (s)", ylabel="front / Huppert", title="front against the similarity solution")
     for ax in (ax1, ax2):
         ax.legend(fontsize=7)
+        ax.xaxis.set_minor_formatter(plt.NullFormatter())
     return [common.save_figure(fig, settings, NAME)]
