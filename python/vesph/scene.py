@@ -439,7 +439,8 @@ class FluidConfig(_Model):
         0.0, "Kinematic viscosity nu (m^2/s) of the fluid: a physical viscosity (Monaghan "
         "2005), the same at any dp and time step, unlike XSPH's per-step smoothing; water "
         "1e-6, olive oil ~1e-4, honey ~1e-2 (nu = dynamic viscosity / rho0). Walls see it "
-        "(no-slip, but only partly so far: docs/VALIDATION.md section 7). The adaptive step "
+        "(no-slip, but a current on a floor spreads as if it slipped: docs/VALIDATION.md "
+        "section 7). The adaptive step "
         "is at most CFL 0.5 h^2 / nu (0.1 h^2 / nu at the default CFL). Needs "
         "simulation.integrator = 'euler' (the Verlet leapfrog is unstable for a viscous "
         "term). 0 = off.")

@@ -608,14 +608,15 @@ def _spread_findings(r: dict) -> str:
     exps = [x["exponent"] for x in runs if x["exponent"] is not None]
     dps = ", ".join(f"{x['dp']:g}" for x in runs)
     ahead = [q for _, q in ends]
+    first = [x["front_ratio"][0] for x in runs]
+    second = [x["front_ratio"][1] for x in runs]
     res = [x["reynolds_end"] for x in runs]
     thick = [x["thickness_end_dp"] for x in runs]
     return (
         f"**What it shows.** The front is behind Huppert's solution while the ball slumps "
-        f"(front / r_N {min(x['front_ratio'][0] for x in runs):.2f}-"
-        f"{max(x['front_ratio'][0] for x in runs):.2f} at t = {t[0]:.2g} s), crosses it "
-        f"({min(x['front_ratio'][1] for x in runs):.2f}-{max(x['front_ratio'][1] for x in runs):.2f}"
-        f" at t = {t[1]:.2g} s) and runs ahead of it, more and more: "
+        f"(front / r_N {min(first):.2f}-{max(first):.2f} at t = {t[0]:.2g} s), crosses it "
+        f"({min(second):.2f}-{max(second):.2f} at t = {t[1]:.2g} s) and runs ahead of it, "
+        "more and more: "
         f"{min(at1):.2f}-{max(at1):.2f} at t = {t[first_late]:.2g} s, "
         + " / ".join(f"{q:.2f}" for _, q in ends) + " at the last time measured ("
         + " / ".join(f"{u:.2g}" for u, _ in ends)
@@ -624,14 +625,19 @@ def _spread_findings(r: dict) -> str:
         f"with each other to {spread:.3f} in front / r_N at every time, so this is not a "
         f"resolution error, and the lubrication limit holds (Reynolds number "
         f"{min(res):.2g}-{max(res):.2g}; the current {min(thick):.1f}-{max(thick):.1f} "
-        "particle spacings thick at the last time measured). A current that slips on its "
-        "floor spreads faster than t^(1/8) (the no-slip floor is what sets 1/8): the wall "
-        "particles' viscous term is not the full no-slip condition for a thin current "
-        "sheared hardest at the floor. **Not met**: with h = 1.5 dp and the walls' "
-        "dynamic boundary particles, vesph's viscous liquids spread too fast on a floor "
+        "particle spacings thick at the last time measured). The current spreads as if it "
+        "slipped on its floor (the no-slip floor is what sets 1/8): at t = 2 s (a CPU run at "
+        "dp = 0.01, not in the table) it is a flat pancake, 0.020-0.028 m of fluid volume "
+        "per area from r = 0.03 to 0.23 m with a blunt front at 0.25 m, where Huppert's dome "
+        "falls from 0.040 m at the "
+        "centre to 0 at 0.21 m. Giving the wall particles a no-slip velocity for the viscous "
+        "term (minus the Shepard mean of the fluid's, Adami et al. 2012; a CPU prototype, "
+        "not in the code) moved the front only a little (1.19 -> 1.14 of r_N at 2 s, the "
+        "exponent over [1, 2] s 0.28 -> 0.25): the walls are part of it, not the whole. "
+        "**Not met**: vesph's viscous liquids spread too fast on a floor "
         f"({100 * (min(ahead) - 1):.0f}-{100 * (max(ahead) - 1):.0f}% ahead at the end here); "
-        "the shear-layer case (section 6), whose decaying mode has no velocity at its "
-        "walls, does not show it. Open (docs/PHYSICS.md).")
+        "the shear-layer case (section 6), a flow without a free surface whose decaying mode "
+        "has no velocity at its walls, does not show it. Open (docs/PHYSICS.md).")
 
 
 SECTIONS = {
