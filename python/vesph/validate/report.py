@@ -637,7 +637,11 @@ def _spread_findings(r: dict) -> str:
         "**Not met**: vesph's viscous liquids spread too fast on a floor "
         f"({100 * (min(ahead) - 1):.0f}-{100 * (max(ahead) - 1):.0f}% ahead at the end here); "
         "the shear-layer case (section 6), a flow without a free surface whose decaying mode "
-        "has no velocity at its walls, does not show it. Open (docs/PHYSICS.md).")
+        "has no velocity at its walls, does not show it. A wider kernel is not the fix "
+        "either: with `simulation.h_factor = 2` (CPU, this repository's 2-core VM, "
+        "ebc05c0) the front stays within 3% of r_N from 1 s to 5 s at dp = 0.01, whose "
+        "kernel then spans the whole current's thickness, but at dp = 0.0075 it is 1.012 / "
+        "1.058 / 1.106 at 1 / 1.5 / 2 s, running ahead again. Open (docs/PHYSICS.md).")
 
 
 SECTIONS = {
