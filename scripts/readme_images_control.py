@@ -181,7 +181,7 @@ def honey_numbers(runs: Path) -> str:
     out = []
     for name in ("honey", "honey_runny"):
         tops = {t: np.nanmax(frame_at(runs / name, t)[2][:, 2]) for t in (0.5, 1.0, 1.5)}
-        nu = initial_sim(name).initial.viscosity
+        nu = run_json(runs / name)["scene"]["fluid"]["viscosity"]  # as the run recorded it
         out.append(f"nu = {nu:g}: top of the fluid " + ", ".join(
             f"{z * 100:.1f} cm at {t:g} s" for t, z in tops.items()))
     return "; ".join(out)

@@ -26,7 +26,7 @@ def summary(scene: Scene, backend: str = "auto", end_time: float | None = None
     from .simulation import (
         _available_ram,
         _core,
-        adaptive_step_limit,
+        adaptive_step_bound,
         memory_need,
         memory_refusal,
         resolve_backend,
@@ -61,7 +61,7 @@ def summary(scene: Scene, backend: str = "auto", end_time: float | None = None
         warnings.warn(msg, VesphWarning, stacklevel=2)
     walls = wall_count(scene)
     adaptive = init.dt_fixed <= 0
-    dt = adaptive_step_limit(init) if adaptive else init.dt_fixed
+    dt, bound = adaptive_step_bound(init) if adaptive else (init.dt_fixed, None)
     interval = sim.output_interval
     on_grid = math.floor(t_end / interval + 1e-9) + 1 if interval > 0 else 0
     off_grid = interval > 0 and abs(t_end / interval - round(t_end / interval)) > 1e-9
@@ -71,8 +71,7 @@ def summary(scene: Scene, backend: str = "auto", end_time: float | None = None
         obstacle_particles=init.boundary_count - walls, materials=len(init.materials),
         c0=init.c0, c0_from="fluid.c0" if fluid.c0 > 0 else "coef_sound",
         dt=dt, dt_adaptive=adaptive, steps=math.ceil(t_end / dt),
-        dt_bound=None if not adaptive else
-        "CFL h / c0" if dt == init.cfl * init.h / init.c0 else "CFL 0.5 h^2 / nu",
+        dt_bound=bound,
         frames=on_grid + off_grid)  # (a run writes a frame at an end off the output times)
     return facts
 

@@ -117,20 +117,26 @@ def resolve_backend(backend: str) -> str:
     return backend
 
 
-# The viscous bound's factor: an adaptive step is at most CFL VISCOUS_STEP h^2 / nu (0.1 h^2 /
-# nu at the default CFL 0.2; the core's time_step.h). The explicit step is unstable above
-# about VISCOUS_LIMIT h^2 / nu (h = 1.5 dp: the lattice operator's largest eigenvalue).
-VISCOUS_STEP = 0.5
+# The explicit viscous step is unstable above about VISCOUS_LIMIT h^2 / nu (h = 1.5 dp: the
+# lattice operator's largest eigenvalue); the adaptive step keeps under CFL f h^2 / nu, f the
+# core's viscous_step_factor (time_step.h: 0.1 h^2 / nu at the default CFL 0.2).
 VISCOUS_LIMIT = 0.115
 
 
-def adaptive_step_limit(initial) -> float:
-    """The longest adaptive step (s): CFL h / c0 and, with a viscosity nu,
-    CFL 0.5 h^2 / nu (the core's time_step.h)."""
+def adaptive_step_bound(initial) -> tuple[float, str]:
+    """The longest adaptive step (s) and the bound that sets it: CFL h / c0 or, with a
+    viscosity nu and when shorter, CFL 0.5 h^2 / nu (the core's time_step.h)."""
     dt = initial.cfl * initial.h / initial.c0
     if initial.viscosity > 0.0:
-        dt = min(dt, initial.cfl * VISCOUS_STEP * initial.h**2 / initial.viscosity)
-    return dt
+        dt_nu = initial.cfl * _core().viscous_step_factor * initial.h**2 / initial.viscosity
+        if dt_nu < dt:
+            return dt_nu, "CFL 0.5 h^2 / nu"
+    return dt, "CFL h / c0"
+
+
+def adaptive_step_limit(initial) -> float:
+    """The longest adaptive step (s): adaptive_step_bound's."""
+    return adaptive_step_bound(initial)[0]
 
 
 def time_step_collapse(initial, dt: float) -> str | None:
@@ -202,9 +208,9 @@ def step_count_warning(initial, start: float, end_time: float) -> str | None:
         steps, why = span / initial.dt_fixed, (
             f"{span:g} s of simulated time at simulation.dt = {initial.dt_fixed:.3g} s")
     else:
-        dt = adaptive_step_limit(initial)
-        bound = ("CFL h / c0" if dt == initial.cfl * initial.h / initial.c0
-                 else "CFL 0.5 h^2 / nu (fluid.viscosity)")
+        dt, bound = adaptive_step_bound(initial)
+        if bound != "CFL h / c0":
+            bound += " (fluid.viscosity)"
         steps, why = span / dt, (
             f"{span:g} s of simulated time at an adaptive step of at most {bound} = "
             f"{dt:.3g} s (c0 = {initial.c0:.3g} m/s)")

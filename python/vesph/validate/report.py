@@ -600,8 +600,9 @@ def _spread_findings(r: dict) -> str:
     t = runs[0]["series"]["t"]
     first_late = next(k for k, u in enumerate(t) if u >= r["fit_from"] - 1e-9)
     at1 = [x["front_ratio"][first_late] for x in runs]
-    ends = [(x["t_end_measured"], x["front_ratio"][x["series"]["t"].index(
-        min(x["series"]["t"], key=lambda u: abs(u - x["t_end_measured"])))]) for x in runs]
+    # (time, front / r_N) at each run's last time with a front
+    ends = [max((u, q) for u, q in zip(x["series"]["t"], x["front_ratio"]) if q is not None)
+            for x in runs]
     spread = max(max(abs(a - b) for a, b in zip(x["front_ratio"], y["front_ratio"])
                      if a is not None and b is not None)
                  for x in runs for y in runs)

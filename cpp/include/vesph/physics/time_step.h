@@ -21,10 +21,12 @@ struct TimeStepRule {
 // of this kernel's viscous term is unstable above about 0.115 h^2 / nu at h = 1.5 dp (the
 // largest eigenvalue of the lattice operator; measured: a viscous shear layer at 0.125,
 // Morris et al.'s 1997 bound, grows instead of decaying), so the bound takes the CFL number
-// like the others and a smaller CFL is the remedy for all of them.
+// like the others and a smaller CFL is the remedy for all of them. (Python reads the factor
+// from the core: simulation.adaptive_step_bound.)
+constexpr double kViscousStepFactor = 0.5;
 VESPH_HD inline double viscous_limit(const SphParams& p, const TimeStepRule& r, double dt) {
   if (!(p.nu > 0.0f)) return dt;
-  const double dt_nu = r.cfl * 0.5 * double(p.h) * p.h / p.nu;
+  const double dt_nu = r.cfl * kViscousStepFactor * double(p.h) * p.h / p.nu;
   return dt_nu < dt ? dt_nu : dt;
 }
 
