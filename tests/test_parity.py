@@ -45,9 +45,16 @@ CASES = {
     "wave_tank": {"simulation.dp": 0.02},
     "slime_stirred": {"simulation.dp": 0.02, "domain.obstacles.0.motion": {
         "angular_velocity": [0.0, 0.0, 6.0], "velocity": [0.0, 0.0, -0.5], "stop": 0.1}},
+    # Adami's walls (simulation.boundary = "adami"): with a viscosity (their no-slip
+    # velocity) and delta-SPH; on an oscillating paddle (its acceleration in the walls'
+    # pressure); with the Verlet step.
+    "viscous_spread": {"simulation.dp": 0.02},
+    "wave_tank_adami": {"simulation.dp": 0.02, "simulation.boundary": "adami"},
+    "dam_break_adami": {"simulation.dp": 0.01, "simulation.boundary": "adami"},
 }
 # Cases that are a scene with other settings.
-SCENE_OF = {"dam_break_verlet": "dam_break", "slime_stirred": "slime_ball"}
+SCENE_OF = {"dam_break_verlet": "dam_break", "slime_stirred": "slime_ball",
+            "wave_tank_adami": "wave_tank", "dam_break_adami": "dam_break"}
 CHECKPOINTS = [1, 10, 100, 400, 1000]
 
 

@@ -185,16 +185,22 @@ def test_viscous_term_tends_to_nu_laplacian_as_h_over_dp_grows():
 
 @pytest.mark.slow
 def test_viscous_spread_front_near_huppert_at_first():
-    """The viscous gravity current at dp = 0.01 (4,224 particles) to t = 1 s: its front is
-    within 5% of Huppert's r_N at t = 0.5 s (measured 0.99) and within 15% at 1 s
-    (measured 1.075: it runs ahead of r_N later, at every resolution: VALIDATION.md
-    section 7, open), and it keeps spreading."""
+    """The viscous gravity current at dp = 0.01 (4,224 particles) to t = 1 s, as shipped
+    (Adami's walls, delta-SPH): its front is within 3% of Huppert's r_N at 1 s (measured
+    0.994) and 7% at 0.5 s (0.949), it keeps spreading, and the floor under it holds the
+    liquid's weight (measured 0.96 of it). On the seed's dynamic walls the floor pushes up
+    with several times that weight (measured 9.4: the walls keep the ball's compression)
+    and the current runs ahead (1.075 at 1 s; 1.33 at 5 s in the full runs)."""
     r = viscous_spread.run_one(0.01, QUICK)
     ratio = dict(zip(np.round(r["series"]["t"], 2), r["front_ratio"]))
-    assert ratio[0.5] == pytest.approx(1.0, abs=0.05)
-    assert ratio[1.0] == pytest.approx(1.0, abs=0.15)
+    assert ratio[1.0] == pytest.approx(1.0, abs=0.03)
+    assert ratio[0.5] == pytest.approx(1.0, abs=0.07)
     assert np.all(np.diff(r["series"]["front"]) > 0)
     assert r["stopped"] is None and r["reynolds_end"] < 0.1
+    assert r["wall_load_ratio_end"] == pytest.approx(1.0, abs=0.15)
+    d = viscous_spread.run_one(0.01, QUICK, "dynamic")
+    assert d["wall_load_ratio_end"] > 3.0
+    assert d["front_ratio"][-1] > ratio[1.0] + 0.04
 
 
 def test_results_file_and_report(tmp_path):

@@ -68,6 +68,7 @@ class InitialState:
     viscosity: float  # kinematic viscosity nu (m^2/s); 0 = off
     density_diffusion: float  # delta-SPH coefficient (1)
     symplectic_density: bool  # drho/dt from v* in the second sweep (simulation.density_update)
+    wall_extrapolated: bool  # walls from the fluid each step (simulation.boundary = "adami")
     correction_dt_ref: float  # reference step of c (s); 0 = c per step as is
     stick: bool  # one-way solid-fluid coupling (seed Eq. 10)
     domain_min: np.ndarray  # (3,) float64 (m)
@@ -473,6 +474,7 @@ def build_initial_state(scene: Scene) -> InitialState:
         viscosity=fluid.viscosity,
         density_diffusion=fluid.density_diffusion,
         symplectic_density=sim.density_update == "symplectic",
+        wall_extrapolated=sim.boundary == "adami",
         verlet_steps=sim.verlet_steps if sim.integrator == "verlet" else 0,
         correction_dt_ref=fluid.correction_dt_ref,
         stick=domain.stick,

@@ -216,6 +216,18 @@ class SimulationConfig(_Model):
         40, "Verlet: an Euler step every N steps (the first included), which keeps the "
         "leapfrog's two interleaved solutions together (DualSPHysics' VerletSteps).")
     gravity: Vec3 = _f((0.0, 0.0, -9.81), "Gravitational acceleration (m/s^2), z is up.")
+    boundary: Literal["dynamic", "adami"] = _f(
+        "dynamic",
+        "How wall particles act on the fluid: 'dynamic' (the seed's dynamic boundary, "
+        "DualSPHysics' DBC: a wall's density by continuity from the fluid's motion, "
+        "rho >= rho0, and the viscosity sees the wall at rest) or 'adami' (Adami, Hu and "
+        "Adams 2012: each step a wall's pressure is the fluid's around it plus the "
+        "hydrostatic difference, and the viscosity sees the fluid's velocity mirrored "
+        "through the wall's: no-slip at the wall's surface). A dynamic wall keeps the "
+        "compression it once had, so a thin layer that flows over it later floats on it "
+        "and slips: a viscous liquid spreading on a floor wants 'adami' "
+        "(docs/VALIDATION.md section 7).",
+    )
 
 
 class _ShapeBase(_Model):

@@ -91,7 +91,7 @@ def solver_parameters(init: InitialState, backend: str, threads: int | None,
         backend=backend, threads=int(threads or 0), device=int(device),
         grid_reach=grid_reach(init, backend),
         symplectic_density=bool(init.symplectic_density), verlet_steps=int(init.verlet_steps),
-        viscosity=float(init.viscosity),
+        viscosity=float(init.viscosity), wall_extrapolated=bool(init.wall_extrapolated),
         **({"boundary_body": np.ascontiguousarray(init.boundary_body, np.int32),
             "bodies": [list(map(float, b)) for b in init.bodies]} if init.bodies else {}))
 
@@ -312,6 +312,8 @@ def memory_need(scene: Scene, name: str) -> tuple[int, tuple[int, int], int]:
     # (measured: 597, 815 and 2255 B in all at 18, 32 and 122 slots, 278 B without).
     need = 0 if cuda else 180 * n_fluid + 120 * n_boundary
     need += 100 * (n_fluid + n_boundary)
+    if not cuda and scene.simulation.boundary == "adami" and scene.fluid.viscosity > 0:
+        need += 16 * n_boundary  # the walls' no-slip velocities
     slots = estimate_connection_slots(scene)
     if slots:
         need += (16 * slots + 32) * n_fluid

@@ -922,6 +922,33 @@ TEST(BodyMotion, PathAndVelocityMatchTheClosedForm) {
   EXPECT_NEAR(norm(body_point(m, r0, 1.7).x - body_point(m, r1, 1.7).x), norm(r0 - r1), 1e-6);
 }
 
+// A moving body's acceleration (Adami's walls take it into their pressure): the closed
+// form against the central difference of the velocity, inside the window; 0 outside it.
+TEST(BodyMotion, AccelerationIsTheVelocitysDerivative) {
+  BodyMotion m;
+  m.center = Vec3{0.1f, 0.2f, 0.3f};
+  m.velocity = Vec3{0.5f, 0.0f, -0.25f};
+  m.omega = Vec3{0.0f, 3.0f, 4.0f};
+  m.amplitude = Vec3{0.01f, 0.02f, 0.0f};
+  m.frequency = 2.0f;
+  m.phase = 1.0f;
+  m.start = 0.5;
+  m.stop = 2.5;
+  const Vec3 r0 = m.center + Vec3{0.05f, -0.02f, 0.01f};
+  for (double t : {0.7, 1.3, 2.0, 2.4}) {
+    const Vec3 a = body_acceleration(m, r0, t);
+    const double e = 1e-4;
+    const D3 dv = (1.0 / (2.0 * e)) * (ref_body_point(m, d3(r0), t + e).second -
+                                       ref_body_point(m, d3(r0), t - e).second);
+    EXPECT_NEAR(a.x, dv.x, 2e-4 * (1.0 + std::abs(dv.x))) << t;
+    EXPECT_NEAR(a.y, dv.y, 2e-4 * (1.0 + std::abs(dv.y))) << t;
+    EXPECT_NEAR(a.z, dv.z, 2e-4 * (1.0 + std::abs(dv.z))) << t;
+    EXPECT_GT(norm(a), 0.5f) << t;  // the turn's centripetal part alone is |omega|^2 r
+  }
+  EXPECT_EQ(norm(body_acceleration(m, r0, 0.2)), 0.0f);
+  EXPECT_EQ(norm(body_acceleration(m, r0, 3.0)), 0.0f);
+}
+
 // Walls that move (half the patch, with every part of a motion) against the reference:
 // their velocity in the fluid's continuity, viscosity and stick, the walls' continuity from
 // their own velocity, their next pose, and the boundary grid sorted again every step.

@@ -77,7 +77,8 @@ class Solver {
          std::vector<float> box_max, double dt_fixed, double cfl, const std::string& backend,
          int threads, int device, int grid_reach, std::optional<nb::dict> local,
          bool symplectic_density, int verlet_steps, float viscosity,
-         std::optional<Indices> boundary_body, std::vector<std::vector<double>> bodies) {
+         std::optional<Indices> boundary_body, std::vector<std::vector<double>> bodies,
+         bool wall_extrapolated) {
     const size_t nf = fluid_pos.shape(0), nb_ = boundary_pos.shape(0);
     if (fluid_vel.shape(0) != nf || fluid_rho.shape(0) != nf || fluid_material.shape(0) != nf)
       throw InputError("fluid arrays must all have the same length");
@@ -107,6 +108,7 @@ class Solver {
       throw InputError("fluid.viscosity must be a finite number >= 0");
     p.nu = viscosity;
     p.symplectic_density = symplectic_density ? 1 : 0;
+    p.wall_extrapolated = wall_extrapolated ? 1 : 0;
     if (verlet_steps < 0) throw InputError("verlet_steps must be >= 0 (0: the Euler step)");
     p.verlet = verlet_steps > 0 ? 1 : 0;
     p.verlet_steps = verlet_steps > 0 ? verlet_steps : 40;
@@ -397,14 +399,14 @@ NB_MODULE(_core, m) {
                     float, float, std::vector<float>, float, float, float, float, bool,
                     std::vector<float>, std::vector<float>, double, double, const std::string&, int,
                     int, int, std::optional<nb::dict>, bool, int, float, std::optional<Indices>,
-                    std::vector<std::vector<double>>>(),
+                    std::vector<std::vector<double>>, bool>(),
            "fluid_pos"_a, "fluid_vel"_a, "fluid_rho"_a, "fluid_material"_a, "boundary_pos"_a,
            "boundary_rho"_a, "materials"_a, "dp"_a, "h"_a, "rho0"_a, "c0"_a, "gravity"_a, "alpha"_a,
            "delta"_a, "connection_radius"_a, "dt_ref"_a, "stick"_a, "box_min"_a, "box_max"_a,
            "dt_fixed"_a, "cfl"_a, "backend"_a = "cpu", "threads"_a = 0, "device"_a = 0,
            "grid_reach"_a = 1, "local"_a = nb::none(), "symplectic_density"_a = false,
            "verlet_steps"_a = 0, "viscosity"_a = 0.0f, "boundary_body"_a = nb::none(),
-           "bodies"_a = std::vector<std::vector<double>>{})
+           "bodies"_a = std::vector<std::vector<double>>{}, "wall_extrapolated"_a = false)
       .def("set_time_step", &Solver::set_time_step, "dt"_a,
            "Replace the step the next advance takes (s).")
       .def("advance", &Solver::advance, "t_stop"_a, "max_steps"_a,

@@ -97,7 +97,7 @@ bool lane_particle(uint32_t i, const StepViews& v) {
 // stages that did not run since the last take are left out.
 class StageClock {
  public:
-  enum Stage { kSort, kReorder, kSweep1, kStick, kMinBound, kSweep2, kMerge, kCount };
+  enum Stage { kSort, kReorder, kWalls, kSweep1, kStick, kMinBound, kSweep2, kMerge, kCount };
   void start() { t_ = std::chrono::steady_clock::now(); }
   void lap(Stage s) {
     const auto now = std::chrono::steady_clock::now();
@@ -107,8 +107,9 @@ class StageClock {
   }
   std::vector<std::pair<std::string, double>> take() {
     static constexpr const char* kNames[kCount] = {
-        "bin + sort", "reorder", "sweep 1 (density, forces)", "boundary connections",
-        "step bound", "sweep 2 (XSPH, connections, positions)", "merging"};
+        "bin + sort", "reorder", "walls from the fluid", "sweep 1 (density, forces)",
+        "boundary connections", "step bound", "sweep 2 (XSPH, connections, positions)",
+        "merging"};
     std::vector<std::pair<std::string, double>> out;
     for (int s = 0; s < kCount; ++s)
       if (ran_[s]) out.emplace_back(kNames[s], ms_[s]);
@@ -358,6 +359,17 @@ class CpuBackend final : public Backend {
       grids.fluid.soa_masks = grids.boundary.soa_masks = soa_masks_;
       grids.fluid.collect_hits = collect_hits_;
     }
+    if (p.wall_extrapolated) {  // 1b. the walls from the fluid around them (Adami et al.)
+      if (p.nu > 0.0f) {
+        if (wall_v_.size() != nb) wall_v_.resize(nb);
+        v.wall_v = wall_v_.data();
+      }
+      const double t = st_.time;
+      parallel_for(threads_, nb, [&](uint32_t i) {
+        update_wall(i, p, kernel_, grids.fluid, v, t, velrho_.data(), p_over_rho2_.data());
+      });
+      clock_.lap(StageClock::kWalls);
+    }
     float min_bound;
     if (nlist_cap_ > 0) {
       v.nlist = NeighborListView{nlist_index_.get(), nlist_count_.get(), nlist_cap_, nlist_cap_, 1,
@@ -554,6 +566,7 @@ class CpuBackend final : public Backend {
   // This step's sorted copies and temporaries: the arrays the sweeps gather neighbours
   // from sit on huge pages (huge_pages.h).
   HugeVector<Vec4> pos_, velrho_, vstar_, pred_by_id_, prev_;
+  std::vector<Vec4> wall_v_;  // walls' no-slip velocities (update_wall), by sorted index
   std::vector<uint32_t> ids_tmp_, keys_, perm_, fluid_start_, boundary_start_;
   uint32_t n_boundary_ = 0;
   // Moving bodies: the boundary's cell keys and sort order of this step, and the near

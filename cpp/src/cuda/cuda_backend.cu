@@ -458,6 +458,18 @@ class CudaBackend final : public Backend {
                           GridView{geo, boundary_start_.data(), boundary_near_.data()}};
     const uint32_t* n_active_ptr = cell_start_.data() + n_cells;
 
+    // 1b. The walls from the fluid around them (simulation.boundary = "adami").
+    if (p.wall_extrapolated && nb > 0) {
+      if (p.nu > 0.0f) v.wall_v = wall_v_.data();
+      Vec4* velrho = velrho_.data();
+      float* p_over_rho2 = p_over_rho2_.data();
+      const StepViews vw = v;
+      stage_kernel<<<grid_blocks(nb), kBlock, 0, stream_>>>(nb, ctrl, [=] __device__(uint32_t i) {
+        update_wall(i, p, k, grids.fluid, vw, ctrl->time, velrho, p_over_rho2);
+      });
+      VESPH_CUDA_CHECK(cudaGetLastError());
+    }
+
     // 2-3. Density, forces, v*, per-particle dt bounds (and stick rebuilds).
     if (p.verlet) {
       // The whole step in one sweep, which writes state_*: after the last frame's copy.
@@ -593,6 +605,9 @@ class CudaBackend final : public Backend {
     const size_t per_cell = 4 + 4 + 4 + 1 + (init_.bodies.empty() ? 0 : 1);
     const size_t need = bytes_per_particle(init_) * size_t(n) +
                         size_t(init_.grid.n_cells() + 2) * per_cell + cub_temp_bytes(n) +
+                        (init_.params.wall_extrapolated && init_.params.nu > 0.0f
+                             ? sizeof(Vec4) * size_t(n - init_.params.n_fluid)
+                             : 0) +
                         (64u << 20);
     size_t free_b = 0, total_b = 0;
     VESPH_CUDA_CHECK(cudaMemGetInfo(&free_b, &total_b));
@@ -636,6 +651,7 @@ class CudaBackend final : public Backend {
     }
     alloc(dt_bound_, n);
     alloc(p_over_rho2_, n);
+    if (init_.params.wall_extrapolated && init_.params.nu > 0.0f) alloc(wall_v_, n_boundary_);
     if (pred_by_id_setting(init_)) alloc(pred_by_id_, nf);
     if (nlist_cap_ > 0) {  // every row is written by sweep 1 before it is read
       alloc(nlist_index_, size_t(nf) * nlist_cap_);
@@ -766,6 +782,7 @@ class CudaBackend final : public Backend {
   size_t allocated_ = 0;
   DeviceBuffer<Vec4> state_pos_, state_velrho_, pos_, velrho_, vstar_, pred_by_id_;
   DeviceBuffer<Vec4> state_prev_, prev_;  // Verlet: the previous step's v, rho
+  DeviceBuffer<Vec4> wall_v_;  // walls' no-slip velocities (update_wall), by sorted index
   DeviceBuffer<uint32_t> ids_, ids_sorted_, keys_, keys_sorted_, iota_, perm_, cell_start_, first_,
       boundary_start_;
   uint32_t n_boundary_ = 0;

@@ -626,12 +626,18 @@ def _viscous_spread(r: dict, rel: str) -> str:
         q = x["front_ratio"][k]
         return f"{q:.3f}" if abs(ts[k] - t) < 1e-3 and q is not None else ""
 
-    rows = [[f"{x['dp']:g}", f"{x['fluid']:,}", str(x["steps"]), *[at(x, t) for t in marks],
+    def load(x: dict) -> str:
+        q = x.get("wall_load_ratio_end")
+        return f"{q:.2f}" if q is not None else ""
+
+    rows = [[f"`{x.get('config', 'dynamic')}`", f"{x['dp']:g}", f"{x['fluid']:,}",
+             str(x["steps"]), *[at(x, t) for t in marks],
              _pct(x["max_abs_error_late"]) if x["max_abs_error_late"] is not None else "",
              f"{x['exponent']:.3f}" if x["exponent"] is not None else "",
-             f"{x['thickness_end_dp']:.1f}", f"{x['reynolds_end']:.2g}",
+             f"{x['thickness_end_dp']:.1f}", f"{x['reynolds_end']:.2g}", load(x),
              f"{x['wall_s']:.0f} s" + _stopped(x)] for x in runs]
     last = runs[-1]
+    configs = "; ".join(f"`{k}`: {v}" for k, v in r.get("config_text", {}).items())
     return "\n".join([
         "## 7. Viscous spreading: a viscous gravity current against Huppert (1982)",
         "",
@@ -643,12 +649,16 @@ def _viscous_spread(r: dict, rel: str) -> str:
         "front: the largest distance from the ball's axis of a particle with 3 or more "
         "neighbours within 2h. Columns: front / r_N at the times given, the largest "
         f"|front / r_N - 1| for t >= {r['fit_from']:g} s, the exponent of r ~ t^a fitted there "
-        "(Huppert: 1/8 = 0.125), and at the end the current's mean thickness V / (pi r^2) in "
-        "particle spacings and its Reynolds number (front speed x thickness / nu).",
+        "(Huppert: 1/8 = 0.125), at the end the current's mean thickness V / (pi r^2) in "
+        "particle spacings and its Reynolds number (front speed x thickness / nu), and "
+        "'floor / weight': the mean pressure of the floor's top layer of wall particles "
+        "under the inner three quarters of the current over the weight of the liquid above "
+        "it (rho0 g (volume per area + dp/2); 1 for a floor that holds the liquid "
+        "hydrostatically)." + (f" **Configurations**: {configs}." if configs else ""),
         "",
-        _table(["dp (m)", "fluid", "steps", *[f"t = {t:g} s" for t in marks],
+        _table(["config", "dp (m)", "fluid", "steps", *[f"t = {t:g} s" for t in marks],
                 f"max err t >= {r['fit_from']:g}", "exponent", "thickness (dp)", "Re",
-                "wall"], rows),
+                "floor / weight", "wall"], rows),
         "",
         _images(r, rel),
         "",
@@ -658,52 +668,56 @@ def _viscous_spread(r: dict, rel: str) -> str:
 
 def _spread_findings(r: dict) -> str:
     runs = r["runs"]
-    t = runs[0]["series"]["t"]
-    first_late = next(k for k, u in enumerate(t) if u >= r["fit_from"] - 1e-9)
-    at1 = [x["front_ratio"][first_late] for x in runs]
-    # (time, front / r_N) at each run's last time with a front
-    ends = [max((u, q) for u, q in zip(x["series"]["t"], x["front_ratio"]) if q is not None)
-            for x in runs]
-    spread = max(max(abs(a - b) for a, b in zip(x["front_ratio"], y["front_ratio"])
-                     if a is not None and b is not None)
-                 for x in runs for y in runs)
-    exps = [x["exponent"] for x in runs if x["exponent"] is not None]
-    dps = ", ".join(f"{x['dp']:g}" for x in runs)
-    ahead = [q for _, q in ends]
-    first = [x["front_ratio"][0] for x in runs]
-    second = [x["front_ratio"][1] for x in runs]
-    res = [x["reynolds_end"] for x in runs]
-    thick = [x["thickness_end_dp"] for x in runs]
-    return (
-        f"**What it shows.** The front is behind Huppert's solution while the ball slumps "
-        f"(front / r_N {min(first):.2f}-{max(first):.2f} at t = {t[0]:.2g} s), crosses it "
-        f"({min(second):.2f}-{max(second):.2f} at t = {t[1]:.2g} s) and runs ahead of it, "
-        "more and more: "
-        f"{min(at1):.2f}-{max(at1):.2f} at t = {t[first_late]:.2g} s, "
-        + " / ".join(f"{q:.2f}" for _, q in ends) + " at the last time measured ("
-        + " / ".join(f"{u:.2g}" for u, _ in ends)
-        + f" s; dp = {dps}); it spreads as "
-        f"t^{min(exps):.2f}-t^{max(exps):.2f} instead of t^(1/8). The three resolutions agree "
-        f"with each other to {spread:.3f} in front / r_N at every time, so this is not a "
-        f"resolution error, and the lubrication limit holds (Reynolds number "
-        f"{min(res):.2g}-{max(res):.2g}; the current {min(thick):.1f}-{max(thick):.1f} "
-        "particle spacings thick at the last time measured). The current spreads as if it "
-        "slipped on its floor (the no-slip floor is what sets 1/8): at t = 2 s (a CPU run at "
-        "dp = 0.01, not in the table) it is a flat pancake, 0.020-0.028 m of fluid volume "
-        "per area from r = 0.03 to 0.23 m with a blunt front at 0.25 m, where Huppert's dome "
-        "falls from 0.040 m at the "
-        "centre to 0 at 0.21 m. Giving the wall particles a no-slip velocity for the viscous "
-        "term (minus the Shepard mean of the fluid's, Adami et al. 2012; a CPU prototype, "
-        "not in the code) moved the front only a little (1.19 -> 1.14 of r_N at 2 s, the "
-        "exponent over [1, 2] s 0.28 -> 0.25): the walls are part of it, not the whole. "
-        "**Not met**: vesph's viscous liquids spread too fast on a floor "
-        f"({100 * (min(ahead) - 1):.0f}-{100 * (max(ahead) - 1):.0f}% ahead at the end here); "
-        "the shear-layer case (section 6), a flow without a free surface whose decaying mode "
-        "has no velocity at its walls, does not show it. A wider kernel is not the fix "
-        "either: with `simulation.h_factor = 2` (CPU, this repository's 2-core VM, "
-        "ebc05c0) the front stays within 3% of r_N from 1 s to 5 s at dp = 0.01, whose "
-        "kernel then spans the whole current's thickness, but at dp = 0.0075 it is 1.012 / "
-        "1.058 / 1.106 at 1 / 1.5 / 2 s, running ahead again. Open (docs/PHYSICS.md).")
+    by = {}
+    for x in runs:
+        by.setdefault(x.get("config", "dynamic"), []).append(x)
+    adami, dynamic = by.get("adami", []), by.get("dynamic", [])
+    out = []
+
+    def end(x):  # (time, front / r_N) at the run's last time with a front
+        return max((u, q) for u, q in zip(x["series"]["t"], x["front_ratio"]) if q is not None)
+
+    if adami:
+        errs = ", ".join(f"{_pct(x['max_abs_error_late'])} at dp = {x['dp']:g}" for x in adami)
+        exps = [x["exponent"] for x in adami if x["exponent"] is not None]
+        ends = " / ".join(f"{q:.3f} at {u:g} s" for u, q in map(end, adami))
+        loads = [x["wall_load_ratio_end"] for x in adami if x.get("wall_load_ratio_end")]
+        worst = max(x["max_abs_error_late"] for x in adami)
+        out.append(
+            f"**What it shows.** With Adami's walls (`adami`, the scene as shipped) the front "
+            f"follows Huppert's solution: largest |front / r_N - 1| for t >= {r['fit_from']:g} s "
+            f"{errs}; front / r_N {ends} (the last time measured); exponent "
+            + (f"{min(exps):.3f}-{max(exps):.3f}" if exps else "-")
+            + " against 1/8 over the same times (the current has not fully reached the "
+            "similarity regime: the exponent fitted from 1 s includes the end of the "
+            "slump)." + (f" The floor under it holds {min(loads):.2f}-{max(loads):.2f} of "
+                         "the liquid's weight at the end." if loads else "")
+            + (f" Within {_pct(worst)} of Huppert's front at every resolution run."
+               if worst < 0.1 else ""))
+    if dynamic:
+        x = dynamic[0]
+        u, q = end(x)
+        load = x.get("wall_load_ratio_end")
+        out.append(
+            f"On the seed's dynamic walls (`dynamic`, no delta-SPH) the same liquid runs ahead: "
+            f"front / r_N {q:.3f} at {u:g} s (dp = {x['dp']:g}), exponent "
+            + (f"{x['exponent']:.3f}" if x["exponent"] is not None else "-")
+            + (f"; its floor presses up with {load:.1f} times the weight of the liquid on it"
+               if load else "")
+            + ". A dynamic wall particle's density comes from continuity (clamped to rho >= "
+            "rho0), so it keeps the compression it had under the ball (and gains more from "
+            "the noise of the fluid moving over it) instead of relaxing as the ball thins: "
+            "the thin current then rides on that pressure 1.5-2.5 dp above the wall "
+            "particles, where the kernel hardly reaches them, and slides over the floor as a "
+            "plug (at t = 2 s, dp = 0.01, CPU: the same radial speed in its bottom and top "
+            "layers) instead of shearing across its depth as a no-slip floor makes it; that "
+            "is why it spread as t^0.23-t^0.25 at every resolution (0.005, 0.0035, 0.0025 "
+            "in earlier runs). Adami's walls take their pressure from the fluid around them "
+            "each step (plus the hydrostatic difference to them) and give the viscous term "
+            "the fluid's velocity mirrored through the wall's; delta-SPH keeps the thin "
+            "current's pressure smooth (without it, 1.07 of r_N at 2 s at dp = 0.01 with "
+            "Adami's walls; 1.02 with it; 1.19 with neither; CPU runs).")
+    return " ".join(out)
 
 
 SECTIONS = {

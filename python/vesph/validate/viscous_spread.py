@@ -10,7 +10,12 @@ solution for a constant volume V,
 the largest distance from the ball's axis of a particle with at least 3 neighbours within
 2h (a detached droplet is not the current); V = N dp^3, the lattice's volume. Measured: the
 front against r_N over time, and the spreading exponent d ln r / d ln t fitted over
-t >= 1 s against 1/8."""
+t >= 1 s against 1/8.
+
+Configurations: "adami", the scene as shipped (Adami's walls, delta-SPH 0.1), and
+"dynamic", the same liquid on the seed's dynamic walls without delta-SPH (the scene before
+it changed), whose walls keep the pressure the ball once put on them: the current floats
+on them and slips."""
 
 from __future__ import annotations
 
@@ -21,7 +26,17 @@ from . import common
 NAME = "viscous_spread"
 TITLE = "Viscous spreading: a viscous gravity current against Huppert (1982)"
 ETA_N = (1024.0 / (81.0 * np.pi**3)) ** 0.125  # 0.8939
-RESOLUTIONS = {"quick": (0.01,), "full": (0.005, 0.0035, 0.0025)}
+CONFIGS = {
+    "adami": {},
+    "dynamic": {"simulation.boundary": "dynamic", "fluid.density_diffusion": 0.0},
+}
+CONFIG_TEXT = {
+    "adami": "the scene as shipped: Adami's walls (`simulation.boundary = \"adami\"`), "
+             "delta-SPH 0.1",
+    "dynamic": "the seed's dynamic walls, no delta-SPH (the scene before)",
+}
+RESOLUTIONS = {"quick": {"adami": (0.01,), "dynamic": (0.01,)},
+               "full": {"adami": (0.005, 0.0035, 0.0025), "dynamic": (0.005,)}}
 TIMES = {"quick": (0.25, 0.5, 0.75, 1.0),
          "full": (0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0)}
 FIT_FROM = 1.0
@@ -43,8 +58,26 @@ def front_radius(x: np.ndarray, axis_xy, radius: float) -> float:
     return float(r[held].max()) if len(held) else float("nan")
 
 
-def run_one(dp: float, settings: common.Settings) -> dict:
-    sc = common.scene(NAME, {"simulation.dp": dp})
+def floor_load(sim, x: np.ndarray, centre, front: float, floor: np.ndarray, rb: np.ndarray,
+               dp: float) -> dict[str, float]:
+    """Under the inner three quarters of the current (r < 0.75 front): the mean pressure of
+    the floor's top layer of wall particles, and the weight of the liquid above it per area
+    down to that layer, rho0 g (V_inner / area + dp/2) (what a hydrostatic wall holds)."""
+    if not np.isfinite(front):
+        return {"wall_pressure": float("nan"), "liquid_load": float("nan")}
+    inner = 0.75 * front
+    r = np.hypot(x[:, 0] - centre[0], x[:, 1] - centre[1])
+    nf = sim.initial_fluid_count
+    pressure = np.asarray(sim._solver.snapshot()["pressure"][nf:], np.float64)
+    under = floor & (rb < inner)
+    depth = (r < inner).sum() * dp**3 / (np.pi * inner**2)
+    rho0 = sim.scene.fluid.rho0
+    return {"wall_pressure": float(pressure[under].mean()) if under.any() else float("nan"),
+            "liquid_load": float(rho0 * common.G * (depth + dp / 2))}
+
+
+def run_one(dp: float, settings: common.Settings, config: str = "adami") -> dict:
+    sc = common.scene(NAME, {"simulation.dp": dp, **CONFIGS[config]})
     nu = sc.fluid.viscosity
     centre = sc.fluid.shapes[0].center
     times = TIMES[settings.mode]
@@ -52,19 +85,25 @@ def run_one(dp: float, settings: common.Settings) -> dict:
         sim = common.simulation(sc, settings)
         h = sim.initial.h
 
+        floor = sim.boundary_positions()[:, 2] > -dp  # the floor's top layer (z = -dp/2)
+        xb = sim.boundary_positions().astype(np.float64)
+        rb = np.hypot(xb[:, 0] - centre[0], xb[:, 1] - centre[1])
+
         def measure(s):
             x = s.positions().astype(np.float64)
-            return {"front": front_radius(x, centre, 2.0 * h), "top": float(x[:, 2].max()),
-                    "v_max": float(np.abs(s.velocities()).max())}
+            front = front_radius(x, centre, 2.0 * h)
+            return {"front": front, "top": float(x[:, 2].max()),
+                    "v_max": float(np.abs(s.velocities()).max()),
+                    **floor_load(s, x, centre, front, floor, rb, dp)}
 
         series, stopped = common.sample(sim, np.array(times), measure)
     info = common.run_info(sim, timer.s)
-    out = {**info, "stopped": stopped, "nu": nu,
+    out = {**info, "config": config, "stopped": stopped, "nu": nu,
            "volume": sim.initial_fluid_count * dp**3,
            "series": {k: common.round_series(v) for k, v in series.items()}}
     out.update(summarise(out))
     ratio, exponent = out["front_ratio"], out["exponent"]
-    settings.log(f"  viscous spread dp={dp}: N={info['fluid']}, front / Huppert "
+    settings.log(f"  viscous spread {config} dp={dp}: N={info['fluid']}, front / Huppert "
                  + ", ".join("-" if r is None else f"{r:.3f}" for r in ratio)
                  + (f", exponent {exponent:.3f}" if exponent is not None else "")
                  + f", {timer.s:.1f} s")
@@ -92,15 +131,26 @@ def summarise(run: dict) -> dict:
             "max_abs_error_late": float(np.nanmax(np.abs(ratio[late] - 1.0)))
             if late.any() else None,
             "exponent": exponent, "t_end_measured": float(t[k]),
+            "wall_load_ratio_end": _ratio_at(run, k),
             "thickness_end_dp": float(thickness / dp),
             "reynolds_end": float(speed * thickness / nu)}
 
 
+def _ratio_at(run: dict, k: int) -> float | None:
+    """The floor's pressure under the current over the liquid's weight at sample k."""
+    series = run["series"]
+    if "wall_pressure" not in series:
+        return None
+    p, load = series["wall_pressure"][k], series["liquid_load"][k]
+    return None if p is None or load is None or not load > 0 else float(p / load)
+
+
 def run(settings: common.Settings) -> dict:
     with common.Timer() as timer:
-        runs = [run_one(dp, settings) for dp in RESOLUTIONS[settings.mode]]
+        runs = [run_one(dp, settings, config)
+                for config, dps in RESOLUTIONS[settings.mode].items() for dp in dps]
     return common.finish(NAME, settings, timer.s, runs[0]["device"], plot, runs=runs,
-                         fit_from=FIT_FROM, eta_n=ETA_N)
+                         fit_from=FIT_FROM, eta_n=ETA_N, config_text=CONFIG_TEXT)
 
 
 def plot(result: dict, settings: common.Settings) -> list[str]:
@@ -110,9 +160,12 @@ def plot(result: dict, settings: common.Settings) -> list[str]:
     for n, r in enumerate(result["runs"]):
         c = colors[n % len(colors)]
         t = np.array(r["series"]["t"], float)
-        ax1.loglog(t, r["series"]["front"], "o-", ms=3, color=c, label=f"dp = {r['dp']:g}")
-        ax2.semilogx(t, r["front_ratio"], "o-", ms=3, color=c, label=f"dp = {r['dp']:g}")
-    r = result["runs"][-1]
+        config = r.get("config", "dynamic")  # (results from before the configurations)
+        style = "o-" if config == "adami" else "s--"
+        label = f"{config}, dp = {r['dp']:g}"
+        ax1.loglog(t, r["series"]["front"], style, ms=3, color=c, label=label)
+        ax2.semilogx(t, r["front_ratio"], style, ms=3, color=c, label=label)
+    r = result["runs"][0]
     tt = np.geomspace(0.2, max(r["series"]["t"]), 50)
     ax1.loglog(tt, huppert_front(tt, r["volume"], r["nu"]), "k:", lw=1.5,
                label="Huppert: 0.894 (g V^3 t / 3 nu)^(1/8)")

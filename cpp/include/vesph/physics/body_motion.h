@@ -86,4 +86,22 @@ VESPH_HD VESPH_INLINE BodyPoint body_point(const BodyMotion& m, const Vec3& x0, 
   return BodyPoint{x, v};
 }
 
+// The acceleration at time t of the body point that started at x0: the oscillation's
+// -A (2 pi f)^2 sin(2 pi f tau + phi) and the rotation's centripetal omega x (omega x r);
+// 0 outside the motion's window (the start's and stop's jumps in velocity are not in it).
+VESPH_HD VESPH_INLINE Vec3 body_acceleration(const BodyMotion& m, const Vec3& x0, double t) {
+  const double tau = t - m.start;
+  if (!(tau >= 0.0 && tau < m.stop - m.start)) return Vec3{0.0f, 0.0f, 0.0f};
+  const double two_pi = 6.283185307179586;
+  const double arg = fmod(two_pi * double(m.frequency) * tau, two_pi) + double(m.phase);
+  const float two_pi_f = static_cast<float>(two_pi) * m.frequency;
+  Vec3 a = m.amplitude * (-two_pi_f * two_pi_f * static_cast<float>(sin(arg)));
+  if (norm(m.omega) > 0.0f) {
+    // r from the moving centre c + d, where the centre's own point is.
+    const Vec3 r = body_point(m, x0, t).x - body_point(m, m.center, t).x;
+    a += cross(m.omega, cross(m.omega, r));
+  }
+  return a;
+}
+
 }  // namespace vesph

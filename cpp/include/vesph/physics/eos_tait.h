@@ -2,6 +2,8 @@
 // B = c0^2 rho0 / gamma. Dynamic boundary particles clamp rho >= rho0 so walls only push.
 #pragma once
 
+#include <cmath>
+
 #include "vesph/core/hd.h"
 #include "vesph/physics/sph_params.h"
 
@@ -13,6 +15,11 @@ VESPH_HD VESPH_INLINE float tait_pressure(const SphParams& p, float rho) {
   const float x2 = x * x;
   const float x3 = x2 * x;
   return p.B * (x3 * x3 * x - 1.0f);
+}
+
+// rho(P) for gamma = 7, the inverse of tait_pressure (P > -B).
+VESPH_HD VESPH_INLINE float tait_density(const SphParams& p, float pressure) {
+  return p.rho0 * powf(1.0f + pressure / p.B, 1.0f / 7.0f);
 }
 
 // rho of a boundary particle after its update: never below rho0.

@@ -59,6 +59,13 @@ struct SphParams {
   // step. Newtonian fluid only: no XSPH, no connections (the scene checks).
   int verlet = 0;
   int verlet_steps = 40;
+  // How walls act on the fluid: 0 (the seed's dynamic boundary, DualSPHysics' DBC): a wall
+  // particle's density by continuity with its fluid neighbours, clamped to rho >= rho0 (it
+  // keeps the compression it once had), the viscosity seeing the wall's own velocity;
+  // 1 (simulation.boundary = "adami"): each step from the fluid around it (Adami, Hu and
+  // Adams 2012; stages.h: update_wall), its pressure extrapolated, the viscosity seeing
+  // the fluid's velocity mirrored through the wall's.
+  int wall_extrapolated = 0;
   // Connections (Takahashi et al. 2016).
   float connection_radius;  // (m), at most 2h
   float dt_ref;             // reference step of c (s); 0 = c applies per step as is

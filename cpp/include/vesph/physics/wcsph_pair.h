@@ -80,10 +80,13 @@ VESPH_HD VESPH_INLINE F density_diffusion_term(const SphParams& p, const PairGeo
 // form with alpha c0 h = 2 (d + 2) nu. A central force: it conserves linear and angular
 // momentum and leaves a rigid rotation alone; its continuum limit is nu laplacian(v) plus a
 // bulk term in div v.
+// v_nu: the velocity difference the physical viscosity sees (v_ij, or with a wall's
+// no-slip velocity: stages.h, update_wall).
 template <class F>
 VESPH_HD VESPH_INLINE Vec3T<F> momentum_term(const SphParams& p, const PairGeometryT<F>& g,
-                                             const Vec3T<F>& v_ij, F rho_i, F p_over_rho2_i,
-                                             F rho_j, F p_over_rho2_j, MuMaxT<F>* mu_max) {
+                                             const Vec3T<F>& v_ij, const Vec3T<F>& v_nu, F rho_i,
+                                             F p_over_rho2_i, F rho_j, F p_over_rho2_j,
+                                             MuMaxT<F>* mu_max) {
   const float eta2 = 0.01f * p.h * p.h;
   const F vx = dot(v_ij, g.x_ij);
   const F den = g.r2 + eta2;
@@ -100,8 +103,16 @@ VESPH_HD VESPH_INLINE Vec3T<F> momentum_term(const SphParams& p, const PairGeome
       coef = select(vx < 0.0f, viscous(), coef);
     }
   }
-  if (p.nu > 0.0f) coef = coef + (-10.0f * p.nu) * vx / (0.5f * (rho_i + rho_j) * den);
+  if (p.nu > 0.0f)
+    coef = coef + (-10.0f * p.nu) * dot(v_nu, g.x_ij) / (0.5f * (rho_i + rho_j) * den);
   return (-p.mass * coef * g.f) * g.x_ij;
+}
+
+template <class F>
+VESPH_HD VESPH_INLINE Vec3T<F> momentum_term(const SphParams& p, const PairGeometryT<F>& g,
+                                             const Vec3T<F>& v_ij, F rho_i, F p_over_rho2_i,
+                                             F rho_j, F p_over_rho2_j, MuMaxT<F>* mu_max) {
+  return momentum_term(p, g, v_ij, v_ij, rho_i, p_over_rho2_i, rho_j, p_over_rho2_j, mu_max);
 }
 
 // Time step bound of particle i (the CFL rule of SPEC §1, without the CFL number):

@@ -103,6 +103,10 @@ struct StepViews {
   const BodyMotion* bodies = nullptr;
   const Vec4* body_ref = nullptr;
   double time_next = 0.0;
+  // p.wall_extrapolated with a viscosity (stages.h, update_wall): by sorted index, the
+  // velocity each wall particle's fluid neighbours' viscous term sees (w unused); null
+  // otherwise (the viscosity sees the wall's own velocity).
+  Vec4* wall_v = nullptr;
   ConnectionView conn;
   BoundaryConnectionView bconn;
   MergeView merge;

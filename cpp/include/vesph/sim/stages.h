@@ -89,6 +89,58 @@ VESPH_HD VESPH_INLINE float wall_density(uint32_t i, const Vec3& x_i, const Vec3
   return clamp_boundary_density(p, rho_i + drho_dt * dt);
 }
 
+// A wall particle's acceleration at time t: its body's (0 on a static wall).
+VESPH_HD VESPH_INLINE Vec3 wall_acceleration(const Vec4& pos_i, uint32_t i, const SphParams& p,
+                                             const StepViews& s, double t) {
+  const int body = body_of(pos_i);
+  if (body == 0 || !s.bodies) return Vec3{0.0f, 0.0f, 0.0f};
+  return body_acceleration(s.bodies[body - 1], xyz(s.body_ref[s.id[i] - p.n_fluid]), t);
+}
+
+// Stage 1b (p.wall_extrapolated: simulation.boundary = "adami"; after the reorder,
+// before sweep 1): wall particle i from the fluid around it at the step's start (Adami,
+// Hu and Adams 2012, J. Comput. Phys. 231, 7057):
+//  * its pressure, the fluid's extrapolated to it with the hydrostatic difference (Eq. 27)
+//      P_w = (sum_f P_f W_wf + (g - a_w) . sum_f rho_f (x_w - x_f) W_wf) / sum_f W_wf,
+//    at least 0 (walls only push), and its density rho(P_w) by the Tait equation (rho0
+//    with no fluid within 2h), into velrho[i].w and p_over_rho2[i];
+//  * the velocity the physical viscosity sees at it (Eq. 22-23), the fluid's mirrored
+//    through the wall's, 2 v_w - sum_f v_f W_wf / sum_f W_wf, into s.wall_v[i]: the wall
+//    is no-slip at its surface rather than at its particles.
+// Unlike continuity it keeps no memory: a wall that once held a deep column does not hold
+// up the thin layer that later flows over it (it floated on the walls' stored
+// compression, and slipped: docs/PHYSICS.md). a_w: the wall's acceleration at t (0 on a
+// static wall). Reads only fluid particles' state, writes only wall i's.
+VESPH_HD VESPH_INLINE void update_wall(uint32_t i, const SphParams& p, const WendlandC2& k,
+                                       const GridView& fluid, const StepViews& s, double t,
+                                       Vec4* velrho, float* p_over_rho2) {
+  const Vec4 pos_i = s.pos[i];
+  const Vec3 x_i = xyz(pos_i);
+  float sum_w = 0.0f, sum_pw = 0.0f;
+  Vec3 sum_rho_x{0.0f, 0.0f, 0.0f}, sum_v{0.0f, 0.0f, 0.0f};
+  fluid.for_each_neighbor(i, x_i, s.pos, k.support2,
+                          [&](uint32_t j, const Vec4&, const Vec3& x_ij, float r2) {
+                            const float w = k.w(sqrtf(r2));
+                            const Vec4 vr_j = s.velrho[j];
+                            sum_w += w;
+                            sum_pw += tait_pressure(p, vr_j.w) * w;
+                            sum_rho_x += x_ij * (vr_j.w * w);
+                            sum_v += xyz(vr_j) * w;
+                          });
+  const Vec3 v_i = xyz(velrho[i]);
+  float rho = p.rho0;
+  Vec3 v_wall = v_i;
+  if (sum_w > 0.0f) {
+    const Vec3 a_w = wall_acceleration(pos_i, i, p, s, t);
+    const float pressure = (sum_pw + dot(p.gravity - a_w, sum_rho_x)) / sum_w;
+    if (pressure > 0.0f) rho = tait_density(p, pressure);
+    v_wall = 2.0f * v_i - sum_v * (1.0f / sum_w);
+  }
+  velrho[i].w = rho;
+  p_over_rho2[i] = pressure_over_rho2(p, rho);
+  if (s.wall_v) s.wall_v[i] = make_vec4(v_wall, 0.0f);
+}
+
 // A wall particle at the end of the step (s.time_next): a moving body's where its motion
 // puts it, with that velocity in *v_next; a static wall where it is, at rest.
 VESPH_HD VESPH_INLINE Vec4 wall_next(const Vec4& pos_i, uint32_t i, const SphParams& p,
@@ -106,15 +158,25 @@ VESPH_HD VESPH_INLINE Vec4 wall_next(const Vec4& pos_i, uint32_t i, const SphPar
 
 // Stage 2's terms of neighbour j for particle i (seed Eqs. 2, 4, delta-SPH), added to f in
 // this order. F: float, or on the CPU 8 particles' lanes (cpu/fluid_lanes.h).
+// v_nu: what the physical viscosity sees (v_ij, or a wall's no-slip velocity's).
+template <class F>
+VESPH_HD VESPH_INLINE void add_pair_terms(const SphParams& p, const WendlandC2& k,
+                                          const Vec3T<F>& x_ij, F r2, const Vec3T<F>& v_ij,
+                                          const Vec3T<F>& v_nu, F rho_i, F rho_j, F p_over_rho2_i,
+                                          F p_over_rho2_j, bool fluid_j, ForceAccumulatorT<F>* f) {
+  const PairGeometryT<F> g = make_pair(k, x_ij, r2);
+  if (!p.symplectic_density) f->drho_dt += continuity_term(p, g, v_ij);
+  if (fluid_j && p.delta > 0.0f) f->drho_dt += density_diffusion_term(p, g, rho_i, rho_j);
+  f->acc += momentum_term(p, g, v_ij, v_nu, rho_i, p_over_rho2_i, rho_j, p_over_rho2_j, &f->mu);
+}
+
 template <class F>
 VESPH_HD VESPH_INLINE void add_pair_terms(const SphParams& p, const WendlandC2& k,
                                           const Vec3T<F>& x_ij, F r2, const Vec3T<F>& v_ij, F rho_i,
                                           F rho_j, F p_over_rho2_i, F p_over_rho2_j, bool fluid_j,
                                           ForceAccumulatorT<F>* f) {
-  const PairGeometryT<F> g = make_pair(k, x_ij, r2);
-  if (!p.symplectic_density) f->drho_dt += continuity_term(p, g, v_ij);
-  if (fluid_j && p.delta > 0.0f) f->drho_dt += density_diffusion_term(p, g, rho_i, rho_j);
-  f->acc += momentum_term(p, g, v_ij, rho_i, p_over_rho2_i, rho_j, p_over_rho2_j, &f->mu);
+  add_pair_terms(p, k, x_ij, r2, v_ij, v_ij, rho_i, rho_j, p_over_rho2_i, p_over_rho2_j, fluid_j,
+                 f);
 }
 
 // Sweep 1's sums over fluid particle i's fluid neighbours, when an executor has them
@@ -167,11 +229,13 @@ VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, con
   const float dt_leap = kVerlet && !s.verlet_euler ? 2.0f * dt : dt;
 
   if (!is_fluid(pos_i)) {
-    // A wall particle: its density now, or in stage 4-5 from v* (symplectic). Its v* is
+    // A wall particle: its density now, or in stage 4-5 from v* (symplectic), by
+    // continuity; extrapolated from the fluid, it is the one update_wall set. Its v* is
     // its velocity (0 unless its body moves).
-    const float rho_new = p.symplectic_density ? rho_i
-                                               : wall_density(i, x_i, v_i, base_i.w, p, k,
-                                                              grids.fluid, s, s.velrho, dt_leap);
+    const float rho_new =
+        p.wall_extrapolated || p.symplectic_density
+            ? rho_i
+            : wall_density(i, x_i, v_i, base_i.w, p, k, grids.fluid, s, s.velrho, dt_leap);
     if constexpr (kVerlet) {
       Vec3 v_next;
       s.pos_out[i] = wall_next(pos_i, i, p, s, &v_next);
@@ -258,8 +322,15 @@ VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, con
     s.merge.near[i - s.n_boundary] = static_cast<uint16_t>(n_near > 65535u ? 65535u : n_near);
 
   grids.boundary.for_each_neighbor(
-      i, x_i, s.pos, k.support2,
-      [&](uint32_t j, const Vec4&, Vec3 x_ij, float r2) { pair(j, x_ij, r2, false); });
+      i, x_i, s.pos, k.support2, [&](uint32_t j, const Vec4&, Vec3 x_ij, float r2) {
+        if (s.wall_v) {  // the wall's no-slip velocity for the viscosity (update_wall)
+          const Vec4 vr_j = s.velrho[j];
+          add_pair_terms(p, k, x_ij, r2, v_i - xyz(vr_j), v_i - xyz(s.wall_v[j]), rho_i, vr_j.w,
+                         p_over_rho2_i, s.p_over_rho2[j], false, &f);
+        } else {
+          pair(j, x_ij, r2, false);
+        }
+      });
 
   const uint32_t id_i = s.id[i];
   s.dt_bound[i] = id_i < p.n_owned ? particle_time_step(p, f.acc, f.mu.value(p.h)) : 1e30f;
@@ -344,7 +415,7 @@ VESPH_HD VESPH_INLINE void correct_particle(uint32_t i, const SphParams& p, cons
   }
   if (!is_fluid(pos_i)) {  // walls stay put or follow their body's motion
     float rho = vs_i.w;
-    if (p.symplectic_density)  // a wall's continuity from fluid v*
+    if (p.symplectic_density && !p.wall_extrapolated)  // a wall's continuity from fluid v*
       rho = wall_density(i, xyz(pos_i), xyz(vs_i), rho, p, k, grids.fluid, s, s.vstar, dt);
     Vec3 v_next;
     s.pos_out[i] = wall_next(pos_i, i, p, s, &v_next);
