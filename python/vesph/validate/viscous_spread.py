@@ -36,7 +36,7 @@ CONFIG_TEXT = {
     "dynamic": "the seed's dynamic walls, no delta-SPH (the scene before)",
 }
 RESOLUTIONS = {"quick": {"adami": (0.01,), "dynamic": (0.01,)},
-               "full": {"adami": (0.005, 0.0035, 0.0025), "dynamic": (0.005,)}}
+               "full": {"adami": (0.005, 0.0035), "dynamic": (0.005,)}}
 TIMES = {"quick": (0.25, 0.5, 0.75, 1.0),
          "full": (0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0)}
 FIT_FROM = 1.0
