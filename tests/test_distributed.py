@@ -46,6 +46,10 @@ DAM = {"scene": "dam_break", "set": {"simulation.dp": 0.0125, "simulation.integr
 # The dam break as shipped, with the Verlet integrator: its previous-step state travels too.
 DAM_VERLET = {**DAM, "set": {**DAM["set"], "simulation.integrator": "verlet",
                              "simulation.density_update": "seed"}}
+# The dam break's water on Adami's walls with a viscosity: the walls near a cut take their
+# pressure and no-slip velocity from owned and ghost fluid alike.
+DAM_ADAMI = {**DAM, "set": {**DAM["set"], "simulation.boundary": "adami",
+                            "fluid.viscosity": 1e-3}}
 # Two gel bars sliding past each other along the cut axis at +-1 m/s: their particles
 # cross the cuts (which stay put, balanced by count) and carry their connections along.
 SHEAR = {"scene": "gel_tear", "set": {
@@ -301,6 +305,14 @@ def test_dam_break_matches_one_rank(k, tmp_path):
     _assert_same(res, sim)
     assert int(res["fluid_count"]) == sim.fluid_count
     assert (res["decomposition"]["ghosts_per_owned"] > 0) == (k > 1)
+
+
+def test_adami_walls_match_one_rank(tmp_path):
+    res = _run_ranks(2, DAM_ADAMI, tmp_path, "dam_adami")
+    sim = _single(DAM_ADAMI)
+    _assert_same(res, sim)
+    dynamic = _single({**DAM_ADAMI, "set": {**DAM_ADAMI["set"], "simulation.boundary": "dynamic"}})
+    assert float(np.abs(sim.positions() - dynamic.positions()).max()) > 100 * TOLERANCE
 
 
 @pytest.mark.parametrize("k", [2, 3])
