@@ -208,7 +208,7 @@ def test_results_file_and_report(tmp_path):
     from vesph.validate import CASES, report
 
     assert set(CASES) == {"dam_break", "still_water", "drops", "pyramid", "conservation",
-                          "viscous_shear", "viscous_spread"}
+                          "viscous_shear", "viscous_spread", "viscous_film"}
     settings = common.Settings(mode="quick", backend="cpu", threads=1, out=tmp_path / "v",
                                plots=False)
     result = conservation.momentum_run("c=0, eps=0.5", settings, t_end=0.02)

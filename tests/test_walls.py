@@ -5,14 +5,13 @@ by continuity, the viscosity seeing them at rest) let slip."""
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 
 import vesph
-from vesph.scene import Scene
-from vesph.validate import common
+from vesph.validate import common, viscous_film
+
+QUICK = common.Settings(mode="quick", backend="cpu", threads=2, out=None, plots=False)
 
 
 def _floor_pressure(sim: vesph.Simulation, lo: float, hi: float) -> np.ndarray:
@@ -52,48 +51,21 @@ def test_adami_walls_hold_still_water_hydrostatically():
     assert float(np.abs(sim.velocities()).max()) < 0.05
 
 
-def _film(boundary: str, dp: float = 0.005, depth: float = 0.03, nu: float = 0.05,
-          slope_deg: float = 30.0) -> vesph.Simulation:
-    """A viscous slab `depth` deep on a floor tilted by gravity, no side walls (it is wide
-    enough for its middle to be the unbounded film over the time run)."""
-    g, th = common.G, math.radians(slope_deg)
-    return vesph.Simulation(Scene.model_validate({
-        "name": "film",
-        "simulation": {"dp": dp, "end_time": 1.0, "output_interval": 0.0,
-                       "density_update": "symplectic", "boundary": boundary,
-                       "gravity": [g * math.sin(th), 0.0, -g * math.cos(th)]},
-        "fluid": {"correction": 0.0, "xsph_eps": 0.0, "viscosity": nu,
-                  "shapes": [{"type": "box", "min": [0.05, 0.0, 0.0],
-                              "max": [0.35, 0.2, depth]}]},
-        "domain": {"min": [0.0, 0.0, 0.0], "max": [0.5, 0.2, 0.1], "walls": ["z-"]},
-    }), backend="cpu", threads=2)
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("boundary", ["adami", "dynamic"])
 def test_viscous_film_on_an_incline_against_nusselt(boundary):
-    """A film 0.03 m deep (6 particles) of nu = 0.05 m^2/s on a 30 degree incline: after
-    0.1 s (over ten times its viscous time 4 H^2 / (pi^2 nu)) the middle flows at Nusselt's
-    u(z) = (g sin th / nu) (H z - z^2 / 2), mean g sin th H^2 / (3 nu). On Adami's walls the
-    mean is within 8% of it (measured 1.05: the viscous term acts as ~0.95 nu, VALIDATION.md
-    section 6) and the bottom layer within 15% (measured 1.10), no-slip at the floor; on
-    the dynamic walls the film slips (measured: mean 1.31, bottom layer 2.3 times
-    Nusselt's)."""
-    depth, nu, th = 0.03, 0.05, math.radians(30.0)
-    sim = _film(boundary, depth=depth, nu=nu)
-    sim.advance_to(0.1)
-    x, v = sim.positions(), sim.velocities()
-    dp = sim.initial.dp
-    xm = float(np.median(x[:, 0]))
-    mid = (np.abs(x[:, 0] - xm) < 0.05) & (x[:, 1] > 0.08) & (x[:, 1] < 0.12)
-    gs = common.G * math.sin(th)
-    mean = float(v[mid, 0].mean()) / (gs * depth**2 / (3.0 * nu))
-    bottom = mid & (x[:, 2] < dp)
-    zb = float(x[bottom, 2].mean())
-    u_bottom = float(v[bottom, 0].mean()) / (gs / nu * (depth * zb - zb * zb / 2))
+    """scenes/viscous_film.toml at dp = 0.005 (0.03 m deep: 6 particles) of nu = 0.05
+    m^2/s on a 30 degree incline: after 0.1 s (over ten times its viscous time
+    4 H^2 / (pi^2 nu)) the middle flows at Nusselt's u(z) = (g sin th / nu) (H z - z^2 / 2),
+    mean g sin th H^2 / (3 nu). On Adami's walls the mean is within 8% of it (measured 1.05:
+    the viscous term acts as ~0.95 nu, VALIDATION.md section 6) and the bottom layer within
+    15% (measured 1.10), no-slip at the floor; on the dynamic walls the film slips
+    (measured: mean 1.31, bottom layer 2.3 times Nusselt's)."""
+    r = viscous_film.run_one(0.005, QUICK, boundary)
+    assert r["stopped"] is None and r["layers"] == 6
     if boundary == "adami":
-        assert mean == pytest.approx(1.0, abs=0.08)
-        assert u_bottom == pytest.approx(1.0, abs=0.15)
+        assert r["mean_ratio"] == pytest.approx(1.0, abs=0.08)
+        assert r["bottom_ratio"] == pytest.approx(1.0, abs=0.15)
     else:
-        assert mean > 1.2
-        assert u_bottom > 1.8
+        assert r["mean_ratio"] > 1.2
+        assert r["bottom_ratio"] > 1.8

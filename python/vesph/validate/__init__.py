@@ -9,7 +9,8 @@ folder; ``docs/VALIDATION.md`` is generated from those files (:mod:`.report`):
 - ``pyramid``: the tip of the pyramid thrown against a wall with stick on;
 - ``conservation``: momentum in a free collision, the energy budget of a drop;
 - ``viscous_shear``: the physical viscosity's decay of a shear layer against Stokes;
-- ``viscous_spread``: a viscous gravity current's front against Huppert (1982).
+- ``viscous_spread``: a viscous gravity current's front against Huppert (1982);
+- ``viscous_film``: a viscous film on an incline against Nusselt's profile.
 
 ``--quick`` runs coarse resolutions in minutes on two CPU cores (these also back the tests
 in ``tests/test_validation.py``); ``--full`` runs the paper's resolutions, meant for the CUDA
@@ -18,11 +19,11 @@ backend. matplotlib (the ``plot`` extra) is needed for the plots only.
 
 from __future__ import annotations
 
-from . import (common, conservation, dam_break, drops, pyramid, still_water, viscous_shear,
-               viscous_spread)
+from . import (common, conservation, dam_break, drops, pyramid, still_water, viscous_film,
+               viscous_shear, viscous_spread)
 
 CASES = {m.NAME: m for m in (dam_break, still_water, drops, pyramid, conservation,
-                             viscous_shear, viscous_spread)}
+                             viscous_shear, viscous_spread, viscous_film)}
 
 __all__ = ["CASES", "common", "run_case"]
 

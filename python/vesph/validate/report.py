@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import (CASES, common, conservation, dam_break, drops, pyramid, still_water, viscous_shear,
-               viscous_spread)
+from . import (CASES, common, conservation, dam_break, drops, pyramid, still_water, viscous_film,
+               viscous_shear, viscous_spread)
 
 
 def _pct(v, digits: int = 1, sign: bool = False) -> str:
@@ -720,6 +720,66 @@ def _spread_findings(r: dict) -> str:
     return " ".join(out)
 
 
+def _viscous_film(r: dict, rel: str) -> str:
+    runs = r["runs"]
+
+    def f3(v) -> str:
+        return f"{v:.3f}" if v is not None else ""
+
+    rows = [[f"`{x['config']}`", f"{x['dp']:g}", str(x["layers"]), f"{x['fluid']:,}",
+             str(x["steps"]), f3(x["mean_ratio"]), f3(x["bottom_ratio"]),
+             _pct(x["max_profile_error"]) if x["max_profile_error"] is not None else "",
+             f"{x['wall_s']:.0f} s" + _stopped(x)] for x in runs]
+    x0 = runs[0]
+    configs = "; ".join(f"`{k}`: {v}" for k, v in r.get("config_text", {}).items())
+    adami = [x for x in runs if x["config"] == "adami"]
+    dynamic = [x for x in runs if x["config"] == "dynamic"]
+    findings = []
+    if adami:
+        findings.append(
+            "**What it shows.** On Adami's walls the film flows at "
+            + ", ".join(f"{x['mean_ratio']:.3f}" for x in adami)
+            + " of Nusselt's mean speed at dp = " + ", ".join(f"{x['dp']:g}" for x in adami)
+            + " (" + ", ".join(str(x["layers"]) for x in adami) + " particle layers deep), "
+            "its bottom layer at " + ", ".join(f"{x['bottom_ratio']:.3f}" for x in adami)
+            + " of u(z) there: no-slip at the floor's surface. What is left over is mostly "
+            "the viscous term's own error at h = 1.5 dp (it acts as about 0.92-0.96 of nu, "
+            "section 6; a film at a given slope flows as 1 / nu).")
+    if dynamic:
+        findings.append(
+            "On the seed's dynamic walls the same film slips: "
+            + ", ".join(f"{x['mean_ratio']:.3f}" for x in dynamic)
+            + " of Nusselt's mean speed, its bottom layer at "
+            + ", ".join(f"{x['bottom_ratio']:.2f}" for x in dynamic)
+            + " of u(z) (dp = " + ", ".join(f"{x['dp']:g}" for x in dynamic) + "): the "
+            "viscous term sees the wall particles at rest, dp/2 below the floor's surface, "
+            "so the fluid's lowest layer is sheared over a gap it does not have.")
+    return "\n".join([
+        f"## 8. {TITLE_FILM}",
+        "",
+        "Beyond the paper: `fluid.viscosity` with a no-slip floor and a free surface, the "
+        "flow Huppert's current (section 7) is made of. `scenes/viscous_film.toml`: a slab "
+        f"{x0['depth']:g} m deep of nu = {x0['nu']:g} m^2/s liquid on a floor, gravity "
+        f"tilted by {x0['slope_deg']:.0f} degrees, no side walls; at t = {r['t_end']:g} s "
+        "(over ten viscous times 4 H^2 / (pi^2 nu)) its middle should flow as Nusselt's "
+        "film, u(z) = (g sin th / nu) (H z - z^2 / 2), z from the floor's surface, mean "
+        "g sin th H^2 / (3 nu). Columns: the mean downslope speed of the slab's middle over "
+        "Nusselt's mean, the lowest particle layer's speed over u(z) at its mean height, "
+        "and the largest difference of a layer's mean speed from u(z), over Nusselt's "
+        "surface speed." + (f" **Configurations**: {configs}." if configs else ""),
+        "",
+        _table(["config", "dp (m)", "layers", "fluid", "steps", "mean / Nusselt",
+                "bottom layer / u(z)", "max layer error", "wall"], rows),
+        "",
+        _images(r, rel),
+        "",
+        " ".join(findings),
+    ])
+
+
+TITLE_FILM = viscous_film.TITLE + " (no-slip floor, free surface)"
+
+
 SECTIONS = {
     dam_break.NAME: _dam_break,
     still_water.NAME: _still_water,
@@ -728,6 +788,7 @@ SECTIONS = {
     conservation.NAME: _conservation,
     viscous_shear.NAME: _viscous_shear,
     viscous_spread.NAME: _viscous_spread,
+    viscous_film.NAME: _viscous_film,
 }
 
 
@@ -746,7 +807,12 @@ def _tests_section() -> str:
         "(measured 2.5e-7); the viscous shear layer's decay rate within 20% of Stokes' at "
         "20 particles across the channel (measured 0.86 nu k^2) and its error shrinking "
         "from 10 to 20 (to 0.56 of it); the viscous gravity current's front within 5% of "
-        "Huppert's at t = 0.5 s and 15% at 1 s (dp = 0.01; measured 0.99 and 1.075). "
+        "Huppert's within 3% at t = 1 s and 7% at 0.5 s on Adami's walls (dp = 0.01; "
+        "measured 0.994 and 0.949), the floor under it holding the liquid's weight within "
+        "15% (0.96), and on dynamic walls more than 3 times that weight (9.4) and ahead "
+        "(1.075 at 1 s); in `tests/test_walls.py`, Nusselt's film at dp = 0.005 within 8% "
+        "of his mean speed on Adami's walls (1.05) and over 1.2 on dynamic walls (1.31), "
+        "and still water's wall pressure on Adami's walls within 0.5% of hydrostatic. "
         "The paper's drop behaviours (bounce, stick, "
         "spreading with c) are asserted in `tests/test_physics.py` and not repeated.",
     ])
@@ -763,7 +829,8 @@ def write(out: Path, doc: Path) -> None:
         "The physics measured against reference data (issue 5): the dam break against "
         "Martin & Moyce, still water against hydrostatics, the paper's behaviours as "
         "numbers, conservation and the energy budget, and the physical viscosity against "
-        "Stokes' decay of a shear layer and Huppert's viscous gravity current. "
+        "Stokes' decay of a shear layer, Huppert's viscous gravity current and Nusselt's "
+        "film. "
         "**Generated** by `make validate` "
         "(`python -m vesph.validate`) from the JSON results in "
         f"[`{rel}/`]({rel}/) (one file per case, every measured series included); do not "
