@@ -37,6 +37,7 @@
 #   cpusoa     the CPU's 100k and 1M with and without the coordinate arrays, interleaved
 #   mbrule     10 against 8 blocks/SM on Table 1's 100k-1M and the Verlet peer case
 #   dambreak   the peer case (c = 0, h = 2 dp, 1.37M particles; the scene's Verlet integrator)
+#   walls      the peer case on dynamic walls against Adami's (simulation.boundary), twice
 #   verlet     the peer case with the Verlet integrator against the symplectic update
 #   peer_ab    the peer case with the seed density update, row clipping, 2h/3 cells
 #   mpi        two MPI ranks sharing the GPU against one rank (needs the mpich wheel)
@@ -288,6 +289,10 @@ stage_cpusoa() {
   done
 }
 stage_dambreak() { bench_peer dambreak; }
+# walls: the peer dam break on dynamic walls against Adami's (their pass over the walls).
+stage_walls() {
+  for k in 1 2; do bench_peer "walls_dynamic_$k"; bench_peer "walls_adami_$k" --boundary adami; done
+}
 # mbrule: 10 blocks/SM against 8 (the default) on Table 1's 100k, 300k, 1M and the peer
 # case with its Verlet sweep, interleaved: the data for a size rule (10 from ~300k fluid).
 stage_mbrule() {

@@ -167,6 +167,7 @@ def measure(scene, backend: str, steps: int, warmup: int, threads: int | None = 
         "dp": sim.initial.dp, "h": sim.initial.h,
         "integrator": scene.simulation.integrator,
         "density_update": scene.simulation.density_update,
+        "walls": scene.simulation.boundary,
         "steps": int(steps), "warmup": int(warmup), "settle_s": float(settle),
         "ms_median": float(np.median(ms)), "ms_p10": float(np.percentile(ms, 10)),
         "ms_p90": float(np.percentile(ms, 90)), "ms_mean": float(ms.mean()),
@@ -208,6 +209,9 @@ def add_bench_arguments(p: argparse.ArgumentParser) -> None:
                    help="the time integration (default: the case's own: euler for the spheres, "
                         "verlet, DualSPHysics' scheme with one neighbour sweep per step, for "
                         "the dam break, whose euler rows use the symplectic density update)")
+    p.add_argument("--boundary", default=None, choices=["dynamic", "adami"],
+                   help="the walls (simulation.boundary; default: the case's own, dynamic): "
+                        "adami adds a pass over the wall particles each step")
     p.add_argument("--settle", type=non_negative_float, default=0.0,
                    help="simulated seconds to run before timing (default 0: from the start, "
                         "as the paper's Table 1)")
@@ -236,6 +240,8 @@ def run_bench_cli(args: argparse.Namespace) -> int:
         euler_default = "symplectic" if args.case == "dambreak" else "seed"
         chosen = {"simulation.integrator": integrator, "simulation.density_update":
                   args.density_update or ("seed" if integrator == "verlet" else euler_default)}
+    if args.boundary:
+        chosen["simulation.boundary"] = args.boundary
     if args.case == "dambreak" and args.sizes is not None:
         raise VesphError("--sizes sets the sphere cases' sizes; the dam break's is "
                          "--dambreak-particles")

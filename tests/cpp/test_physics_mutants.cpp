@@ -878,19 +878,26 @@ InitialState with_moving_walls(InitialState s, float x_split, bool still = false
 
 }  // namespace
 
-// A moving body's point: the closed form of body_motion.h in float against the test's
-// double one, over a turn, an oscillation and the window's ends; v against the derivative
-// of x (central differences).
-TEST(BodyMotion, PathAndVelocityMatchTheClosedForm) {
+// A motion with every part on: a translation, an oscillation and a turn (5 rad/s about
+// (0, 0.6, 0.8)), over the window [0.5, 2.5) s.
+static BodyMotion every_part_motion() {
   BodyMotion m;
   m.center = Vec3{0.1f, 0.2f, 0.3f};
   m.velocity = Vec3{0.5f, 0.0f, -0.25f};
-  m.omega = Vec3{0.0f, 3.0f, 4.0f};  // 5 rad/s about (0, 0.6, 0.8)
+  m.omega = Vec3{0.0f, 3.0f, 4.0f};
   m.amplitude = Vec3{0.01f, 0.02f, 0.0f};
   m.frequency = 2.0f;
   m.phase = 1.0f;
   m.start = 0.5;
   m.stop = 2.5;
+  return m;
+}
+
+// A moving body's point: the closed form of body_motion.h in float against the test's
+// double one, over a turn, an oscillation and the window's ends; v against the derivative
+// of x (central differences).
+TEST(BodyMotion, PathAndVelocityMatchTheClosedForm) {
+  const BodyMotion m = every_part_motion();
   const Vec3 r0 = m.center + Vec3{0.05f, -0.02f, 0.01f};
   for (double t : {0.0, 0.5, 0.7, 1.3, 2.0, 2.4999, 3.0, 10.0}) {
     const BodyPoint b = body_point(m, r0, t);
@@ -925,15 +932,7 @@ TEST(BodyMotion, PathAndVelocityMatchTheClosedForm) {
 // A moving body's acceleration (Adami's walls take it into their pressure): the closed
 // form against the central difference of the velocity, inside the window; 0 outside it.
 TEST(BodyMotion, AccelerationIsTheVelocitysDerivative) {
-  BodyMotion m;
-  m.center = Vec3{0.1f, 0.2f, 0.3f};
-  m.velocity = Vec3{0.5f, 0.0f, -0.25f};
-  m.omega = Vec3{0.0f, 3.0f, 4.0f};
-  m.amplitude = Vec3{0.01f, 0.02f, 0.0f};
-  m.frequency = 2.0f;
-  m.phase = 1.0f;
-  m.start = 0.5;
-  m.stop = 2.5;
+  const BodyMotion m = every_part_motion();
   const Vec3 r0 = m.center + Vec3{0.05f, -0.02f, 0.01f};
   for (double t : {0.7, 1.3, 2.0, 2.4}) {
     const Vec3 a = body_acceleration(m, r0, t);
