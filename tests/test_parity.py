@@ -49,7 +49,10 @@ CASES = {
     # velocity) and delta-SPH; on an oscillating paddle (its acceleration in the walls'
     # pressure); with the Verlet step.
     "viscous_spread": {"simulation.dp": 0.02},
-    "wave_tank_adami": {"simulation.dp": 0.02, "simulation.boundary": "adami"},
+    # (its paddle 2h thick: at dp = 0.02 the scene's 0.04 m paddle is 2 dp, which Adami's
+    # walls let water through, a chaotic flow behind it: simulation.thin_obstacle_warning)
+    "wave_tank_adami": {"simulation.dp": 0.02, "simulation.boundary": "adami",
+                        "domain.obstacles.0.min": [0.01, -0.05, -0.05]},
     "dam_break_adami": {"simulation.dp": 0.01, "simulation.boundary": "adami"},
 }
 # Cases that are a scene with other settings.

@@ -69,3 +69,22 @@ def test_viscous_film_on_an_incline_against_nusselt(boundary):
     else:
         assert r["mean_ratio"] > 1.2
         assert r["bottom_ratio"] > 1.8
+
+
+def test_an_obstacle_thinner_than_2h_warns_on_adami_walls():
+    """The wave tank's paddle (0.04 m) is 4 dp thick at dp = 0.01, over 2h = 0.03 m: no
+    warning; at dp = 0.02 it is 2 dp, under 2h = 0.06 m, which Adami's walls let water
+    through (it leaked behind the paddle at 1.3 m/s in 0.3 s, CPU): a warning naming the
+    obstacle, and none on the dynamic walls."""
+    from vesph.errors import VesphWarning
+    from vesph.simulation import thin_obstacle_warning
+
+    def scene(dp, boundary):
+        return common.scene("wave_tank", {"simulation.dp": dp, "simulation.boundary": boundary})
+
+    assert thin_obstacle_warning(scene(0.01, "adami")) is None
+    msg = thin_obstacle_warning(scene(0.02, "adami"))
+    assert msg is not None and "domain.obstacles.0 is 0.04 m thick" in msg
+    assert thin_obstacle_warning(scene(0.02, "dynamic")) is None
+    with pytest.warns(VesphWarning, match="pass through"):
+        vesph.Simulation(scene(0.02, "adami"), backend="cpu", threads=1)

@@ -56,7 +56,7 @@ def summary(scene: Scene, backend: str = "auto", end_time: float | None = None
                      boundary_particles=n_boundary, exact_counts=False)
         return facts
     init = build_initial_state(scene)
-    warn_initial_state(init)
+    warn_initial_state(init, scene)
     t_end = facts["end_time"]
     if (msg := step_count_warning(init, 0.0, t_end)) is not None:
         warnings.warn(msg, VesphWarning, stacklevel=2)

@@ -411,7 +411,7 @@ class DistributedSimulation:
             raise VesphError(f"{scene.source}: moving obstacles (domain.obstacles.N.motion) do "
                              "not run decomposed; run the scene on one rank")
         if self.ranks.rank == 0:
-            warn_initial_state(self.initial)
+            warn_initial_state(self.initial, scene)
         init = self.initial
         name = self.ranks.all_call(lambda: resolve_backend(backend))  # a rank without a GPU
         core = _core()

@@ -226,7 +226,8 @@ class SimulationConfig(_Model):
         "through the wall's: no-slip at the wall's surface). A dynamic wall keeps the "
         "compression it once had, so a thin layer that flows over it later floats on it "
         "and slips: a viscous liquid spreading on a floor wants 'adami' "
-        "(docs/VALIDATION.md section 7).",
+        "(docs/VALIDATION.md sections 7-8). Adami's walls need obstacles at least 2h thick "
+        "(a thinner one lets fluid through; it warns).",
     )
 
 

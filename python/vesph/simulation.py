@@ -198,6 +198,30 @@ def stick_warning(initial) -> str | None:
             "the fluid to stick to, so the run is the same as without it")
 
 
+def thin_obstacle_warning(scene: Scene) -> str | None:
+    """A one-line warning when, on Adami's walls (simulation.boundary = "adami"), a box
+    obstacle is thinner than the kernel's support 2h along an axis, or a sphere obstacle's
+    diameter is: a wall's pressure then mixes the fluid's on both its sides and the fluid
+    can pass through it (the dynamic walls' continuity pushes back from either side);
+    else None."""
+    if scene.simulation.boundary != "adami":
+        return None
+    support = 2.0 * scene.simulation.h_factor * scene.simulation.dp
+    for k, ob in enumerate(scene.domain.obstacles):
+        if ob.type == "box":
+            thin = min(hi - lo for lo, hi in zip(ob.min, ob.max))
+        elif ob.type == "sphere":
+            thin = 2.0 * ob.radius
+        else:
+            continue
+        if thin < support * (1.0 - 1e-6):
+            return (f"domain.obstacles.{k} is {thin:.3g} m thick, under the kernel's support "
+                    f"2h = {support:.3g} m: on Adami's walls (simulation.boundary = \"adami\") "
+                    f"fluid can pass through it (make it at least 2h thick, or use the "
+                    f"dynamic walls)")
+    return None
+
+
 MANY_STEPS = 1e8  # ~a day at 1 ms per step
 
 
@@ -221,11 +245,11 @@ def step_count_warning(initial, start: float, end_time: float) -> str | None:
     return f"the run takes {'at least ' * (initial.dt_fixed <= 0)}{steps:.3g} steps: {why}"
 
 
-def warn_initial_state(initial) -> None:
-    """Warns of a fixed step over the acoustic limit, of coarse float32 positions and of
-    stick without walls."""
+def warn_initial_state(initial, scene: Scene | None = None) -> None:
+    """Warns of a fixed step over the acoustic limit, of coarse float32 positions, of
+    stick without walls and (with the scene) of obstacles too thin for Adami's walls."""
     for msg in (fixed_step_warning(initial), precision_warning(initial),
-                stick_warning(initial)):
+                stick_warning(initial), scene and thin_obstacle_warning(scene)):
         if msg is not None:
             warnings.warn(msg, VesphWarning, stacklevel=3)
 
@@ -417,7 +441,7 @@ class Simulation:
             raise VesphError(f"{scene.source}: {exc}") from exc
         except RuntimeError as exc:
             raise BackendError(str(exc)) from exc
-        warn_initial_state(init)  # (a run the Solver refuses says only why)
+        warn_initial_state(init, scene)  # (a run the Solver refuses says only why)
         self._snap = None
         self._snap_step = -1
 
