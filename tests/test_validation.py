@@ -191,14 +191,15 @@ def test_viscous_spread_front_near_huppert_at_first():
     liquid's weight (measured 0.96 of it). On the seed's dynamic walls the floor pushes up
     with several times that weight (measured 9.4: the walls keep the ball's compression)
     and the current runs ahead (1.075 at 1 s; 1.33 at 5 s in the full runs)."""
-    r = viscous_spread.run_one(0.01, QUICK)
+    to_1s = (0.25, 0.5, 0.75, 1.0)
+    r = viscous_spread.run_one(0.01, QUICK, times=to_1s)
     ratio = dict(zip(np.round(r["series"]["t"], 2), r["front_ratio"]))
     assert ratio[1.0] == pytest.approx(1.0, abs=0.03)
     assert ratio[0.5] == pytest.approx(1.0, abs=0.07)
     assert np.all(np.diff(r["series"]["front"]) > 0)
     assert r["stopped"] is None and r["reynolds_end"] < 0.1
     assert r["wall_load_ratio_end"] == pytest.approx(1.0, abs=0.15)
-    d = viscous_spread.run_one(0.01, QUICK, "dynamic")
+    d = viscous_spread.run_one(0.01, QUICK, "dynamic", times=to_1s)
     assert d["wall_load_ratio_end"] > 3.0
     assert d["front_ratio"][-1] > ratio[1.0] + 0.04
 

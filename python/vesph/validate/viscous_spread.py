@@ -37,8 +37,7 @@ CONFIG_TEXT = {
 }
 RESOLUTIONS = {"quick": {"adami": (0.01,), "dynamic": (0.01,)},
                "full": {"adami": (0.005, 0.0035), "dynamic": (0.005,)}}
-TIMES = {"quick": (0.25, 0.5, 0.75, 1.0),
-         "full": (0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0)}
+TIMES = (0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0)  # both modes
 FIT_FROM = 1.0
 
 
@@ -76,11 +75,11 @@ def floor_load(sim, x: np.ndarray, centre, front: float, floor: np.ndarray, rb: 
             "liquid_load": float(rho0 * common.G * (depth + dp / 2))}
 
 
-def run_one(dp: float, settings: common.Settings, config: str = "adami") -> dict:
+def run_one(dp: float, settings: common.Settings, config: str = "adami",
+            times: tuple[float, ...] = TIMES) -> dict:
     sc = common.scene(NAME, {"simulation.dp": dp, **CONFIGS[config]})
     nu = sc.fluid.viscosity
     centre = sc.fluid.shapes[0].center
-    times = TIMES[settings.mode]
     with common.Timer() as timer:
         sim = common.simulation(sc, settings)
         h = sim.initial.h
