@@ -666,6 +666,12 @@ def _viscous_spread(r: dict, rel: str) -> str:
     ])
 
 
+def _span(values: list[float], fmt: str) -> str:
+    """'a-b' of the values' range, or 'a' when they are one value."""
+    lo, hi = fmt.format(min(values)), fmt.format(max(values))
+    return lo if lo == hi else f"{lo}-{hi}"
+
+
 def _spread_findings(r: dict) -> str:
     runs = r["runs"]
     by = {}
@@ -680,18 +686,20 @@ def _spread_findings(r: dict) -> str:
     if adami:
         errs = ", ".join(f"{_pct(x['max_abs_error_late'])} at dp = {x['dp']:g}" for x in adami)
         exps = [x["exponent"] for x in adami if x["exponent"] is not None]
-        ends = " / ".join(f"{q:.3f} at {u:g} s" for u, q in map(end, adami))
-        loads = [x["wall_load_ratio_end"] for x in adami if x.get("wall_load_ratio_end")]
+        ends = " / ".join(f"{q:.3f} at {u:.3g} s" for u, q in map(end, adami))
+        loads = ", ".join(f"{x['wall_load_ratio_end']:.2f} (the current {x['thickness_end_dp']:.1f}"
+                          " particle spacings thick)" for x in adami
+                          if x.get("wall_load_ratio_end"))
         worst = max(x["max_abs_error_late"] for x in adami)
         out.append(
             f"**What it shows.** With Adami's walls (`adami`, the scene as shipped) the front "
             f"follows Huppert's solution: largest |front / r_N - 1| for t >= {r['fit_from']:g} s "
             f"{errs}; front / r_N {ends} (the last time measured); exponent "
-            + (f"{min(exps):.3f}-{max(exps):.3f}" if exps else "-")
+            + (_span(exps, "{:.3f}") if exps else "-")
             + " against 1/8 over the same times (the current has not fully reached the "
             "similarity regime: the exponent fitted from 1 s includes the end of the "
-            "slump)." + (f" The floor under it holds {min(loads):.2f}-{max(loads):.2f} of "
-                         "the liquid's weight at the end." if loads else "")
+            "slump)." + (f" The floor under it holds {loads} of the liquid's weight at "
+                         "the end." if loads else "")
             + (f" Within {_pct(worst)} of Huppert's front at every resolution run."
                if worst < 0.1 else ""))
     if dynamic:
@@ -700,7 +708,7 @@ def _spread_findings(r: dict) -> str:
         load = x.get("wall_load_ratio_end")
         out.append(
             f"On the seed's dynamic walls (`dynamic`, no delta-SPH) the same liquid runs ahead: "
-            f"front / r_N {q:.3f} at {u:g} s (dp = {x['dp']:g}), exponent "
+            f"front / r_N {q:.3f} at {u:.3g} s (dp = {x['dp']:g}), exponent "
             + (f"{x['exponent']:.3f}" if x["exponent"] is not None else "-")
             + (f"; its floor presses up with {load:.1f} times the weight of the liquid on it"
                if load else "")
@@ -712,8 +720,8 @@ def _spread_findings(r: dict) -> str:
             "plug (at t = 2 s, dp = 0.01, CPU: the same radial speed in its bottom and top "
             "layers) instead of shearing across its depth as a no-slip floor makes it; that "
             "is why it spread as t^0.23-t^0.25 at every resolution (0.005, 0.0035, 0.0025 "
-            "in earlier runs). Adami's walls take their pressure from the fluid around them "
-            "each step (plus the hydrostatic difference to them) and give the viscous term "
+            "in earlier runs: NVIDIA H200, 238248c). Adami's walls take their pressure "
+            "from the fluid around them each step (plus the hydrostatic difference to them) and give the viscous term "
             "the fluid's velocity mirrored through the wall's; delta-SPH keeps the thin "
             "current's pressure smooth (without it, 1.07 of r_N at 2 s at dp = 0.01 with "
             "Adami's walls; 1.02 with it; 1.19 with neither; CPU runs).")
@@ -752,8 +760,10 @@ def _viscous_film(r: dict, rel: str) -> str:
             + " of Nusselt's mean speed, its bottom layer at "
             + ", ".join(f"{x['bottom_ratio']:.2f}" for x in dynamic)
             + " of u(z) (dp = " + ", ".join(f"{x['dp']:g}" for x in dynamic) + "): the "
-            "viscous term sees the wall particles at rest, dp/2 below the floor's surface, "
-            "so the fluid's lowest layer is sheared over a gap it does not have.")
+            "viscous term sees the wall particles at rest instead of the fluid's velocity "
+            "mirrored through the wall, a weaker drag (no-slip at most at the wall "
+            "particles' layer, dp/2 below the floor's surface), and the wall's pressure by "
+            "continuity holds the fluid off them; the lowest layer slides.")
     return "\n".join([
         f"## 8. {TITLE_FILM}",
         "",
