@@ -17,8 +17,7 @@ QUICK = common.Settings(mode="quick", backend="cpu", threads=2, out=None, plots=
 def _floor_pressure(sim: vesph.Simulation, lo: float, hi: float) -> np.ndarray:
     """Pressures of the floor's top layer of wall particles with x and y in [lo, hi]."""
     xb = sim.boundary_positions()
-    nf = sim.initial_fluid_count
-    pressure = np.asarray(sim._solver.snapshot()["pressure"][nf:], np.float64)
+    pressure = sim.boundary_pressures().astype(np.float64)
     dp = sim.initial.dp
     top = np.isclose(xb[:, 2], -dp / 2, atol=1e-5)
     inner = ((xb[:, 0] >= lo) & (xb[:, 0] <= hi) & (xb[:, 1] >= lo) & (xb[:, 1] <= hi))

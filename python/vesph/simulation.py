@@ -633,6 +633,7 @@ class Simulation:
                 "ids": np.nonzero(active)[0].astype(np.int32),
                 **{k: snap[k] for k in ("position", "velocity", "density", "pressure")},
             }
+            self._snap["boundary_pressure"] = snap["pressure"][nf:]
             if self.initial.bodies:
                 self._snap["boundary_position"] = snap["position"][nf:]
             self._snap_step = step
@@ -671,6 +672,11 @@ class Simulation:
         # A copy: ascontiguousarray returned the initial state's own array, so writing to
         # it moved the walls of later calls, of the frames and of load_state's check.
         return np.array(self.initial.boundary_positions, dtype=np.float32).reshape(-1, 3)
+
+    def boundary_pressures(self) -> np.ndarray:
+        """Boundary particle pressures (M,) float32 (Pa), from the Tait equation, by
+        boundary index (as boundary_positions)."""
+        return np.array(self._snapshot()["boundary_pressure"], dtype=np.float32)
 
     def boundary_bodies(self) -> np.ndarray:
         """Each boundary particle's body (M,) int32: 0 fixed, k the k-th moving obstacle

@@ -52,8 +52,8 @@ uint32_t neighbor_list_cap(const SphParams& p, const GridGeometry& geo, bool hit
     const double side = double(geo.cell) / double(p.dp);  // cells are cubes
     const double row_at_rest = (2.0 * geo.reach + 1.0) * side * side * side;
     const double rows = (2.0 * geo.reach + 1.0) * (2.0 * geo.reach + 1.0);
-    mask_words = static_cast<uint32_t>(
-        std::min(65000.0, rows * std::ceil(2.0 * row_at_rest / 32.0) + 16.0));
+    mask_words =
+        static_cast<uint32_t>(std::min(65000.0, rows * std::ceil(2.0 * row_at_rest / 32.0) + 16.0));
   }
   const uint32_t cap = neighbor_list_cap_setting(p, "VESPH_CPU_NEIGHBOR_LIST", true, mask_words);
   // A speed-up, not a need: off when the lists would take over half the memory available
@@ -106,10 +106,14 @@ class StageClock {
     t_ = now;
   }
   std::vector<std::pair<std::string, double>> take() {
-    static constexpr const char* kNames[kCount] = {
-        "bin + sort", "reorder", "walls from the fluid", "sweep 1 (density, forces)",
-        "boundary connections", "step bound", "sweep 2 (XSPH, connections, positions)",
-        "merging"};
+    static constexpr const char* kNames[kCount] = {"bin + sort",
+                                                   "reorder",
+                                                   "walls from the fluid",
+                                                   "sweep 1 (density, forces)",
+                                                   "boundary connections",
+                                                   "step bound",
+                                                   "sweep 2 (XSPH, connections, positions)",
+                                                   "merging"};
     std::vector<std::pair<std::string, double>> out;
     for (int s = 0; s < kCount; ++s)
       if (ran_[s]) out.emplace_back(kNames[s], ms_[s]);
@@ -152,6 +156,7 @@ class CpuBackend final : public Backend {
       vstar_volume_.resize(n);
     }
     p_over_rho2_.resize(n);
+    if (walls_carry_noslip_velocity(init.params)) wall_v_.resize(n_boundary_);
     if (init.params.merging) {
       free_slots_.assign(n, 0);
       wanted_.assign(n, -1);
@@ -282,7 +287,7 @@ class CpuBackend final : public Backend {
            b(mkey_sorted_) + b(mid_new_) + b(bperm_) + b(msort_.skey) + b(msort_.sid) +
            b(msort_.sstart) + b(msort_.mid) + b(init_.body_ref) +
            neighbor_list_bytes(init_.params, nlist_cap_) + b(merge_near_) + b(soa_) +
-           b(state_prev_) + b(prev_);
+           b(state_prev_) + b(prev_) + b(wall_v_);
   }
 
  private:
@@ -360,10 +365,7 @@ class CpuBackend final : public Backend {
       grids.fluid.collect_hits = collect_hits_;
     }
     if (p.wall_extrapolated) {  // 1b. the walls from the fluid around them (Adami et al.)
-      if (p.nu > 0.0f) {
-        if (wall_v_.size() != nb) wall_v_.resize(nb);
-        v.wall_v = wall_v_.data();
-      }
+      if (!wall_v_.empty()) v.wall_v = wall_v_.data();
       const double t = st_.time;
       parallel_for(threads_, nb, [&](uint32_t i) {
         update_wall(i, p, kernel_, grids.fluid, v, t, velrho_.data(), p_over_rho2_.data());
@@ -373,7 +375,7 @@ class CpuBackend final : public Backend {
     float min_bound;
     if (nlist_cap_ > 0) {
       v.nlist = NeighborListView{nlist_index_.get(), nlist_count_.get(), nlist_cap_, nlist_cap_, 1,
-                                 hit_masks_, kernel_.support2};
+                                 hit_masks_,         kernel_.support2};
       min_bound = sweeps<true>(p, grids, v, dt);
     } else {
       min_bound = sweeps<false>(p, grids, v, dt);

@@ -460,7 +460,7 @@ class CudaBackend final : public Backend {
 
     // 1b. The walls from the fluid around them (simulation.boundary = "adami").
     if (p.wall_extrapolated && nb > 0) {
-      if (p.nu > 0.0f) v.wall_v = wall_v_.data();
+      if (walls_carry_noslip_velocity(p)) v.wall_v = wall_v_.data();
       Vec4* velrho = velrho_.data();
       float* p_over_rho2 = p_over_rho2_.data();
       const StepViews vw = v;
@@ -605,7 +605,7 @@ class CudaBackend final : public Backend {
     const size_t per_cell = 4 + 4 + 4 + 1 + (init_.bodies.empty() ? 0 : 1);
     const size_t need = bytes_per_particle(init_) * size_t(n) +
                         size_t(init_.grid.n_cells() + 2) * per_cell + cub_temp_bytes(n) +
-                        (init_.params.wall_extrapolated && init_.params.nu > 0.0f
+                        (walls_carry_noslip_velocity(init_.params)
                              ? sizeof(Vec4) * size_t(n - init_.params.n_fluid)
                              : 0) +
                         (64u << 20);
@@ -651,7 +651,7 @@ class CudaBackend final : public Backend {
     }
     alloc(dt_bound_, n);
     alloc(p_over_rho2_, n);
-    if (init_.params.wall_extrapolated && init_.params.nu > 0.0f) alloc(wall_v_, n_boundary_);
+    if (walls_carry_noslip_velocity(init_.params)) alloc(wall_v_, n_boundary_);
     if (pred_by_id_setting(init_)) alloc(pred_by_id_, nf);
     if (nlist_cap_ > 0) {  // every row is written by sweep 1 before it is read
       alloc(nlist_index_, size_t(nf) * nlist_cap_);

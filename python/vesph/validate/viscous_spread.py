@@ -66,8 +66,7 @@ def floor_load(sim, x: np.ndarray, centre, front: float, floor: np.ndarray, rb: 
         return {"wall_pressure": float("nan"), "liquid_load": float("nan")}
     inner = 0.75 * front
     r = np.hypot(x[:, 0] - centre[0], x[:, 1] - centre[1])
-    nf = sim.initial_fluid_count
-    pressure = np.asarray(sim._solver.snapshot()["pressure"][nf:], np.float64)
+    pressure = sim.boundary_pressures().astype(np.float64)
     under = floor & (rb < inner)
     depth = (r < inner).sum() * dp**3 / (np.pi * inner**2)
     rho0 = sim.scene.fluid.rho0
@@ -84,8 +83,8 @@ def run_one(dp: float, settings: common.Settings, config: str = "adami",
         sim = common.simulation(sc, settings)
         h = sim.initial.h
 
-        floor = sim.boundary_positions()[:, 2] > -dp  # the floor's top layer (z = -dp/2)
         xb = sim.boundary_positions().astype(np.float64)
+        floor = xb[:, 2] > -dp  # the floor's top layer (z = -dp/2)
         rb = np.hypot(xb[:, 0] - centre[0], xb[:, 1] - centre[1])
 
         def measure(s):

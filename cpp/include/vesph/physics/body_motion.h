@@ -51,36 +51,51 @@ VESPH_HD VESPH_INLINE Vec3 cross(const Vec3& a, const Vec3& b) {
   return Vec3{a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x};
 }
 
+constexpr double kTwoPi = 6.283185307179586;
+
+// The motion's time tau = clamp(t - start, 0, stop - start); *moving: t inside the window.
+VESPH_HD VESPH_INLINE double motion_tau(const BodyMotion& m, double t, bool* moving) {
+  const double span = m.stop - m.start;
+  const double tau = t - m.start;
+  *moving = tau >= 0.0 && tau < span;
+  return tau < 0.0 ? 0.0 : (tau > span ? span : tau);
+}
+
+// The oscillation's phase 2 pi f tau + phi, reduced in double.
+VESPH_HD VESPH_INLINE double oscillation_phase(const BodyMotion& m, double tau) {
+  return fmod(kTwoPi * double(m.frequency) * tau, kTwoPi) + double(m.phase);
+}
+
+// r0 (a point's offset from the centre at t = 0) turned by |omega| tau about omega
+// (Rodrigues); r0 itself when the body does not turn.
+VESPH_HD VESPH_INLINE Vec3 body_turn(const BodyMotion& m, const Vec3& r0, double tau) {
+  const float w = norm(m.omega);
+  if (!(w > 0.0f)) return r0;
+  const Vec3 k = m.omega * (1.0f / w);
+  const double angle = fmod(double(w) * tau, kTwoPi);
+  const float sa = static_cast<float>(sin(angle)), ca = static_cast<float>(cos(angle));
+  return r0 * ca + cross(k, r0) * sa + k * (dot(k, r0) * (1.0f - ca));
+}
+
 // Where the body point that started at x0 is at time t, and its velocity, written as x0 +
 // d + (R - 1)(x0 - c) so that a body at rest keeps its points bit for bit. The angles are
 // reduced in double (a body may turn or oscillate for many periods), then evaluated in
 // float.
 VESPH_HD VESPH_INLINE BodyPoint body_point(const BodyMotion& m, const Vec3& x0, double t) {
-  const double span = m.stop - m.start;
-  double tau = t - m.start;
-  const bool moving = tau >= 0.0 && tau < span;
-  tau = tau < 0.0 ? 0.0 : (tau > span ? span : tau);
-  const double two_pi = 6.283185307179586;
+  bool moving;
+  const double tau = motion_tau(m, t, &moving);
   // Translation: u tau + A (sin(2 pi f tau + phi) - sin phi).
-  const double arg = fmod(two_pi * double(m.frequency) * tau, two_pi) + double(m.phase);
+  const double arg = oscillation_phase(m, tau);
   const float s = static_cast<float>(sin(arg) - sin(double(m.phase)));
   const float cs = static_cast<float>(cos(arg));
   const float tf = static_cast<float>(tau);
   Vec3 x = x0 + m.velocity * tf + m.amplitude * s;
-  // Rotation by |omega| tau about omega (Rodrigues).
-  const float w = norm(m.omega);
   const Vec3 r0 = x0 - m.center;
-  Vec3 r = r0;
-  if (w > 0.0f) {
-    const Vec3 k = m.omega * (1.0f / w);
-    const double angle = fmod(double(w) * tau, two_pi);
-    const float sa = static_cast<float>(sin(angle)), ca = static_cast<float>(cos(angle));
-    r = r0 * ca + cross(k, r0) * sa + k * (dot(k, r0) * (1.0f - ca));
-    x += r - r0;
-  }
+  const Vec3 r = body_turn(m, r0, tau);
+  if (norm(m.omega) > 0.0f) x += r - r0;
   Vec3 v{0.0f, 0.0f, 0.0f};
   if (moving) {
-    const float two_pi_f = static_cast<float>(two_pi) * m.frequency;
+    const float two_pi_f = static_cast<float>(kTwoPi) * m.frequency;
     v = m.velocity + m.amplitude * (two_pi_f * cs) + cross(m.omega, r);
   }
   return BodyPoint{x, v};
@@ -90,18 +105,13 @@ VESPH_HD VESPH_INLINE BodyPoint body_point(const BodyMotion& m, const Vec3& x0, 
 // -A (2 pi f)^2 sin(2 pi f tau + phi) and the rotation's centripetal omega x (omega x r);
 // 0 outside the motion's window (the start's and stop's jumps in velocity are not in it).
 VESPH_HD VESPH_INLINE Vec3 body_acceleration(const BodyMotion& m, const Vec3& x0, double t) {
-  const double tau = t - m.start;
-  if (!(tau >= 0.0 && tau < m.stop - m.start)) return Vec3{0.0f, 0.0f, 0.0f};
-  const double two_pi = 6.283185307179586;
-  const double arg = fmod(two_pi * double(m.frequency) * tau, two_pi) + double(m.phase);
-  const float two_pi_f = static_cast<float>(two_pi) * m.frequency;
-  Vec3 a = m.amplitude * (-two_pi_f * two_pi_f * static_cast<float>(sin(arg)));
-  if (norm(m.omega) > 0.0f) {
-    // r from the moving centre c + d, where the centre's own point is.
-    const Vec3 r = body_point(m, x0, t).x - body_point(m, m.center, t).x;
-    a += cross(m.omega, cross(m.omega, r));
-  }
-  return a;
+  bool moving;
+  const double tau = motion_tau(m, t, &moving);
+  if (!moving) return Vec3{0.0f, 0.0f, 0.0f};
+  const float two_pi_f = static_cast<float>(kTwoPi) * m.frequency;
+  const float s = static_cast<float>(sin(oscillation_phase(m, tau)));
+  const Vec3 r = body_turn(m, x0 - m.center, tau);
+  return m.amplitude * (-two_pi_f * two_pi_f * s) + cross(m.omega, cross(m.omega, r));
 }
 
 }  // namespace vesph

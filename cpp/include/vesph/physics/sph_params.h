@@ -83,6 +83,12 @@ struct SphParams {
   Vec3 box_min, box_max;
 };
 
+// Adami's walls with a viscosity: each wall particle carries the no-slip velocity the
+// viscous term sees (StepViews::wall_v, a Vec4 per wall particle).
+inline bool walls_carry_noslip_velocity(const SphParams& p) {
+  return p.wall_extrapolated && p.nu > 0.0f;
+}
+
 // connection_control and merging from p.materials[0, n_materials): whether any material
 // breaks or yields connections, whether any forms new ones.
 inline void set_material_flags(SphParams& p) {

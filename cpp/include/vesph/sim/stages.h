@@ -252,10 +252,13 @@ VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, con
 
   const float p_over_rho2_i = s.p_over_rho2[i];
   ForceAccumulator f{0.0f, Vec3{0.0f, 0.0f, 0.0f}, MuMax{}};
+  // A wall neighbour on Adami's walls with a viscosity: the viscosity sees its no-slip
+  // velocity (update_wall), the other terms its own.
   auto pair = [&](uint32_t j, Vec3 x_ij, float r2, bool fluid_j) {
     const Vec4 vr_j = s.velrho[j];
-    add_pair_terms(p, k, x_ij, r2, v_i - xyz(vr_j), rho_i, vr_j.w, p_over_rho2_i, s.p_over_rho2[j],
-                   fluid_j, &f);
+    const Vec3 v_ij = v_i - xyz(vr_j);
+    add_pair_terms(p, k, x_ij, r2, v_ij, !fluid_j && s.wall_v ? v_i - xyz(s.wall_v[j]) : v_ij,
+                   rho_i, vr_j.w, p_over_rho2_i, s.p_over_rho2[j], fluid_j, &f);
   };
   uint32_t n_listed = 0, n_near = 0;
   uint32_t* list =
@@ -322,15 +325,8 @@ VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, con
     s.merge.near[i - s.n_boundary] = static_cast<uint16_t>(n_near > 65535u ? 65535u : n_near);
 
   grids.boundary.for_each_neighbor(
-      i, x_i, s.pos, k.support2, [&](uint32_t j, const Vec4&, Vec3 x_ij, float r2) {
-        if (s.wall_v) {  // the wall's no-slip velocity for the viscosity (update_wall)
-          const Vec4 vr_j = s.velrho[j];
-          add_pair_terms(p, k, x_ij, r2, v_i - xyz(vr_j), v_i - xyz(s.wall_v[j]), rho_i, vr_j.w,
-                         p_over_rho2_i, s.p_over_rho2[j], false, &f);
-        } else {
-          pair(j, x_ij, r2, false);
-        }
-      });
+      i, x_i, s.pos, k.support2,
+      [&](uint32_t j, const Vec4&, Vec3 x_ij, float r2) { pair(j, x_ij, r2, false); });
 
   const uint32_t id_i = s.id[i];
   s.dt_bound[i] = id_i < p.n_owned ? particle_time_step(p, f.acc, f.mu.value(p.h)) : 1e30f;
