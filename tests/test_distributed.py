@@ -133,8 +133,9 @@ def _worker(spec: dict) -> None:
             counts.append(sim.fluid_count)
     x, v, ids = sim.positions(), sim.velocities(), sim.ids()
     stats, dec = sim.connection_stats(), sim.decomposition_stats()
+    bp = sim.boundary_pressures()
     if ranks.rank == 0:
-        np.savez(spec["out"], positions=x, velocities=v, ids=ids, time=sim.time,
+        np.savez(spec["out"], positions=x, velocities=v, ids=ids, time=sim.time, bp=bp,
                  frames_ok=frames_ok, fluid_count=sim.fluid_count, counts=np.array(counts),
                  stats=json.dumps(stats), decomposition=json.dumps(dec))
 
@@ -195,6 +196,8 @@ def test_serial_decomposition_is_the_single_run():
     assert np.array_equal(d.ids(), sim.ids())
     assert float(np.abs(d.positions() - sim.positions()).max()) < TOLERANCE
     assert d.connection_stats()["fluid_connections"] == sim.connection_stats()["fluid_connections"]
+    bp = sim.boundary_pressures()
+    assert bp.max() > 100.0 and np.allclose(d.boundary_pressures(), bp, rtol=0, atol=1e-3 * bp.max())
 
 
 def test_health_speed_limit_as_in_one_rank():
@@ -311,6 +314,11 @@ def test_adami_walls_match_one_rank(tmp_path):
     res = _run_ranks(2, DAM_ADAMI, tmp_path, "dam_adami")
     sim = _single(DAM_ADAMI)
     _assert_same(res, sim)
+    # The walls' pressures, each from the rank that owns it (taken from the fluid around it).
+    bp = sim.boundary_pressures()
+    print(f"max |P_w - P_w single| = {np.abs(res['bp'] - bp).max():.3g} Pa of {bp.max():.4g}")
+    assert res["bp"].shape == bp.shape and bp.max() > 100.0
+    assert np.allclose(res["bp"], bp, rtol=0.0, atol=1e-3 * bp.max())
     dynamic = _single({**DAM_ADAMI, "set": {**DAM_ADAMI["set"], "simulation.boundary": "dynamic"}})
     assert float(np.abs(sim.positions() - dynamic.positions()).max()) > 100 * TOLERANCE
 

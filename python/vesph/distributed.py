@@ -979,6 +979,26 @@ class DistributedSimulation:
     def boundary_positions(self) -> np.ndarray:
         return self._bpos.copy()
 
+    def boundary_pressures(self) -> np.ndarray:
+        """Boundary particle pressures (M,) float32 (Pa), by boundary index, on rank 0
+        (collective; empty elsewhere): each wall's from the rank that owns it, whose halo
+        holds all the fluid within 2h of it."""
+        self._sync()
+        own_b = np.nonzero(self._bown)[0]
+        rec = np.zeros(len(own_b), [("bid", np.int64), ("p", np.float32)])
+        rec["bid"] = self._bgid[own_b]
+        # The local solver's walls follow its fluid (dummy included), in bsel order.
+        rec["p"] = np.asarray(self._solver.snapshot()["pressure"])[self._nf_local + own_b]
+        out = self.ranks.gatherv(rec)
+        if out is None:
+            return np.zeros(0, np.float32)
+        if len(out) != self.n_boundary or not np.array_equal(np.sort(out["bid"]),
+                                                             np.arange(self.n_boundary)):
+            raise DistributedError("a wall is owned by no rank or by two (a bug)")
+        p = np.empty(self.n_boundary, np.float32)
+        p[out["bid"]] = out["p"]
+        return p
+
     def health(self, speed_limit: float | None = None) -> str | None:
         """As `Simulation.health`, over every rank (the same answer on every rank)."""
         limit, named = speed_limit_argument(speed_limit, self.initial.c0)
