@@ -197,7 +197,8 @@ def test_serial_decomposition_is_the_single_run():
     assert float(np.abs(d.positions() - sim.positions()).max()) < TOLERANCE
     assert d.connection_stats()["fluid_connections"] == sim.connection_stats()["fluid_connections"]
     bp = sim.boundary_pressures()
-    assert bp.max() > 100.0 and np.allclose(d.boundary_pressures(), bp, rtol=0, atol=1e-3 * bp.max())
+    assert bp.max() > 100.0
+    assert np.allclose(d.boundary_pressures(), bp, rtol=0, atol=1e-3 * bp.max())
 
 
 def test_health_speed_limit_as_in_one_rank():

@@ -515,7 +515,8 @@ class FluidConfig(_Model):
         "2005), the same at any dp and time step, unlike XSPH's per-step smoothing; water "
         "1e-6, olive oil ~1e-4, honey ~1e-2 (nu = dynamic viscosity / rho0). Walls are "
         "no-slip for it; a thin layer on a floor wants simulation.boundary = 'adami' (on "
-        "dynamic walls it slips: docs/VALIDATION.md sections 7-8). The adaptive step is at most CFL 0.5 h^2 / nu (0.1 h^2 / nu at the default CFL). Needs "
+        "dynamic walls it slips: docs/VALIDATION.md sections 7-8). The adaptive step is at "
+        "most CFL 0.5 h^2 / nu (0.1 h^2 / nu at the default CFL). Needs "
         "simulation.integrator = 'euler' (the Verlet leapfrog is unstable for a viscous "
         "term). 0 = off.")
     density_diffusion: Fraction = _f(
