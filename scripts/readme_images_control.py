@@ -66,7 +66,7 @@ STRIPS = {
                        {"camera_pos": (0.3, -0.55, 0.5), "camera_target": (0.3, 0.3, 0.2)}),
     "control_two_gels": ("two_gels", (0.1, 0.2, 1.5),
                          {"camera_pos": (0.3, -0.42, 0.3), "camera_target": (0.3, 0.3, 0.14)}),
-    "honey": ("honey", (0.3, 0.9, 1.6),
+    "honey": ("honey", (0.3, 1.0, 3.0),
               {"camera_pos": (0.3, -0.42, 0.42), "camera_target": (0.3, 0.3, 0.14),
                "fluid_color": (0.85, 0.50, 0.08), "absorption": (1.5, 5.0, 16.0),
                "obstacle_color": (0.55, 0.58, 0.63)}),
@@ -177,14 +177,18 @@ def measure(runs: Path) -> dict[str, str]:
 
 
 def honey_numbers(runs: Path) -> str:
-    """The highest fluid over time (the ball's top is at 0.24 m), thick and runny honey."""
+    """Thick and runny honey over time: the highest fluid (the ball's top is at 0.24 m), the
+    share of it above the ball's centre (z > 0.12 m) and on the floor (z < 0.03 m)."""
     out = []
     for name in ("honey", "honey_runny"):
-        tops = {t: np.nanmax(frame_at(runs / name, t)[2][:, 2]) for t in (0.5, 1.0, 1.5)}
+        parts = []
+        for t in (0.5, 1.0, 2.0, 3.0):
+            z = frame_at(runs / name, t)[2][:, 2]
+            parts.append(f"{t:g} s: top {np.nanmax(z) * 100:.1f} cm, {np.mean(z > 0.12):.0%} "
+                         f"above the ball's centre, {np.mean(z < 0.03):.0%} on the floor")
         nu = run_json(runs / name)["scene"]["fluid"]["viscosity"]  # as the run recorded it
-        out.append(f"nu = {nu:g}: top of the fluid " + ", ".join(
-            f"{z * 100:.1f} cm at {t:g} s" for t, z in tops.items()))
-    return "; ".join(out)
+        out.append(f"nu = {nu:g}: " + "; ".join(parts))
+    return " | ".join(out)
 
 
 def save_small(image: Image.Image, path: Path, limit: int = 400_000) -> None:
