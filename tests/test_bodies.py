@@ -1,7 +1,7 @@
 """Moving obstacles ([domain.obstacles.motion]): the scene keys and their refusals, the
 particles of a body on its closed-form path (translation, oscillation, turn, time window),
 a piston that pushes water without letting it through, the frames (a bodies file per
-frame, the fixed walls once), and a decomposed run's refusal. The step's terms against a
+frame, the fixed walls once), and a decomposed run's bodies. The step's terms against a
 double-precision reference: tests/cpp (StepReference.MovingWalls*); the GPU against the
 CPU: test_parity.py."""
 
@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from vesph.errors import SceneError, VesphError
+from vesph.errors import SceneError
 from vesph.scene import builtin_scene_path, load_scene, scene_from_dict
 from vesph.simulation import Simulation
 
@@ -123,12 +123,51 @@ def test_frames_write_the_bodies_each_frame_and_the_fixed_boundary_once(tmp_path
     assert json.loads((tmp_path / "run.json").read_text())["frames"][1]["bodies"]
 
 
-def test_a_decomposed_run_refuses_moving_bodies():
+def test_body_points_follow_the_closed_form_path():
+    """The core's placement (what a decomposed run's ranks place their walls by) against
+    the closed form, and its velocity against the path's finite difference."""
+    from vesph._core import body_points
+
+    motion = {"velocity": [0.05, 0.0, 0.02], "amplitude": [0.0, 0.01, 0.0], "frequency": 5.0,
+              "phase": 0.4, "angular_velocity": [0.0, 0.0, 2.0], "center": [0.04, 0.05, 0.1],
+              "start": 0.01, "stop": 0.04}
+    sim = Simulation(scene_from_dict(piston_scene(**motion)), backend="cpu")
+    init, body = sim.initial, sim.boundary_bodies()
+    ref = np.ascontiguousarray(init.boundary_positions, np.float32)
+    bodies = [list(map(float, b)) for b in init.bodies]
+    for t in (0.0, 0.005, 0.02, 0.035, 0.06):
+        x, v = (np.asarray(a, np.float64) for a in body_points(ref, body, bodies, t))
+        np.testing.assert_allclose(x[body == 1], closed_form(ref[body == 1], motion, t),
+                                   atol=2e-6)
+        np.testing.assert_array_equal(x[body == 0], ref[body == 0])
+        assert not v[body == 0].any()
+        e = 1e-4
+        fd = (closed_form(ref[body == 1], motion, t + e)
+              - closed_form(ref[body == 1], motion, t - e)) / (2 * e)
+        if 0.01 + e < t < 0.04 - e:
+            np.testing.assert_allclose(v[body == 1], fd, atol=1e-4)
+    with pytest.raises(ValueError, match="body index"):
+        body_points(ref, np.full(len(ref), 2, np.int32), bodies, 0.0)
+
+
+def test_a_decomposed_run_moves_its_bodies_as_one_rank():
+    """One rank without MPI (the serial decomposition; several ranks: test_distributed.py):
+    the piston's walls and the water they push as the single run's."""
     from vesph.distributed import DistributedSimulation, SerialRanks
 
-    with pytest.raises(VesphError, match="moving obstacles"):
-        DistributedSimulation(scene_from_dict(piston_scene(velocity=[0.1, 0, 0])),
-                              backend="cpu", ranks=SerialRanks())
+    sc = scene_from_dict(piston_scene(velocity=[0.1, 0, 0], amplitude=[0, 0, 0.005],
+                                      frequency=10.0))
+    d = DistributedSimulation(sc, backend="cpu", threads=1, ranks=SerialRanks())
+    sim = Simulation(sc, backend="cpu", threads=1)
+    x0 = sim.boundary_positions()
+    d.step(60)
+    sim.step(60)
+    assert d.time == pytest.approx(sim.time, rel=1e-6)  # dt: the same min, to round-off
+    moved = sim.boundary_bodies() == 1
+    assert np.abs(sim.boundary_positions()[moved] - x0[moved]).max() > 0.003
+    np.testing.assert_array_equal(d.boundary_bodies(), sim.boundary_bodies())
+    assert np.abs(d.boundary_positions() - sim.boundary_positions()).max() < 1e-6
+    assert np.abs(d.positions() - sim.positions()).max() < 1e-6
 
 
 def test_a_resume_leaves_no_bodies_files_of_the_killed_run(tmp_path):

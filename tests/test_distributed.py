@@ -79,6 +79,24 @@ ON_OBSTACLE = {"data": {
     "steps": 60, "every": 20}
 
 
+# A rod pushed along the tank through water at rest, across the cut of 2 ranks (x = 0.2),
+# swaying in y: a moving body's particles change owner and halo as it goes; on dynamic walls
+# (their densities travel with them) and on Adami's (from the fluid around them, with the
+# body's acceleration).
+ROD = {"data": {
+    "name": "rod", "simulation": {"dp": 0.0125, "end_time": 1.0, "output_interval": 0.0,
+                                  "density_update": "symplectic"},
+    "fluid": {"correction": 0.0, "xsph_eps": 0.0, "artificial_viscosity": 0.02,
+              "density_diffusion": 0.1, "hydrostatic_init": True,
+              "shapes": [{"type": "box", "min": [0.0, 0.0, 0.0], "max": [0.4, 0.1, 0.1]}]},
+    "domain": {"min": [0.0, 0.0, 0.0], "max": [0.4, 0.1, 0.2],
+               "walls": ["z-", "x-", "x+", "y-", "y+"],
+               "obstacles": [{"type": "box", "min": [0.15, 0.03, 0.03], "max": [0.19, 0.07, 0.25],
+                              "motion": {"velocity": [1.5, 0.0, 0.0], "amplitude": [0.0, 0.01, 0.0],
+                                         "frequency": 20.0}}]}},
+    "set": {}, "steps": 160, "every": 40}
+
+
 # A gel cube thrown at the open face x = 0.3 of a box without walls (cut along x): it
 # crosses the cut, then leaves the box over some 20 steps.
 LEAVE = {"data": {
@@ -133,9 +151,10 @@ def _worker(spec: dict) -> None:
             counts.append(sim.fluid_count)
     x, v, ids = sim.positions(), sim.velocities(), sim.ids()
     stats, dec = sim.connection_stats(), sim.decomposition_stats()
-    bp = sim.boundary_pressures()
+    bp, bpos = sim.boundary_pressures(), sim.boundary_positions()
     if ranks.rank == 0:
         np.savez(spec["out"], positions=x, velocities=v, ids=ids, time=sim.time, bp=bp,
+                 bpos=bpos,
                  frames_ok=frames_ok, fluid_count=sim.fluid_count, counts=np.array(counts),
                  stats=json.dumps(stats), decomposition=json.dumps(dec))
 
@@ -322,6 +341,24 @@ def test_adami_walls_match_one_rank(tmp_path):
     assert np.allclose(res["bp"], bp, rtol=0.0, atol=1e-3 * bp.max())
     dynamic = _single({**DAM_ADAMI, "set": {**DAM_ADAMI["set"], "simulation.boundary": "dynamic"}})
     assert float(np.abs(sim.positions() - dynamic.positions()).max()) > 100 * TOLERANCE
+
+
+@pytest.mark.parametrize("boundary", ["dynamic", "adami"])
+def test_moving_body_matches_one_rank(boundary, tmp_path):
+    spec = {**ROD, "data": {**ROD["data"], "simulation": {**ROD["data"]["simulation"],
+                                                           "boundary": boundary}}}
+    res = _run_ranks(2, spec, tmp_path, f"rod_{boundary}")
+    sim = _single(spec)
+    _assert_same(res, sim)
+    bp = sim.boundary_pressures()
+    assert np.allclose(res["bp"], bp, rtol=0.0, atol=1e-3 * bp.max())
+    # The rod crossed the cut (x = 0.2 at the start: half the water on each side), and it
+    # moved the water: a still rod leaves it at rest.
+    x = sim.boundary_positions()[sim.boundary_bodies() == 1]
+    assert x[:, 0].min() > 0.2 and x[:, 0].max() < 0.4
+    assert float(np.abs(sim.velocities()).max()) > 0.5
+    res_b = res["bpos"][sim.boundary_bodies() == 1]
+    assert float(np.abs(res_b - x).max()) < 1e-6
 
 
 @pytest.mark.parametrize("k", [2, 3])

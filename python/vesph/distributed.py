@@ -407,9 +407,6 @@ class DistributedSimulation:
         # The Verlet integrator's previous-step state travels with the particles.
         self._verlet = scene.simulation.integrator == "verlet"
         self.initial: InitialState = build_initial_state(scene)
-        if self.initial.bodies:
-            raise VesphError(f"{scene.source}: moving obstacles (domain.obstacles.N.motion) do "
-                             "not run decomposed; run the scene on one rank")
         if self.ranks.rank == 0:
             warn_initial_state(self.initial, scene)
         init = self.initial
@@ -429,8 +426,12 @@ class DistributedSimulation:
         box_hi = np.asarray(init.box_max, np.float32)
         self._box = (box_lo, box_hi)
         self._axis = int(np.argmax(box_hi.astype(np.float64) - box_lo))
+        # The walls' positions at t = 0 (a moving body's particles then move with it).
         self._bpos = np.ascontiguousarray(init.boundary_positions, np.float32).reshape(-1, 3)
-        self._bx = self._bpos[:, self._axis].astype(np.float64)
+        self._bodies = ([list(map(float, b)) for b in init.bodies] if init.bodies else [])
+        self._bbody = (np.ascontiguousarray(init.boundary_body, np.int32) if self._bodies
+                       else np.zeros(len(self._bpos), np.int32))
+        self._walls_key = None
         # The single run's grid box: the domain box and every boundary particle.
         pts = np.vstack([box_lo, box_hi, self._bpos])
         self._grid_box = (pts.min(axis=0), pts.max(axis=0))
@@ -557,10 +558,25 @@ class DistributedSimulation:
         if self._stick and len(gid):
             live = _slot_mask(g["bcount"], MAX_BOUNDARY_CONNECTIONS)
             if live.any():
-                xb = self._bpos.astype(np.float64)[np.asarray(g["bpartner"], np.int64)]
+                xb = self._walls_now()[0].astype(np.float64)[np.asarray(g["bpartner"],
+                                                                         np.int64)]
                 d = np.linalg.norm(pos[:, None, :3] - xb, axis=2)
                 out = max(out, float(d[live].max()))
         return out
+
+    def _walls_now(self) -> tuple[np.ndarray, float]:
+        """The walls' positions (M, 3) float32 at the run's time (the moving bodies' where
+        their motion puts them, as the core does) and the fastest body particle's speed."""
+        key = (self.time, self.step_count)
+        if self._walls_key != key:
+            if self._bodies:
+                x, v = _core().body_points(self._bpos, self._bbody, self._bodies, self.time)
+                x = np.asarray(x, np.float32)
+                vmax = float(np.sqrt((np.asarray(v, np.float64) ** 2).sum(axis=1).max()))
+            else:
+                x, vmax = self._bpos, 0.0
+            self._walls_cache, self._walls_key = (x, vmax), key
+        return self._walls_cache
 
     def halo_width(self) -> float:
         """W = 2h (interact) + max(2h, L) (correct: XSPH, connections) + 2 r_c (merging)
@@ -669,7 +685,8 @@ class DistributedSimulation:
             counts[r] = len(part)
         send = np.concatenate(parts) if parts else rec[:0]
         recv = ranks.alltoallv(send, counts)
-        bx = self._bx[bd["bid"]]
+        wall_x = self._walls_now()[0][:, axis].astype(np.float64)
+        bx = wall_x[bd["bid"]]
         bparts = [bd[near(bx, r)] for r in range(ranks.size)]
         bsend = np.concatenate(bparts)
         brecv = ranks.alltoallv(bsend, np.array([len(b) for b in bparts]))
@@ -687,8 +704,8 @@ class DistributedSimulation:
         ghost = recv[recv["own"] == 0]
         own = own[np.argsort(own["gid"], kind="stable")]
         ghost = ghost[np.argsort(ghost["gid"], kind="stable")]
-        self._build(own, ghost, brecv, near(self._bx, me),
-                    np.searchsorted(cuts, self._bx, side="right") == me, (lo[me] - w, hi[me] + w))
+        self._build(own, ghost, brecv, near(wall_x, me),
+                    np.searchsorted(cuts, wall_x, side="right") == me, (lo[me] - w, hi[me] + w))
         self.timings["exchange_s"] += t1 - t0
         self.timings["build_s"] += time.perf_counter() - t1
 
@@ -718,9 +735,14 @@ class DistributedSimulation:
         if self._verlet:
             bprev = np.full(len(bsel), np.nan, np.float32)
             bprev[at] = bd["prev_rho"]
-        bpos = self._bpos[bsel]
+        # The local solver takes the walls' t = 0 positions and places its moving bodies'
+        # at its start time; the longest wall connection is measured where they are now.
+        bpos, bnow = self._bpos[bsel], self._walls_now()[0][bsel]
+        bbody = self._bbody[bsel]
         if self._stick:  # the dummy wall, last, stands for walls beyond the halo
             bpos = np.vstack([bpos, self._far[None, :]])
+            bnow = np.vstack([bnow, self._far[None, :]])
+            bbody = np.concatenate([bbody, [0]]).astype(np.int32)
             brho = np.concatenate([brho, [self.initial.rho0]]).astype(np.float32)
         self._bgid_ext = np.concatenate([bsel, [-1]]) if self._stick else bsel
 
@@ -758,7 +780,7 @@ class DistributedSimulation:
             gb = fl["bpartner"][:n_own].astype(np.int64)
             used = _slot_mask(own["bcount"], k)
             lb = _lookup(bsel, gb, len(bsel))
-            longest = max(longest, _longest(pos[:n_own, :3], bpos, np.minimum(lb, len(bpos) - 1),
+            longest = max(longest, _longest(pos[:n_own, :3], bnow, np.minimum(lb, len(bnow) - 1),
                                             used & (lb < len(bsel)))[0])
             missing_wall = used & (lb == len(bsel))
             beyond += int(missing_wall.sum())
@@ -770,8 +792,10 @@ class DistributedSimulation:
             self._pre_bbest = own["bbest"].copy()
             blocal = lb + nfl
         self._longest_local, self._beyond_local = longest, beyond
-        self._vmax_local = float(np.sqrt((fl["velrho"][:n_own, :3].astype(np.float64) ** 2)
-                                         .sum(axis=1).max())) if n_own else 0.0
+        # The skin covers what the fluid and the bodies can move in a step.
+        v_own = fl["velrho"][:n_own, :3].astype(np.float64)
+        fastest = float(np.sqrt((v_own ** 2).sum(axis=1).max())) if n_own else 0.0
+        self._vmax_local = max(fastest, self._walls_now()[1])
         self._gather_key = None  # a new local set: gathered frames are stale
 
         verlet = {}
@@ -785,6 +809,9 @@ class DistributedSimulation:
         grid_lo, grid_hi = g_lo.astype(np.float64).copy(), g_hi.astype(np.float64).copy()
         grid_lo[self._axis] = min(max(grid_lo[self._axis], span[0]), grid_hi[self._axis])
         grid_hi[self._axis] = max(min(grid_hi[self._axis], span[1]), grid_lo[self._axis])
+        base = dict(self._base)
+        if self._bodies:  # the local walls' bodies
+            base["boundary_body"] = np.ascontiguousarray(bbody, np.int32)
         try:
             solver = _core().Solver(
                 fluid_pos=np.ascontiguousarray(pos[:, :3]),
@@ -792,8 +819,8 @@ class DistributedSimulation:
                 fluid_rho=np.ascontiguousarray(velrho[:, 3]),
                 fluid_material=np.ascontiguousarray(pos[:, 3].astype(np.int32)),
                 boundary_pos=np.ascontiguousarray(bpos, np.float32).reshape(-1, 3),
-                boundary_rho=np.ascontiguousarray(brho, np.float32), **self._base,
-                local=dict(n_owned=n_own, grid_min=[float(v) for v in grid_lo],
+                boundary_rho=np.ascontiguousarray(brho, np.float32), **base,
+                local=dict(n_owned=n_own, time=self.time, grid_min=[float(v) for v in grid_lo],
                            grid_max=[float(v) for v in grid_hi], conn_stride=stride,
                            conn_partner=np.ascontiguousarray(partner.reshape(-1)),
                            conn_rest=np.ascontiguousarray(rest.reshape(-1), np.float32),
@@ -977,7 +1004,12 @@ class DistributedSimulation:
         return self._gathered()["gid"].astype(np.int32)
 
     def boundary_positions(self) -> np.ndarray:
-        return self._bpos.copy()
+        """The boundary particles where they are now (a moving obstacle's move), by index."""
+        return self._walls_now()[0].copy()
+
+    def boundary_bodies(self) -> np.ndarray:
+        """Each boundary particle's body (M,) int32: 0 fixed, k the k-th moving obstacle."""
+        return self._bbody.copy()
 
     def boundary_pressures(self) -> np.ndarray:
         """Boundary particle pressures (M,) float32 (Pa), by boundary index, on rank 0

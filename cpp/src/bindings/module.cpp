@@ -67,6 +67,51 @@ Vec3 vec3_of(const std::vector<float>& v, const char* what) {
   return Vec3{v[0], v[1], v[2]};
 }
 
+// bodies[k - 1] = (centre 3, velocity 3, omega 3, amplitude 3, frequency, phase, start,
+// stop): body k's motion (body_motion.h).
+std::vector<BodyMotion> bodies_of(const std::vector<std::vector<double>>& bodies) {
+  std::vector<BodyMotion> out;
+  for (const auto& m : bodies) {
+    if (m.size() != 16) throw InputError("a body's motion has 16 numbers");
+    for (double x : m)
+      if (std::isnan(x)) throw InputError("a body's motion has a NaN");
+    auto v3 = [&](int k) { return Vec3{float(m[k]), float(m[k + 1]), float(m[k + 2])}; };
+    BodyMotion b;
+    b.center = v3(0);
+    b.velocity = v3(3);
+    b.omega = v3(6);
+    b.amplitude = v3(9);
+    b.frequency = float(m[12]);
+    b.phase = float(m[13]);
+    b.start = m[14];
+    b.stop = m[15];
+    if (!(b.stop > b.start)) throw InputError("a body's motion must stop after it starts");
+    out.push_back(b);
+  }
+  return out;
+}
+
+// Where the moving bodies put boundary particles at time t, and their velocities: ref[b] is
+// particle b's position at t = 0, body[b] its body (0: static, kept where it is).
+std::pair<nb::ndarray<nb::numpy, float>, nb::ndarray<nb::numpy, float>> body_points(
+    Points ref, Indices body, const std::vector<std::vector<double>>& bodies, double t) {
+  const size_t n = ref.shape(0);
+  if (body.shape(0) != n) throw InputError("body must give every boundary particle's body");
+  const std::vector<BodyMotion> motions = bodies_of(bodies);
+  std::vector<float> x(3 * n), v(3 * n, 0.0f);
+  for (size_t b = 0; b < n; ++b) {
+    const Vec3 x0{ref(b, 0), ref(b, 1), ref(b, 2)};
+    const int32_t k = body(b);
+    if (k < 0 || static_cast<size_t>(k) > motions.size())
+      throw InputError("body index out of range");
+    const BodyPoint q =
+        k == 0 ? BodyPoint{x0, Vec3{0.0f, 0.0f, 0.0f}} : body_point(motions[k - 1], x0, t);
+    std::memcpy(&x[3 * b], &q.x, 3 * sizeof(float));
+    if (k != 0) std::memcpy(&v[3 * b], &q.v, 3 * sizeof(float));
+  }
+  return {to_numpy(std::move(x), {n, 3}), to_numpy(std::move(v), {n, 3})};
+}
+
 class Solver {
  public:
   Solver(Points fluid_pos, Points fluid_vel, Scalars fluid_rho, Indices fluid_material,
@@ -150,30 +195,16 @@ class Solver {
       s.pos[nf + b] = Vec4{boundary_pos(b, 0), boundary_pos(b, 1), boundary_pos(b, 2), -1.0f};
       s.velrho[nf + b] = Vec4{0.0f, 0.0f, 0.0f, std::max(boundary_rho(b), rho0)};
     }
+    // A rank-local solver starts at the decomposed run's time ("time"; 0 by default).
+    s.first_time = local && local->contains("time") ? nb::cast<double>((*local)["time"]) : 0.0;
+    if (!std::isfinite(s.first_time)) throw InputError("local time must be finite");
     // Moving bodies: body k >= 1 of boundary particle b is boundary_body[b] (0: static);
-    // bodies[k - 1] = (centre 3, velocity 3, omega 3, amplitude 3, frequency, phase, start,
-    // stop).
+    // boundary_pos holds their positions at t = 0 (a rank-local solver's too: it places
+    // them at its start time).
     if (!bodies.empty()) {
-      if (local) throw InputError("moving bodies do not run decomposed (ranks)");
       if (!boundary_body || boundary_body->shape(0) != nb_)
         throw InputError("boundary_body must give every boundary particle's body");
-      for (const auto& m : bodies) {
-        if (m.size() != 16) throw InputError("a body's motion has 16 numbers");
-        for (double x : m)
-          if (std::isnan(x)) throw InputError("a body's motion has a NaN");
-        auto v3 = [&](int k) { return Vec3{float(m[k]), float(m[k + 1]), float(m[k + 2])}; };
-        BodyMotion b;
-        b.center = v3(0);
-        b.velocity = v3(3);
-        b.omega = v3(6);
-        b.amplitude = v3(9);
-        b.frequency = float(m[12]);
-        b.phase = float(m[13]);
-        b.start = m[14];
-        b.stop = m[15];
-        if (!(b.stop > b.start)) throw InputError("a body's motion must stop after it starts");
-        s.bodies.push_back(b);
-      }
+      s.bodies = bodies_of(bodies);
       s.body_ref.resize(nb_);
       for (size_t b = 0; b < nb_; ++b) {
         const int32_t body = (*boundary_body)(b);
@@ -183,7 +214,7 @@ class Solver {
         x.w = body_tag(body);
         s.body_ref[b] = make_vec4(xyz(x));
       }
-      place_bodies(s, 0.0);
+      place_bodies(s, s.first_time);
     }
     // The grid covers the box and every boundary particle.
     Vec3 lo = p.box_min, hi = p.box_max;
@@ -440,4 +471,7 @@ NB_MODULE(_core, m) {
   m.def("cuda_device_name", &cuda_device_name, "device"_a = 0);
   m.def("openmp_threads", &openmp_threads);
   m.def("cpu_lane_isa", [] { return std::string(cpu_lane_isa()); });
+  m.def("body_points", &body_points, "ref"_a, "body"_a, "bodies"_a, "t"_a,
+        "(positions, velocities) (M, 3) of boundary particles at time t: ref their positions "
+        "at t = 0, body their bodies (0: static), bodies the motions as Solver takes them.");
 }

@@ -195,6 +195,7 @@ class CpuBackend final : public Backend {
     kernel_ = WendlandC2::make(init.params.h);
     st_.dt = initial_time_step(init.params, init.time_step);
     st_.step = init.first_step;
+    st_.time = init.first_time;
     st_.n_active = n;
   }
 

@@ -733,8 +733,12 @@ class CudaBackend final : public Backend {
       VESPH_CUDA_CHECK(cudaMemsetAsync(bcount_.data(), 0, bcount_.bytes(), stream_));
       VESPH_CUDA_CHECK(cudaMemsetAsync(bbest_.data(), 0, bbest_.bytes(), stream_));
     }
-    host_ctrl_[0] = DeviceControl{
-        0.0, initial_time_step(init_.params, init_.time_step), init_.first_step, 0.0, 0.0f, n};
+    host_ctrl_[0] = DeviceControl{init_.first_time,
+                                  initial_time_step(init_.params, init_.time_step),
+                                  init_.first_step,
+                                  0.0,
+                                  0.0f,
+                                  n};
     ctrl_.upload(host_ctrl_.data(), 1, stream_);
     VESPH_CUDA_CHECK(cudaStreamSynchronize(stream_));
   }

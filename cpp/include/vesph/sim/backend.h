@@ -47,6 +47,7 @@ struct InitialState {
   // the Euler steps fall on the same steps).
   std::vector<Vec4> prev;
   int64_t first_step = 0;
+  double first_time = 0.0;  // the time the run starts at (a rank-local solver's: the run's)
   // Moving bodies (body_motion.h): body k >= 1's motion at bodies[k - 1] (its particles'
   // pos.w = body_tag(k)), and by boundary index (id - n_fluid) the particle's position at
   // t = 0, x0 (empty when no body moves). Their boundary particles are sorted into the

@@ -87,7 +87,7 @@ MovingSortTables moving_sort_tables(const InitialState& init,
                                     const std::vector<uint32_t>& state_ids);
 
 // Puts every moving body's boundary particles where its motion has them at time t, with
-// that velocity (a run starts with place_bodies(init, 0)).
+// that velocity (a run starts with place_bodies(init, init.first_time)).
 void place_bodies(InitialState& init, double t);
 
 // Initial state in the step layout: ids[i] is the id at index i (sorted boundary, then the
