@@ -1,15 +1,16 @@
 """Renders the README's connection-control pictures (issue 7) and the viscous honey's, and
 prints the numbers that show each behaviour: the gel bar that tears, the two gel spheres
 that merge, the plastic sphere that stays flat, the stiff gel dropped on the soft one, the
-honey that sits on a ball (fluid.viscosity) where a runnier one slides off.
+honey that sits on a ball (fluid.viscosity) where a runnier one slides off, and the spoon
+(a keyframed obstacle) that pulls strands of slime out of a pool.
 
     python scripts/readme_images_control.py [RUNS_DIR] [docs/images] [PICTURE,...]
 
 Run it from the repository root; RUNS_DIR defaults to runs/. A run missing there (no
 finished run.json) is made first, on the CPU, with the `vesph run` command printed (RUNS
 below: scene and --set overrides); delete a run directory to make it again. Writes
-docs/images/control_*.png and honey.png (three 640x480 stills each, labelled with the
-time).
+docs/images/control_*.png, honey.png and spoon.png (three 640x480 stills each, labelled
+with the time).
 """
 
 from __future__ import annotations
@@ -51,6 +52,7 @@ RUNS = {
     "two_gels": ("scenes/two_gels.toml", [
         "simulation.dp=0.015", "simulation.output_interval=0.02"]),
     "honey": ("scenes/honey.toml", ["simulation.output_interval=0.05"]),
+    "spoon": ("scenes/spoon.toml", []),
     # The control: a runnier honey (only its numbers are used).
     "honey_runny": ("scenes/honey.toml", [
         "simulation.output_interval=0.05", "fluid.viscosity=0.02"]),
@@ -70,6 +72,8 @@ STRIPS = {
               {"camera_pos": (0.3, -0.42, 0.42), "camera_target": (0.3, 0.3, 0.14),
                "fluid_color": (0.85, 0.50, 0.08), "absorption": (1.5, 5.0, 16.0),
                "obstacle_color": (0.55, 0.58, 0.63)}),
+    "spoon": ("spoon", (0.4, 1.0, 1.8),
+              {"camera_pos": (0.2, -0.45, 0.4), "camera_target": (0.2, 0.15, 0.08)}),
 }
 
 
@@ -191,6 +195,17 @@ def honey_numbers(runs: Path) -> str:
     return " | ".join(out)
 
 
+def spoon_numbers(runs: Path) -> str:
+    """The slime the spoon pulls up: particles above 0.12 m (the pool is 0.08 m deep) and
+    the highest, over time."""
+    parts = []
+    for t in (1.0, 1.3, 1.6, 2.0):
+        z = frame_at(runs / "spoon", t)[2][:, 2]
+        parts.append(f"{t:g} s: {int((z > 0.12).sum())} particles above 12 cm, top "
+                     f"{np.nanmax(z) * 100:.1f} cm")
+    return "; ".join(parts)
+
+
 def save_small(image: Image.Image, path: Path, limit: int = 400_000) -> None:
     image.save(path, optimize=True)
     if path.stat().st_size > limit:
@@ -224,6 +239,8 @@ def main(runs: Path, out: Path, only: list[str] | None = None) -> None:
             print(f"{name}: {line}")
     if "honey" in strips:
         print(f"honey: {honey_numbers(runs)}")
+    if "spoon" in strips:
+        print(f"spoon: {spoon_numbers(runs)}")
     print("wrote", *sorted(str(out / f"{p}.png") for p in strips))
 
 

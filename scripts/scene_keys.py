@@ -17,6 +17,7 @@ SECTIONS = [(None, "Scene"), ("simulation", "SimulationConfig"), ("fluid", "Flui
             ("domain.obstacles[] (tetrahedron)", "TetrahedronObstacle"),
             ("domain.obstacles[] (mesh)", "MeshObstacle"),
             ("domain.obstacles[].motion", "Motion"),
+            ("domain.obstacles[].motion.keyframes[]", "Keyframe"),
             ("output", "OutputConfig")]
 
 

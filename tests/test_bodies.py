@@ -81,6 +81,74 @@ def test_a_body_follows_its_closed_form_path():
     assert np.abs(now[body == 1] - x0[body == 1]).max() > 0.001
 
 
+def test_keyframe_keys_are_checked():
+    keys = [{"time": 0.0}, {"time": 0.1, "position": [0.01, 0, 0]}]
+    with pytest.raises(SceneError, match="keyframes alone.*velocity"):
+        scene_from_dict(piston_scene(keyframes=keys, velocity=[0.1, 0, 0]))
+    with pytest.raises(SceneError, match="increase"):
+        scene_from_dict(piston_scene(keyframes=[{"time": 0.1}, {"time": 0.1}]))
+    with pytest.raises(SceneError, match="1 to 64"):
+        scene_from_dict(piston_scene(keyframes=[{"time": 0.01 * k} for k in range(65)]))
+    with pytest.raises(SceneError, match="positon"):
+        scene_from_dict(piston_scene(keyframes=[{"time": 0.0, "positon": [0, 0, 0]}]))
+    with pytest.raises(SceneError, match="interpolation"):
+        scene_from_dict(piston_scene(keyframes=keys, interpolation="cubic"))
+
+
+def test_linear_keyframes_are_the_closed_form_motion():
+    """A straight line at constant speed and a turn at a constant rate, as keyframes, move
+    the body and the water as the closed-form velocity and angular velocity do."""
+    u, w, t1 = 0.1, 2.0, 0.05
+    closed = {"velocity": [u, 0.0, 0.0], "angular_velocity": [0.0, 0.0, w],
+              "center": [0.04, 0.05, 0.1], "stop": t1}
+    keyed = {"center": [0.04, 0.05, 0.1], "interpolation": "linear", "keyframes": [
+        {"time": 0.0}, {"time": t1, "position": [u * t1, 0, 0],
+                        "rotation": [0, 0, math.degrees(w * t1)]}]}
+    a = Simulation(scene_from_dict(piston_scene(**closed)), backend="cpu", threads=1)
+    b = Simulation(scene_from_dict(piston_scene(**keyed)), backend="cpu", threads=1)
+    for t in (0.02, 0.06):
+        a.advance_to(t)
+        b.advance_to(t)
+        assert b.time == pytest.approx(a.time, rel=1e-6)
+        assert np.abs(b.boundary_positions() - a.boundary_positions()).max() < 2e-6
+        assert np.abs(b.positions() - a.positions()).max() < 1e-5
+    moved = a.boundary_bodies() == 1
+    x0 = a.initial.boundary_positions
+    assert np.abs(a.boundary_positions()[moved] - x0[moved]).max() > 0.004
+
+
+def test_smooth_keyframes_pass_through_their_poses():
+    """A smooth keyframed path (Catmull-Rom between the keys, at rest at its ends; its
+    velocity against the derivative: tests/cpp): the body is at each key's pose at its
+    time, goes out and comes back to where it began."""
+    c = np.array([0.04, 0.05, 0.1])
+    keys = [{"time": 0.0}, {"time": 0.02, "position": [0.01, 0, 0.005]},
+            {"time": 0.05, "position": [0.02, 0, 0], "rotation": [0, 0, 10]},
+            {"time": 0.08, "position": [0.0, 0, 0]}]
+    sim = Simulation(scene_from_dict(piston_scene(center=list(c), keyframes=keys)),
+                     backend="cpu", threads=1)
+    body = sim.boundary_bodies() == 1
+    x0 = sim.initial.boundary_positions[body].astype(np.float64)
+    from vesph._core import body_points
+
+    ref = np.ascontiguousarray(sim.initial.boundary_positions, np.float32)
+    for k in keys:
+        x, _ = body_points(ref, sim.boundary_bodies(), sim.initial.bodies, k["time"])
+        th = np.radians(k.get("rotation", [0, 0, 0]))[2]
+        r = x0 - c
+        turned = np.column_stack([r[:, 0] * np.cos(th) - r[:, 1] * np.sin(th),
+                                  r[:, 0] * np.sin(th) + r[:, 1] * np.cos(th), r[:, 2]])
+        want = c + np.asarray(k.get("position", [0, 0, 0])) + turned
+        np.testing.assert_allclose(np.asarray(x)[body], want, atol=2e-6)
+    away = []
+    while sim.time < 0.08:
+        sim.step(5)
+        away.append(np.linalg.norm(sim.boundary_positions()[body] - x0, axis=1).max())
+    assert max(away) > 0.015 and away[-1] < 1e-3  # there and back
+    sim.advance_to(0.1)
+    np.testing.assert_allclose(sim.boundary_positions()[body], x0, atol=2e-6)
+
+
 def test_a_piston_pushes_the_water_and_none_gets_through():
     """The plate moves 0.1 m/s into the water for 0.15 s (pushes 1.5 cm): the water moves
     with it, rises in front of it (volume kept), and no fluid particle passes into or

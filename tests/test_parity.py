@@ -45,6 +45,8 @@ CASES = {
     "wave_tank": {"simulation.dp": 0.02},
     "slime_stirred": {"simulation.dp": 0.02, "domain.obstacles.0.motion": {
         "angular_velocity": [0.0, 0.0, 6.0], "velocity": [0.0, 0.0, -0.5], "stop": 0.1}},
+    # A keyframed path (smooth curves, a quarter turn) through slime with stick.
+    "spoon": {"simulation.dp": 0.02},
     # Adami's walls (simulation.boundary = "adami"): with a viscosity (their no-slip
     # velocity) and delta-SPH; on an oscillating paddle (its acceleration in the walls'
     # pressure); with the Verlet step.

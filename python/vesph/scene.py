@@ -406,11 +406,28 @@ class MeshShape(Mesh, _ShapeBase):
     particle."""
 
 
+# A keyframed path's keys per obstacle (the core's kMaxBodyKeys).
+MAX_KEYFRAMES = 64
+
+
+class Keyframe(_Model):
+    """One key of a moving obstacle's keyframed path (``keyframes`` of its ``motion``)."""
+
+    time: NonNegative = _f(..., "When the obstacle is in this pose (s); the keys' times "
+                           "increase.")
+    position: Vec3 = _f((0.0, 0.0, 0.0), "Where it is moved to from where the scene puts it "
+                        "(m): its centre moves by this.")
+    rotation: Vec3 = _f((0.0, 0.0, 0.0), "How it is turned about its centre from the scene's "
+                        "pose: a rotation vector, its direction the axis (right-handed) and "
+                        "its length the angle in degrees ([0, 0, 90]: a quarter turn about z).")
+
+
 class Motion(_Model):
     """A moving obstacle's prescribed rigid motion (``motion`` of a [[domain.obstacles]]
     table): a translation at a constant velocity, an oscillation and a turn about a centre
     that moves with it, all within [start, stop) and composed; at rest in its first pose
-    before the start and in its last after the stop. The fluid does not push it back."""
+    before the start and in its last after the stop. Or a keyframed path (``keyframes``)
+    instead. The fluid does not push it back."""
 
     velocity: Vec3 = _f((0.0, 0.0, 0.0), "Constant linear velocity u (m/s).")
     amplitude: Vec3 = _f((0.0, 0.0, 0.0), "Oscillation amplitude A (m): the body moves by "
@@ -423,6 +440,36 @@ class Motion(_Model):
                              "the obstacle's bounding box.")
     start: NonNegative = _f(0.0, "When the motion starts (s).")
     stop: Positive | None = _f(None, "When it stops (s), after start; unset = never.")
+    keyframes: list[Keyframe] | None = _f(
+        None, "A keyframed path instead of the terms above (inline tables {time, position, "
+        "rotation}, at most 64): the obstacle passes through each key's pose at its time, "
+        "rests in the first before it and in the last after; velocity, amplitude, "
+        "angular_velocity, start and stop stay unset.")
+    interpolation: Literal["smooth", "linear"] = _f(
+        "smooth", "Between keyframes: 'smooth' (cubic Hermite curves through the keys, with "
+        "the slope of the neighbouring keys (Catmull-Rom) and at rest at the first and last: "
+        "no jump in velocity) or 'linear' (straight lines at constant speed, which jumps at "
+        "each key).")
+
+    @model_validator(mode="after")
+    def _keyframes_alone(self):
+        if self.keyframes is None:
+            return self
+        mixed = [k for k in ("velocity", "amplitude", "frequency", "phase", "angular_velocity",
+                             "start", "stop") if k in self.model_fields_set]
+        if mixed:
+            raise PydanticCustomError(
+                "vesph_value", f"expected keyframes alone: they set the path and its times "
+                f"(unset {', '.join(mixed)})")
+        if not 1 <= len(self.keyframes) <= MAX_KEYFRAMES:
+            raise PydanticCustomError(
+                "vesph_value", f"expected 1 to {MAX_KEYFRAMES} keyframes, got "
+                f"{len(self.keyframes)}")
+        times = [k.time for k in self.keyframes]
+        if any(not b > a for a, b in zip(times, times[1:])):
+            raise PydanticCustomError(
+                "vesph_value", f"expected keyframe times that increase, got {show_value(times)}")
+        return self
 
     @field_validator("stop")
     @classmethod
@@ -433,12 +480,33 @@ class Motion(_Model):
         return v
 
     def core_tuple(self, bounds: tuple[tuple[float, ...], tuple[float, ...]]) -> list[float]:
-        """The 16 numbers the core takes: centre, velocity, omega, amplitude, frequency,
-        phase, start, stop."""
+        """The numbers the core takes: centre, velocity, omega, amplitude, frequency, phase,
+        start, stop (16); with keyframes then linear (0 or 1), their number and 13 per key
+        (keyframe_rows)."""
         center = self.center or tuple((a + b) / 2 for a, b in zip(*bounds))
-        return [*map(float, center), *self.velocity, *self.angular_velocity, *self.amplitude,
-                self.frequency, self.phase, self.start,
-                float(self.stop) if self.stop is not None else 1e300]
+        out = [*map(float, center), *self.velocity, *self.angular_velocity, *self.amplitude,
+               self.frequency, self.phase, self.start,
+               float(self.stop) if self.stop is not None else 1e300]
+        if self.keyframes:
+            out += [float(self.interpolation == "linear"), float(len(self.keyframes))]
+            for row in keyframe_rows(self.keyframes, self.interpolation):
+                out += [float(v) for v in row]
+        return out
+
+
+def keyframe_rows(keys: list[Keyframe], interpolation: str) -> np.ndarray:
+    """The core's keys (n, 13): time, translation, its rate, rotation vector (rad), its rate.
+    'smooth': Catmull-Rom rates (the slope between the neighbouring keys), 0 at the first
+    and last key; 'linear': rates unused (0)."""
+    t = np.array([k.time for k in keys], np.float64)
+    d = np.array([k.position for k in keys], np.float64)
+    th = np.radians(np.array([k.rotation for k in keys], np.float64))
+    dd, dth = np.zeros_like(d), np.zeros_like(th)
+    if interpolation == "smooth" and len(keys) > 2:
+        span = (t[2:] - t[:-2])[:, None]
+        dd[1:-1] = (d[2:] - d[:-2]) / span
+        dth[1:-1] = (th[2:] - th[:-2]) / span
+    return np.column_stack([t, d, dd, th, dth])
 
 
 class _ObstacleBase(_Model):
@@ -816,6 +884,7 @@ def _key_tables() -> dict[str, set[str]]:
         if isinstance(field.annotation, type) and issubclass(field.annotation, BaseModel):
             tables[name] = set(field.annotation.model_fields)
     tables["domain.obstacles.motion"] = set(Motion.model_fields)
+    tables["domain.obstacles.motion.keyframes"] = set(Keyframe.model_fields)
     return tables
 
 

@@ -948,6 +948,114 @@ TEST(BodyMotion, AccelerationIsTheVelocitysDerivative) {
   EXPECT_EQ(norm(body_acceleration(m, r0, 3.0)), 0.0f);
 }
 
+// A keyframed path of four keys over [0.2, 1.4] s: a translation and a turn about an axis
+// that changes (z, then x + z), or with `fixed_axis` about z only.
+static BodyMotion keyed_motion(bool linear, bool fixed_axis) {
+  BodyMotion m;
+  m.center = Vec3{0.1f, 0.2f, 0.3f};
+  m.n_keys = 4;
+  m.linear = linear ? 1 : 0;
+  const double times[4] = {0.2, 0.5, 1.0, 1.4};
+  const Vec3 d[4] = {{0, 0, 0}, {0.1f, 0, 0.02f}, {0.15f, 0.05f, 0}, {0.2f, 0.05f, -0.03f}};
+  const Vec3 th[4] = {{0, 0, 0},
+                      {0, 0, 0.8f},
+                      {fixed_axis ? 0.0f : 0.6f, 0, 1.5f},
+                      {fixed_axis ? 0.0f : 0.9f, 0, 2.0f}};
+  for (int k = 0; k < 4; ++k) {
+    m.keys[k].time = times[k];
+    m.keys[k].d = d[k];
+    m.keys[k].theta = th[k];
+  }
+  for (int k = 1; k < 3; ++k) {  // Catmull-Rom rates (as the scene sets them)
+    const float span = float(times[k + 1] - times[k - 1]);
+    m.keys[k].dd = (d[k + 1] - d[k - 1]) * (1.0f / span);
+    m.keys[k].dtheta = (th[k + 1] - th[k - 1]) * (1.0f / span);
+  }
+  return m;
+}
+
+// Rodrigues in double: r0 turned by the rotation vector th.
+static D3 ref_rotate(D3 th, D3 r0) {
+  const double a = len(th);
+  if (a == 0.0) return r0;
+  const D3 k = (1.0 / a) * th;
+  return std::cos(a) * r0 + std::sin(a) * cross3(k, r0) + (dot3(k, r0) * (1.0 - std::cos(a))) * k;
+}
+
+// The path passes through each key's pose at its time and rests before the first and
+// after the last; a rigid motion (distances kept).
+TEST(BodyMotion, KeyframesPassThroughTheirPoses) {
+  for (bool linear : {false, true}) {
+    const BodyMotion m = keyed_motion(linear, false);
+    const Vec3 x0 = m.center + Vec3{0.05f, -0.02f, 0.01f};
+    for (int k = 0; k < m.n_keys; ++k) {
+      const BodyKey& key = m.keys[k];
+      const D3 want = d3(m.center) + d3(key.d) + ref_rotate(d3(key.theta), d3(x0 - m.center));
+      const Vec3 x = body_point(m, x0, key.time).x;
+      EXPECT_NEAR(x.x, want.x, 2e-6) << k;
+      EXPECT_NEAR(x.y, want.y, 2e-6) << k;
+      EXPECT_NEAR(x.z, want.z, 2e-6) << k;
+    }
+    const BodyPoint before = body_point(m, x0, 0.1), after = body_point(m, x0, 3.0);  // rest
+    EXPECT_EQ(before.x.x, x0.x);
+    EXPECT_EQ(norm(before.v), 0.0f);
+    EXPECT_EQ(norm(after.v), 0.0f);
+    EXPECT_NEAR(norm(after.x - body_point(m, x0, 1.4).x), 0.0f, 1e-7);
+    const Vec3 x1 = m.center + Vec3{-0.03f, 0.04f, 0.0f};
+    EXPECT_NEAR(norm(body_point(m, x0, 0.8).x - body_point(m, x1, 0.8).x), norm(x0 - x1), 1e-6);
+  }
+}
+
+// v = dx/dt along the path (the turn's angular velocity through SO(3)'s left Jacobian, its
+// axis changing), the smooth path at rest at its ends and continuous at the keys, the
+// linear one at constant speed in a segment.
+TEST(BodyMotion, KeyframedVelocityIsThePositionsDerivative) {
+  for (bool linear : {false, true}) {
+    const BodyMotion m = keyed_motion(linear, false);
+    const Vec3 x0 = m.center + Vec3{0.05f, -0.02f, 0.01f};
+    for (double t : {0.3, 0.45, 0.7, 0.9, 1.2, 1.35}) {
+      const double e = 1e-3;
+      const Vec3 v = body_point(m, x0, t).v;
+      const Vec3 dx = (body_point(m, x0, t + e).x - body_point(m, x0, t - e).x) *
+                      static_cast<float>(1.0 / (2.0 * e));
+      EXPECT_NEAR(v.x, dx.x, 2e-3 * (1.0f + norm(v))) << t << " linear " << linear;
+      EXPECT_NEAR(v.y, dx.y, 2e-3 * (1.0f + norm(v))) << t << " linear " << linear;
+      EXPECT_NEAR(v.z, dx.z, 2e-3 * (1.0f + norm(v))) << t << " linear " << linear;
+      EXPECT_GT(norm(v), 0.01f) << t;
+    }
+  }
+  const BodyMotion smooth = keyed_motion(false, false);
+  const Vec3 x0 = smooth.center + Vec3{0.05f, -0.02f, 0.01f};
+  EXPECT_LT(norm(body_point(smooth, x0, 0.2 + 1e-6).v), 1e-3f);
+  EXPECT_LT(norm(body_point(smooth, x0, 1.4 - 1e-6).v), 1e-3f);
+  EXPECT_LT(norm(body_point(smooth, x0, 0.5 - 1e-7).v - body_point(smooth, x0, 0.5 + 1e-7).v),
+            1e-4f);
+  BodyMotion straight = keyed_motion(true, false);
+  straight.center = x0;  // a point on the centre only translates
+  const Vec3 v = body_point(straight, x0, 0.6).v;
+  EXPECT_NEAR(norm(v - body_point(straight, x0, 0.95).v), 0.0f, 1e-6);
+  EXPECT_NEAR(norm(v - (straight.keys[2].d - straight.keys[1].d) * 2.0f), 0.0f, 1e-6);
+}
+
+// The acceleration (Adami's walls) against the central difference of the velocity, for a
+// turn about a fixed axis (where alpha = theta'' is exact) with a translation.
+TEST(BodyMotion, KeyframedAccelerationIsTheVelocitysDerivative) {
+  const BodyMotion m = keyed_motion(false, true);
+  const Vec3 x0 = m.center + Vec3{0.05f, -0.02f, 0.01f};
+  for (double t : {0.3, 0.7, 0.9, 1.2}) {
+    const double e = 1e-3;
+    const Vec3 a = body_acceleration(m, x0, t);
+    const Vec3 dv = (body_point(m, x0, t + e).v - body_point(m, x0, t - e).v) *
+                    static_cast<float>(1.0 / (2.0 * e));
+    EXPECT_NEAR(a.x, dv.x, 5e-3 * (1.0f + norm(a))) << t;
+    EXPECT_NEAR(a.y, dv.y, 5e-3 * (1.0f + norm(a))) << t;
+    EXPECT_NEAR(a.z, dv.z, 5e-3 * (1.0f + norm(a))) << t;
+    EXPECT_GT(norm(a), 0.05f) << t;
+  }
+  EXPECT_EQ(norm(body_acceleration(m, x0, 0.1)), 0.0f);
+  EXPECT_EQ(norm(body_acceleration(m, x0, 2.0)), 0.0f);
+}
+
 // Walls that move (half the patch, with every part of a motion) against the reference:
 // their velocity in the fluid's continuity, viscosity and stick, the walls' continuity from
 // their own velocity, their next pose, and the boundary grid sorted again every step.

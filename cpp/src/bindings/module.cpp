@@ -68,13 +68,18 @@ Vec3 vec3_of(const std::vector<float>& v, const char* what) {
 }
 
 // bodies[k - 1] = (centre 3, velocity 3, omega 3, amplitude 3, frequency, phase, start,
-// stop): body k's motion (body_motion.h).
+// stop): body k's motion (body_motion.h); a keyframed path follows them: linear (0 or 1),
+// the number of keys n, then n keys of (time, d 3, dd 3, theta 3, dtheta 3).
 std::vector<BodyMotion> bodies_of(const std::vector<std::vector<double>>& bodies) {
   std::vector<BodyMotion> out;
   for (const auto& m : bodies) {
-    if (m.size() != 16) throw InputError("a body's motion has 16 numbers");
+    const size_t n_keys = m.size() >= 18 ? static_cast<size_t>(m[17]) : 0;
+    if (m.size() != 16 && !(m.size() >= 18 && m[17] >= 1 && m.size() == 18 + 13 * n_keys))
+      throw InputError("a body's motion has 16 numbers, or 18 + 13 per keyframe");
     for (double x : m)
       if (std::isnan(x)) throw InputError("a body's motion has a NaN");
+    if (n_keys > static_cast<size_t>(kMaxBodyKeys))
+      throw InputError("at most " + std::to_string(kMaxBodyKeys) + " keyframes per body");
     auto v3 = [&](int k) { return Vec3{float(m[k]), float(m[k + 1]), float(m[k + 2])}; };
     BodyMotion b;
     b.center = v3(0);
@@ -86,6 +91,20 @@ std::vector<BodyMotion> bodies_of(const std::vector<std::vector<double>>& bodies
     b.start = m[14];
     b.stop = m[15];
     if (!(b.stop > b.start)) throw InputError("a body's motion must stop after it starts");
+    b.n_keys = static_cast<int>(n_keys);
+    b.linear = n_keys > 0 && m[16] != 0.0 ? 1 : 0;
+    for (size_t k = 0; k < n_keys; ++k) {
+      const double* q = &m[18 + 13 * k];
+      auto q3 = [&](int j) { return Vec3{float(q[j]), float(q[j + 1]), float(q[j + 2])}; };
+      BodyKey& key = b.keys[k];
+      key.time = q[0];
+      key.d = q3(1);
+      key.dd = q3(4);
+      key.theta = q3(7);
+      key.dtheta = q3(10);
+      if (!std::isfinite(key.time) || (k > 0 && !(key.time > b.keys[k - 1].time)))
+        throw InputError("a body's keyframe times must be finite and increasing");
+    }
     out.push_back(b);
   }
   return out;

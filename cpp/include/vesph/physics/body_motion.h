@@ -14,6 +14,16 @@
 // f: frequency, phi: phase, omega: angular velocity (axis times rad/s, about the moving
 // centre c + d). Rotation and translation compose: the centre translates, the body turns
 // about it.
+//
+// Or a keyframed path (n_keys > 0, the closed-form terms then unused): keys k at times t_k
+// give the translation d_k of the centre and the rotation vector theta_k (axis times angle,
+// rad) of the body about it, with their rates (tangents) dd_k, dtheta_k; between two keys
+// each component is the cubic Hermite curve through them (or the straight line, `linear`):
+//   x(t) = c + d(t) + R(theta(t)) (x_0 - c),   R(theta) = exp([theta]x) (Rodrigues)
+//   v(t) = d'(t) + w x (R (x_0 - c)),           w = J(theta) theta'
+// with J the left Jacobian of SO(3), J = 1 + (1 - cos a) / a^2 [theta]x + (a - sin a) / a^3
+// [theta]x^2, a = |theta| (w = theta' for a turn about a fixed axis). Before the first key
+// the body rests in its pose, after the last in that one.
 #pragma once
 
 #include <cmath>
@@ -27,6 +37,17 @@ namespace vesph {
 // its pos.w: -1 - body (-1: static), so the wall branch of a stage learns it from the
 // position it loads anyway.
 constexpr int kMaxBodies = 64;
+// A keyframed path's keys per body (held in BodyMotion, so that a body is one flat record
+// on the device: 64 keys are 3.6 KB).
+constexpr int kMaxBodyKeys = 64;
+
+struct BodyKey {
+  double time = 0.0;  // s
+  Vec3 d{};           // translation of the centre (m)
+  Vec3 dd{};          // its rate at the key (m/s)
+  Vec3 theta{};       // rotation vector about the centre (rad)
+  Vec3 dtheta{};      // its rate (rad/s)
+};
 
 struct BodyMotion {
   Vec3 center{};           // c: rotation centre at t = 0 (m)
@@ -37,6 +58,9 @@ struct BodyMotion {
   float phase = 0.0f;      // phi (rad)
   double start = 0.0;      // s
   double stop = 1e300;     // s; the body rests in its last pose after it
+  int n_keys = 0;          // > 0: the keyframed path below instead of the terms above
+  int linear = 0;          // keyframes joined by straight lines instead of Hermite cubics
+  BodyKey keys[kMaxBodyKeys];
 };
 
 VESPH_HD VESPH_INLINE int body_of(const Vec4& pos) { return static_cast<int>(-pos.w + 0.5f) - 1; }
@@ -77,11 +101,87 @@ VESPH_HD VESPH_INLINE Vec3 body_turn(const BodyMotion& m, const Vec3& r0, double
   return r0 * ca + cross(k, r0) * sa + k * (dot(k, r0) * (1.0f - ca));
 }
 
+// A keyframed path's pose at t: translation d, rotation vector th, and their first and
+// second time derivatives (0 outside the keys' span and, for `linear`, the second).
+struct KeyedPose {
+  Vec3 d, dd, ddd, th, dth, ddth;
+};
+
+VESPH_HD VESPH_INLINE KeyedPose keyed_pose(const BodyMotion& m, double t) {
+  const BodyKey* k = m.keys;
+  const Vec3 zero{0.0f, 0.0f, 0.0f};
+  const int last = m.n_keys - 1;
+  // At rest before the first key and from the last (as a closed-form motion's window
+  // [start, stop): moving at the first key's time).
+  if (t < k[0].time) return KeyedPose{k[0].d, zero, zero, k[0].theta, zero, zero};
+  if (t >= k[last].time) return KeyedPose{k[last].d, zero, zero, k[last].theta, zero, zero};
+  int lo = 0, hi = last;  // k[lo].time <= t < k[hi].time: bisect to one segment
+  while (hi - lo > 1) {
+    const int mid = (lo + hi) / 2;
+    if (k[mid].time <= t)
+      lo = mid;
+    else
+      hi = mid;
+  }
+  const BodyKey& a = k[lo];
+  const BodyKey& b = k[hi];
+  const double span = b.time - a.time, u = (t - a.time) / span;
+  KeyedPose q;
+  if (m.linear) {
+    const float fu = static_cast<float>(u), rate = static_cast<float>(1.0 / span);
+    q.d = a.d + (b.d - a.d) * fu;
+    q.dd = (b.d - a.d) * rate;
+    q.th = a.theta + (b.theta - a.theta) * fu;
+    q.dth = (b.theta - a.theta) * rate;
+    q.ddd = q.ddth = zero;
+    return q;
+  }
+  // Hermite basis on u in [0, 1] (tangents scaled by the span), and its derivatives in t.
+  const double u2 = u * u, u3 = u2 * u;
+  const float h00 = float(2 * u3 - 3 * u2 + 1), h10 = float((u3 - 2 * u2 + u) * span);
+  const float h01 = float(-2 * u3 + 3 * u2), h11 = float((u3 - u2) * span);
+  const float g00 = float((6 * u2 - 6 * u) / span), g10 = float(3 * u2 - 4 * u + 1);
+  const float g01 = float((-6 * u2 + 6 * u) / span), g11 = float(3 * u2 - 2 * u);
+  const float a00 = float((12 * u - 6) / (span * span)), a10 = float((6 * u - 4) / span);
+  const float a01 = float((-12 * u + 6) / (span * span)), a11 = float((6 * u - 2) / span);
+  q.d = a.d * h00 + a.dd * h10 + b.d * h01 + b.dd * h11;
+  q.dd = a.d * g00 + a.dd * g10 + b.d * g01 + b.dd * g11;
+  q.ddd = a.d * a00 + a.dd * a10 + b.d * a01 + b.dd * a11;
+  q.th = a.theta * h00 + a.dtheta * h10 + b.theta * h01 + b.dtheta * h11;
+  q.dth = a.theta * g00 + a.dtheta * g10 + b.theta * g01 + b.dtheta * g11;
+  q.ddth = a.theta * a00 + a.dtheta * a10 + b.theta * a01 + b.dtheta * a11;
+  return q;
+}
+
+// r0 turned by the rotation vector th (Rodrigues).
+VESPH_HD VESPH_INLINE Vec3 rotate_by(const Vec3& th, const Vec3& r0) {
+  const float angle = norm(th);
+  if (!(angle > 0.0f)) return r0;
+  const Vec3 k = th * (1.0f / angle);
+  const float sa = sinf(angle), ca = cosf(angle);
+  return r0 * ca + cross(k, r0) * sa + k * (dot(k, r0) * (1.0f - ca));
+}
+
+// J(th) x: the angular velocity of the rotation exp([th]x) whose vector changes at x.
+VESPH_HD VESPH_INLINE Vec3 left_jacobian(const Vec3& th, const Vec3& x) {
+  const double a2 = double(dot(th, th));
+  if (!(a2 > 1e-16)) return x + cross(th, x) * 0.5f;
+  const double a = sqrt(a2);  // the coefficients in double: 1 - cos a cancels in float
+  const float c1 = float((1.0 - cos(a)) / a2), c2 = float((a - sin(a)) / (a2 * a));
+  return x + cross(th, x) * c1 + cross(th, cross(th, x)) * c2;
+}
+
 // Where the body point that started at x0 is at time t, and its velocity, written as x0 +
 // d + (R - 1)(x0 - c) so that a body at rest keeps its points bit for bit. The angles are
 // reduced in double (a body may turn or oscillate for many periods), then evaluated in
 // float.
 VESPH_HD VESPH_INLINE BodyPoint body_point(const BodyMotion& m, const Vec3& x0, double t) {
+  if (m.n_keys > 0) {
+    const KeyedPose q = keyed_pose(m, t);
+    const Vec3 r0 = x0 - m.center;
+    const Vec3 r = rotate_by(q.th, r0);
+    return BodyPoint{x0 + q.d + (r - r0), q.dd + cross(left_jacobian(q.th, q.dth), r)};
+  }
   bool moving;
   const double tau = motion_tau(m, t, &moving);
   // Translation: u tau + A (sin(2 pi f tau + phi) - sin phi).
@@ -105,6 +205,13 @@ VESPH_HD VESPH_INLINE BodyPoint body_point(const BodyMotion& m, const Vec3& x0, 
 // -A (2 pi f)^2 sin(2 pi f tau + phi) and the rotation's centripetal omega x (omega x r);
 // 0 outside the motion's window (the start's and stop's jumps in velocity are not in it).
 VESPH_HD VESPH_INLINE Vec3 body_acceleration(const BodyMotion& m, const Vec3& x0, double t) {
+  if (m.n_keys > 0) {  // d'' + alpha x r + w x (w x r), alpha ~ J theta'' (dJ/dt left out:
+    // exact for a turn about a fixed axis)
+    const KeyedPose q = keyed_pose(m, t);
+    const Vec3 r = rotate_by(q.th, x0 - m.center);
+    const Vec3 w = left_jacobian(q.th, q.dth);
+    return q.ddd + cross(left_jacobian(q.th, q.ddth), r) + cross(w, cross(w, r));
+  }
   bool moving;
   const double tau = motion_tau(m, t, &moving);
   if (!moving) return Vec3{0.0f, 0.0f, 0.0f};
