@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -147,6 +148,31 @@ def test_smooth_keyframes_pass_through_their_poses():
     assert max(away) > 0.015 and away[-1] < 1e-3  # there and back
     sim.advance_to(0.1)
     np.testing.assert_allclose(sim.boundary_positions()[body], x0, atol=2e-6)
+
+
+def test_an_obstacle_faster_than_c0_allows_warns():
+    """c0 = coef_sound sqrt(g H) ~ 9.9 m/s here: a piston at 2 m/s (or a keyframed path
+    reaching 1.9 m/s) pushes water at a fifth of c0 (4% compression), and says so; at
+    0.1 m/s it does not."""
+    from vesph.simulation import body_speed_warning, fastest_body_speeds
+
+    def warning(**motion):
+        sc = scene_from_dict(piston_scene(**motion))
+        with warnings.catch_warnings(record=True) as seen:
+            warnings.simplefilter("always")
+            sim = Simulation(sc, backend="cpu", threads=1)
+        msg = body_speed_warning(sim.initial, sc)
+        assert [str(w.message) for w in seen if "moves at up to" in str(w.message)] == (
+            [msg] if msg else [])  # the run said it
+        return fastest_body_speeds(sim.initial), msg
+
+    speeds, msg = warning(velocity=[2.0, 0.0, 0.0], stop=0.01)
+    assert speeds == [pytest.approx(2.0)]
+    assert "domain.obstacles.0 moves at up to 2 m/s" in msg and "fluid.c0 >= 20 m/s" in msg
+    speeds, msg = warning(keyframes=[{"time": 0.0}, {"time": 0.02, "position": [0.025, 0, 0]}])
+    assert 1.8 < speeds[0] < 1.9 and msg is not None  # Hermite peak: 1.5 x 0.025 / 0.02
+    speeds, msg = warning(velocity=[0.1, 0.0, 0.0], angular_velocity=[0.0, 0.0, 1.0])
+    assert 0.1 < speeds[0] < 0.3 and msg is None
 
 
 def test_a_piston_pushes_the_water_and_none_gets_through():

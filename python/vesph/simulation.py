@@ -245,11 +245,65 @@ def step_count_warning(initial, start: float, end_time: float) -> str | None:
     return f"the run takes {'at least ' * (initial.dt_fixed <= 0)}{steps:.3g} steps: {why}"
 
 
+def fastest_body_speeds(initial) -> list[float]:
+    """The largest speed (m/s) of any particle of each moving body over its path: the
+    closed form's bound |u| + 2 pi f |A| + |omega| r_max, or a keyframed path's speed
+    sampled (the core's placement) 32 times in each segment."""
+    if not initial.bodies:
+        return []
+    ref = np.ascontiguousarray(initial.boundary_positions, np.float32)
+    body = np.asarray(initial.boundary_body, np.int32)
+    out = []
+    for k, m in enumerate(initial.bodies, start=1):
+        mine = body == k
+        if len(m) == 16:
+            r = float(np.linalg.norm(ref[mine].astype(np.float64) - m[0:3], axis=1).max())
+            u, omega, amplitude = (np.linalg.norm(m[a:a + 3]) for a in (3, 6, 9))
+            out.append(float(u + 2 * math.pi * m[12] * amplitude + omega * r))
+            continue
+        keys = np.asarray(m[18:], np.float64).reshape(-1, 13)
+        times = keys[:, 0]
+        samples = (np.concatenate([np.linspace(a, b, 33)[:-1] for a, b in
+                                   zip(times[:-1], times[1:])]) if len(times) > 1 else times)
+        only = np.where(mine, k, 0).astype(np.int32)
+        top = 0.0
+        for t in samples:
+            _, v = _core().body_points(ref, only, [list(map(float, b)) for b in initial.bodies],
+                                       float(t))
+            top = max(top, float(np.sqrt((np.asarray(v, np.float64)[mine] ** 2).sum(1)).max()))
+        out.append(top)
+    return out
+
+
+# A moving obstacle may push the fluid to (v / c0)^2 of density change, at most this.
+BODY_COMPRESSION_LIMIT = 0.03
+
+
+def body_speed_warning(initial, scene: Scene | None) -> str | None:
+    """A one-line warning when a moving obstacle is fast enough to compress the fluid it
+    pushes (which moves at its speed) by more than 3%, (v / c0)^2: c0 is set from the
+    fluid's height and speeds (fluid.coef_sound), not the obstacles'; else None."""
+    if scene is None or not initial.bodies:
+        return None
+    speeds = fastest_body_speeds(initial)
+    k = int(np.argmax(speeds))
+    squeeze = (speeds[k] / initial.c0) ** 2
+    if squeeze <= BODY_COMPRESSION_LIMIT:
+        return None
+    index = [i for i, o in enumerate(scene.domain.obstacles) if o.motion is not None][k]
+    return (f"domain.obstacles.{index} moves at up to {speeds[k]:.3g} m/s against c0 = "
+            f"{initial.c0:.3g} m/s: the fluid it pushes is compressed by about (v / c0)^2 = "
+            f"{squeeze:.1%}; set fluid.c0 >= {scene.fluid.coef_sound * speeds[k]:.3g} m/s "
+            f"(coef_sound x its speed) to keep it near 1%")
+
+
 def warn_initial_state(initial, scene: Scene | None = None) -> None:
     """Warns of a fixed step over the acoustic limit, of coarse float32 positions, of
-    stick without walls and (with the scene) of obstacles too thin for Adami's walls."""
+    stick without walls and (with the scene) of obstacles too thin for Adami's walls or
+    moving too fast for c0."""
     for msg in (fixed_step_warning(initial), precision_warning(initial),
-                stick_warning(initial), scene and thin_obstacle_warning(scene)):
+                stick_warning(initial), scene and thin_obstacle_warning(scene),
+                body_speed_warning(initial, scene)):
         if msg is not None:
             warnings.warn(msg, VesphWarning, stacklevel=3)
 
