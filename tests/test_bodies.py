@@ -94,6 +94,13 @@ def test_keyframe_keys_are_checked():
         scene_from_dict(piston_scene(keyframes=[{"time": 0.0, "positon": [0, 0, 0]}]))
     with pytest.raises(SceneError, match="interpolation"):
         scene_from_dict(piston_scene(keyframes=keys, interpolation="cubic"))
+    with pytest.raises(SceneError, match="keyframes with interpolation"):
+        scene_from_dict(piston_scene(velocity=[0.1, 0, 0], interpolation="linear"))
+    with pytest.raises(SceneError, match="keyframes alone.*frequency, start"):
+        scene_from_dict(piston_scene(keyframes=keys, frequency=2.0, start=0.1))
+    with pytest.raises(SceneError, match="first keyframe at the scene's pose"):
+        scene_from_dict(piston_scene(keyframes=[{"time": 0.0, "rotation": [0, 0, 5]},
+                                                {"time": 0.1}]))
 
 
 def test_linear_keyframes_are_the_closed_form_motion():

@@ -343,6 +343,9 @@ def test_adami_walls_match_one_rank(tmp_path):
     assert float(np.abs(sim.positions() - dynamic.positions()).max()) > 100 * TOLERANCE
 
 
+# The rod is fast for the water's c0 (it says so): a test of the decomposition, not of
+# the flow.
+@pytest.mark.filterwarnings("ignore:domain.obstacles.0 moves at up to")
 @pytest.mark.parametrize("boundary", ["dynamic", "adami"])
 def test_moving_body_matches_one_rank(boundary, tmp_path):
     spec = {**ROD, "data": {**ROD["data"], "simulation": {**ROD["data"]["simulation"],
@@ -482,6 +485,24 @@ def test_stuck_gel_matches_one_rank(name, tmp_path):
     _assert_same(res, sim)
     assert res["stats"]["boundary_connections"] > 0
     assert res["stats"]["boundary_connections"] == sim.connection_stats()["boundary_connections"]
+
+
+def test_stuck_state_resumes_serially():
+    """A decomposed run's state with live wall connections (the stuck sphere) resumed: the
+    longest wall connection is measured at the state's time (it read the run's time before
+    the state set it), and the resumed run continues as the uninterrupted one."""
+    from vesph.distributed import DistributedSimulation, SerialRanks
+
+    d = DistributedSimulation(_scene(STICK), backend="cpu", threads=1, ranks=SerialRanks())
+    d.step(40)
+    state = d.save_state()
+    assert d.connection_stats()["boundary_connections"] > 0
+    d2 = DistributedSimulation(_scene(STICK), backend="cpu", threads=1, ranks=SerialRanks(),
+                               state=state)
+    d.step(20)
+    d2.step(20)
+    assert np.array_equal(d2.ids(), d.ids())
+    assert float(np.abs(d2.positions() - d.positions()).max()) < TOLERANCE
 
 
 def test_cli_checkpoint_resumes_on_other_rank_counts(tmp_path):

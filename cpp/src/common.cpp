@@ -204,6 +204,9 @@ void check_bodies(const InitialState& init) {
     throw InputError("at most " + std::to_string(kMaxBodies) + " moving bodies");
   if (n_bodies > 0 && init.body_ref.size() != nb)
     throw InputError("body_ref must hold every boundary particle's start position");
+  for (const BodyMotion& m : init.bodies)
+    if (m.n_keys < 0 || m.n_keys > kMaxBodyKeys)
+      throw InputError("a body's keyframes must number 0 to " + std::to_string(kMaxBodyKeys));
   for (uint32_t b = 0; b < nb; ++b) {
     const int body = body_of(init.pos[nf + b]);
     if (body < 0 || static_cast<size_t>(body) > n_bodies)

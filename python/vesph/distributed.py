@@ -558,8 +558,8 @@ class DistributedSimulation:
         if self._stick and len(gid):
             live = _slot_mask(g["bcount"], MAX_BOUNDARY_CONNECTIONS)
             if live.any():
-                xb = self._walls_now()[0].astype(np.float64)[np.asarray(g["bpartner"],
-                                                                         np.int64)]
+                walls = self._walls_at(float(g["time"]))[0]  # (before self.time is set)
+                xb = walls.astype(np.float64)[np.asarray(g["bpartner"], np.int64)]
                 d = np.linalg.norm(pos[:, None, :3] - xb, axis=2)
                 out = max(out, float(d[live].max()))
         return out
@@ -567,10 +567,14 @@ class DistributedSimulation:
     def _walls_now(self) -> tuple[np.ndarray, float]:
         """The walls' positions (M, 3) float32 at the run's time (the moving bodies' where
         their motion puts them, as the core does) and the fastest body particle's speed."""
-        key = (self.time, self.step_count)
+        return self._walls_at(self.time)
+
+    def _walls_at(self, t: float) -> tuple[np.ndarray, float]:
+        """As _walls_now, at time t (cached for the last t)."""
+        key = t
         if self._walls_key != key:
             if self._bodies:
-                x, v = _core().body_points(self._bpos, self._bbody, self._bodies, self.time)
+                x, v = _core().body_points(self._bpos, self._bbody, self._bodies, t)
                 x = np.asarray(x, np.float32)
                 vmax = float(np.sqrt((np.asarray(v, np.float64) ** 2).sum(axis=1).max()))
             else:
@@ -583,12 +587,13 @@ class DistributedSimulation:
         + skin (one dp: a particle moves < 0.3 dp per step), with L the longest
         connection at the last exchange (capped at 8h)."""
         two_h = 2.0 * self.initial.h
+        vmax = max(self._vmax, self._walls_now()[1])  # a body may have just started
         if self._verlet:  # one sweep (no XSPH, connections or merging): neighbours only
-            return two_h + max(self.initial.dp, 2.0 * self._vmax * self.dt)
+            return two_h + max(self.initial.dp, 2.0 * vmax * self.dt)
         longest = min(self._longest, self._longest_cap())
         merge = 2.0 * self._conn_radius if self._merging else 0.0
         # Skin: what a particle can move in the step (twice the fastest, at least dp).
-        skin = max(self.initial.dp, 2.0 * self._vmax * self.dt)
+        skin = max(self.initial.dp, 2.0 * vmax * self.dt)
         return two_h + max(two_h, longest) + merge + skin
 
     def _longest_cap(self) -> float:

@@ -442,9 +442,10 @@ class Motion(_Model):
     stop: Positive | None = _f(None, "When it stops (s), after start; unset = never.")
     keyframes: list[Keyframe] | None = _f(
         None, "A keyframed path instead of the terms above (inline tables {time, position, "
-        "rotation}, at most 64): the obstacle passes through each key's pose at its time, "
-        "rests in the first before it and in the last after; velocity, amplitude, "
-        "angular_velocity, start and stop stay unset.")
+        "rotation}, at most 64, the first at the scene's pose: position and rotation 0): the "
+        "obstacle passes through each key's pose at its time, rests in the first before it "
+        "and in the last after; velocity, amplitude, frequency, phase, angular_velocity, "
+        "start and stop stay unset.")
     interpolation: Literal["smooth", "linear"] = _f(
         "smooth", "Between keyframes: 'smooth' (cubic Hermite curves through the keys, with "
         "the slope of the neighbouring keys (Catmull-Rom) and at rest at the first and last: "
@@ -454,6 +455,9 @@ class Motion(_Model):
     @model_validator(mode="after")
     def _keyframes_alone(self):
         if self.keyframes is None:
+            if "interpolation" in self.model_fields_set:
+                raise PydanticCustomError(
+                    "vesph_value", "expected keyframes with interpolation (it joins them)")
             return self
         mixed = [k for k in ("velocity", "amplitude", "frequency", "phase", "angular_velocity",
                              "start", "stop") if k in self.model_fields_set]
@@ -465,6 +469,12 @@ class Motion(_Model):
             raise PydanticCustomError(
                 "vesph_value", f"expected 1 to {MAX_KEYFRAMES} keyframes, got "
                 f"{len(self.keyframes)}")
+        first = self.keyframes[0]
+        if any(first.position) or any(first.rotation):
+            raise PydanticCustomError(
+                "vesph_value", "expected the first keyframe at the scene's pose (position and "
+                "rotation 0: the fluid and the walls are set around the obstacle there; move "
+                "the obstacle's shape instead)")
         times = [k.time for k in self.keyframes]
         if any(not b > a for a, b in zip(times, times[1:])):
             raise PydanticCustomError(

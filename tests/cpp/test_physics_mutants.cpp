@@ -1038,22 +1038,24 @@ TEST(BodyMotion, KeyframedVelocityIsThePositionsDerivative) {
 }
 
 // The acceleration (Adami's walls) against the central difference of the velocity, for a
-// turn about a fixed axis (where alpha = theta'' is exact) with a translation.
+// turn about a fixed axis and one whose axis turns (the angular acceleration's dJ/dt term).
 TEST(BodyMotion, KeyframedAccelerationIsTheVelocitysDerivative) {
-  const BodyMotion m = keyed_motion(false, true);
-  const Vec3 x0 = m.center + Vec3{0.05f, -0.02f, 0.01f};
-  for (double t : {0.3, 0.7, 0.9, 1.2}) {
-    const double e = 1e-3;
-    const Vec3 a = body_acceleration(m, x0, t);
-    const Vec3 dv = (body_point(m, x0, t + e).v - body_point(m, x0, t - e).v) *
-                    static_cast<float>(1.0 / (2.0 * e));
-    EXPECT_NEAR(a.x, dv.x, 5e-3 * (1.0f + norm(a))) << t;
-    EXPECT_NEAR(a.y, dv.y, 5e-3 * (1.0f + norm(a))) << t;
-    EXPECT_NEAR(a.z, dv.z, 5e-3 * (1.0f + norm(a))) << t;
-    EXPECT_GT(norm(a), 0.05f) << t;
+  for (bool fixed_axis : {true, false}) {
+    const BodyMotion m = keyed_motion(false, fixed_axis);
+    const Vec3 x0 = m.center + Vec3{0.05f, -0.02f, 0.01f};
+    for (double t : {0.3, 0.7, 0.9, 1.2}) {
+      const double e = 1e-3;
+      const Vec3 a = body_acceleration(m, x0, t);
+      const Vec3 dv = (body_point(m, x0, t + e).v - body_point(m, x0, t - e).v) *
+                      static_cast<float>(1.0 / (2.0 * e));
+      EXPECT_NEAR(a.x, dv.x, 5e-3 * (1.0f + norm(a))) << t << " fixed axis " << fixed_axis;
+      EXPECT_NEAR(a.y, dv.y, 5e-3 * (1.0f + norm(a))) << t << " fixed axis " << fixed_axis;
+      EXPECT_NEAR(a.z, dv.z, 5e-3 * (1.0f + norm(a))) << t << " fixed axis " << fixed_axis;
+      EXPECT_GT(norm(a), 0.05f) << t;
+    }
+    EXPECT_EQ(norm(body_acceleration(m, x0, 0.1)), 0.0f);
+    EXPECT_EQ(norm(body_acceleration(m, x0, 2.0)), 0.0f);
   }
-  EXPECT_EQ(norm(body_acceleration(m, x0, 0.1)), 0.0f);
-  EXPECT_EQ(norm(body_acceleration(m, x0, 2.0)), 0.0f);
 }
 
 // Walls that move (half the patch, with every part of a motion) against the reference:

@@ -73,13 +73,15 @@ Vec3 vec3_of(const std::vector<float>& v, const char* what) {
 std::vector<BodyMotion> bodies_of(const std::vector<std::vector<double>>& bodies) {
   std::vector<BodyMotion> out;
   for (const auto& m : bodies) {
-    const size_t n_keys = m.size() >= 18 ? static_cast<size_t>(m[17]) : 0;
-    if (m.size() != 16 && !(m.size() >= 18 && m[17] >= 1 && m.size() == 18 + 13 * n_keys))
-      throw InputError("a body's motion has 16 numbers, or 18 + 13 per keyframe");
     for (double x : m)
       if (std::isnan(x)) throw InputError("a body's motion has a NaN");
-    if (n_keys > static_cast<size_t>(kMaxBodyKeys))
-      throw InputError("at most " + std::to_string(kMaxBodyKeys) + " keyframes per body");
+    // The key count: a whole number in [1, kMaxBodyKeys] (checked before the cast).
+    const double count = m.size() >= 18 ? m[17] : 0.0;
+    if (m.size() >= 18 && !(count >= 1.0 && count <= kMaxBodyKeys && count == std::floor(count)))
+      throw InputError("a body's keyframes must number 1 to " + std::to_string(kMaxBodyKeys));
+    const size_t n_keys = static_cast<size_t>(count);
+    if (m.size() != 16 && m.size() != 18 + 13 * n_keys)
+      throw InputError("a body's motion has 16 numbers, or 18 + 13 per keyframe");
     auto v3 = [&](int k) { return Vec3{float(m[k]), float(m[k + 1]), float(m[k + 2])}; };
     BodyMotion b;
     b.center = v3(0);

@@ -22,8 +22,9 @@
 //   x(t) = c + d(t) + R(theta(t)) (x_0 - c),   R(theta) = exp([theta]x) (Rodrigues)
 //   v(t) = d'(t) + w x (R (x_0 - c)),           w = J(theta) theta'
 // with J the left Jacobian of SO(3), J = 1 + (1 - cos a) / a^2 [theta]x + (a - sin a) / a^3
-// [theta]x^2, a = |theta| (w = theta' for a turn about a fixed axis). Before the first key
-// the body rests in its pose, after the last in that one.
+// [theta]x^2, a = |theta| (w = theta' for a turn about a fixed axis), and the acceleration
+// d'' + w' x r + w x (w x r). Before the first key the body rests in its pose (the scene's:
+// the first key's position and rotation are 0), after the last in that one.
 #pragma once
 
 #include <cmath>
@@ -171,6 +172,31 @@ VESPH_HD VESPH_INLINE Vec3 left_jacobian(const Vec3& th, const Vec3& x) {
   return x + cross(th, x) * c1 + cross(th, cross(th, x)) * c2;
 }
 
+// dw/dt of w = J(th) th' = th' + c1 th x th' + c2 th x (th x th'), c1 = (1 - cos a) / a^2,
+// c2 = (a - sin a) / a^3, a = |th|:  J th'' + a' (c1' th x th' + c2' th x (th x th'))
+// + c2 th' x (th x th'), a' = th . th' / a, c1' = (a sin a - 2 + 2 cos a) / a^3,
+// c2' = (3 sin a - 2a - a cos a) / a^4 (series below a = 1e-3: -a / 12, -a / 60).
+VESPH_HD VESPH_INLINE Vec3 keyed_angular_acceleration(const KeyedPose& q) {
+  const Vec3 &th = q.th, &dth = q.dth;
+  const double a2 = double(dot(th, th));
+  const Vec3 base = left_jacobian(th, q.ddth);
+  if (!(a2 > 0.0)) return base;  // (the other terms have a factor th)
+  const double a = sqrt(a2), da = double(dot(th, dth)) / a;
+  double d1, d2, c2;
+  if (a < 1e-3) {
+    d1 = -a / 12.0;
+    d2 = -a / 60.0;
+    c2 = 1.0 / 6.0 - a2 / 120.0;
+  } else {
+    d1 = (a * sin(a) - 2.0 + 2.0 * cos(a)) / (a2 * a);
+    d2 = (3.0 * sin(a) - 2.0 * a - a * cos(a)) / (a2 * a2);
+    c2 = (a - sin(a)) / (a2 * a);
+  }
+  const Vec3 txd = cross(th, dth);
+  return base + txd * float(da * d1) + cross(th, txd) * float(da * d2) +
+         cross(dth, txd) * float(c2);
+}
+
 // Where the body point that started at x0 is at time t, and its velocity, written as x0 +
 // d + (R - 1)(x0 - c) so that a body at rest keeps its points bit for bit. The angles are
 // reduced in double (a body may turn or oscillate for many periods), then evaluated in
@@ -205,12 +231,11 @@ VESPH_HD VESPH_INLINE BodyPoint body_point(const BodyMotion& m, const Vec3& x0, 
 // -A (2 pi f)^2 sin(2 pi f tau + phi) and the rotation's centripetal omega x (omega x r);
 // 0 outside the motion's window (the start's and stop's jumps in velocity are not in it).
 VESPH_HD VESPH_INLINE Vec3 body_acceleration(const BodyMotion& m, const Vec3& x0, double t) {
-  if (m.n_keys > 0) {  // d'' + alpha x r + w x (w x r), alpha ~ J theta'' (dJ/dt left out:
-    // exact for a turn about a fixed axis)
+  if (m.n_keys > 0) {  // d'' + alpha x r + w x (w x r), alpha = dw/dt (keyed_angular_acceleration)
     const KeyedPose q = keyed_pose(m, t);
     const Vec3 r = rotate_by(q.th, x0 - m.center);
     const Vec3 w = left_jacobian(q.th, q.dth);
-    return q.ddd + cross(left_jacobian(q.th, q.ddth), r) + cross(w, cross(w, r));
+    return q.ddd + cross(keyed_angular_acceleration(q), r) + cross(w, cross(w, r));
   }
   bool moving;
   const double tau = motion_tau(m, t, &moving);

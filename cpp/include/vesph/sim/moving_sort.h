@@ -65,6 +65,7 @@ struct CellBox {
 };
 VESPH_HD VESPH_INLINE CellBox body_cell_box(const BodyMotion& m, const Vec3& lo0, const Vec3& hi0,
                                             double t, const GridGeometry& geo) {
+  if (!(lo0.x <= hi0.x)) return CellBox{{0, 0, 0}, {-1, -1, -1}};  // no particle here: none
   Vec3 lo{1e30f, 1e30f, 1e30f}, hi{-1e30f, -1e30f, -1e30f};
   for (int k = 0; k < 8; ++k) {
     const Vec3 c{k & 1 ? hi0.x : lo0.x, k & 2 ? hi0.y : lo0.y, k & 4 ? hi0.z : lo0.z};
