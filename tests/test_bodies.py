@@ -98,6 +98,10 @@ def test_keyframe_keys_are_checked():
         scene_from_dict(piston_scene(velocity=[0.1, 0, 0], interpolation="linear"))
     with pytest.raises(SceneError, match="keyframes alone.*frequency, start"):
         scene_from_dict(piston_scene(keyframes=keys, frequency=2.0, start=0.1))
+    # A run's scene written out in full (run.json, a resume) holds every default: it loads.
+    full = scene_from_dict(piston_scene(keyframes=keys, interpolation="linear")).to_dict()
+    assert scene_from_dict(full).domain.obstacles[0].motion.interpolation == "linear"
+    scene_from_dict(scene_from_dict(piston_scene(velocity=[0.1, 0, 0])).to_dict())
     with pytest.raises(SceneError, match="first keyframe at the scene's pose"):
         scene_from_dict(piston_scene(keyframes=[{"time": 0.0, "rotation": [0, 0, 5]},
                                                 {"time": 0.1}]))

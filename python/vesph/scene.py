@@ -454,13 +454,16 @@ class Motion(_Model):
 
     @model_validator(mode="after")
     def _keyframes_alone(self):
+        # By value, not by the keys given: a run's scene written out in full (run.json, a
+        # resume) holds every default.
         if self.keyframes is None:
-            if "interpolation" in self.model_fields_set:
+            if self.interpolation != "smooth":
                 raise PydanticCustomError(
                     "vesph_value", "expected keyframes with interpolation (it joins them)")
             return self
+        defaults = {k: f.default for k, f in type(self).model_fields.items()}
         mixed = [k for k in ("velocity", "amplitude", "frequency", "phase", "angular_velocity",
-                             "start", "stop") if k in self.model_fields_set]
+                             "start", "stop") if getattr(self, k) != defaults[k]]
         if mixed:
             raise PydanticCustomError(
                 "vesph_value", f"expected keyframes alone: they set the path and its times "
