@@ -51,6 +51,17 @@ def test_the_command(tmp_path):
     assert facts["end_time"] == 0.5 and facts["frames"] == 26 and facts["backend"] == "cpu"
 
 
+def test_a_moving_obstacles_speed_beside_c0():
+    """The wave tank's paddle, A 2 pi f = 0.03 x 2 pi = 0.188 m/s, against its c0; none on
+    a scene without moving obstacles."""
+    facts = summary(load_scene(SCENES / "wave_tank.toml",
+                               overrides={"simulation.dp": 0.02}), backend="cpu")
+    assert facts["fastest_obstacle"] == pytest.approx(0.03 * 2 * 3.141592653589793, rel=1e-6)
+    done = vesph("check", "wave_tank", "--set", "simulation.dp=0.02", "--backend", "cpu")
+    assert "moving obstacles up to 0.188 m/s" in done.stdout, done.stdout
+    assert summary(load_scene(SCENES / "sphere.toml"), backend="cpu")["fastest_obstacle"] is None
+
+
 def test_a_run_that_does_not_fit_is_summed_up_then_refused():
     done = vesph("check", "sphere", "--set", "simulation.dp=0.0002", "--backend", "cpu")
     assert done.returncode == 2

@@ -27,6 +27,7 @@ def summary(scene: Scene, backend: str = "auto", end_time: float | None = None
         _available_ram,
         _core,
         adaptive_step_bound,
+        fastest_body_speeds,
         memory_need,
         memory_refusal,
         resolve_backend,
@@ -66,7 +67,9 @@ def summary(scene: Scene, backend: str = "auto", end_time: float | None = None
     interval = sim.output_interval
     on_grid = math.floor(t_end / interval + 1e-9) + 1 if interval > 0 else 0
     off_grid = interval > 0 and abs(t_end / interval - round(t_end / interval)) > 1e-9
+    speeds = fastest_body_speeds(init)
     facts.update(
+        fastest_obstacle=max(speeds) if speeds else None,
         fits=True, exact_counts=True, fluid_particles=init.fluid_count,
         boundary_particles=init.boundary_count, wall_particles=walls,
         obstacle_particles=init.boundary_count - walls, materials=len(init.materials),
@@ -127,6 +130,9 @@ def report(facts: dict[str, Any]) -> str:
                   else "no frames (output_interval = 0)")
         how = ("fluid.c0" if f["c0_from"] == "fluid.c0" else
                "coef_sound x max(sqrt(g H), the fastest particle's speed)")
+        body = f.get("fastest_obstacle")
+        if body is not None:  # what it pushes moves at its speed: a Mach number of its own
+            how += f"; moving obstacles up to {body:.3g} m/s, {body / f['c0']:.2g} c0"
         lines += [f"  sound       c0 = {f['c0']:.4g} m/s ({how})",
                   f"  time        0 -> {f['end_time']:g} s, {step} {f['steps']:,} steps; "
                   f"{frames}"]
