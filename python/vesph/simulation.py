@@ -248,7 +248,9 @@ def step_count_warning(initial, start: float, end_time: float) -> str | None:
 def fastest_body_speeds(initial) -> list[float]:
     """The largest speed (m/s) of any particle of each moving body over its path: the
     closed form's bound |u| + 2 pi f |A| + |omega| r_max, or a keyframed path's speed
-    sampled (the core's placement) 32 times in each segment."""
+    sampled (the core's placement) 32 times in each segment at the 8 corners of the body's
+    box (a rigid body's speed d' + w x r is largest at an extreme point, and the corners'
+    hull holds the body: an upper bound)."""
     if not initial.bodies:
         return []
     ref = np.ascontiguousarray(initial.boundary_positions, np.float32)
@@ -265,12 +267,14 @@ def fastest_body_speeds(initial) -> list[float]:
         times = keys[:, 0]
         samples = (np.concatenate([np.linspace(a, b, 33)[:-1] for a, b in
                                    zip(times[:-1], times[1:])]) if len(times) > 1 else times)
-        only = np.where(mine, k, 0).astype(np.int32)
+        lo, hi = ref[mine].min(axis=0), ref[mine].max(axis=0)
+        corners = np.array([[(hi if c >> a & 1 else lo)[a] for a in range(3)]
+                            for c in range(8)], np.float32)
+        tag = np.full(8, k, np.int32)
         top = 0.0
         for t in samples:
-            _, v = _core().body_points(ref, only, [list(map(float, b)) for b in initial.bodies],
-                                       float(t))
-            top = max(top, float(np.sqrt((np.asarray(v, np.float64)[mine] ** 2).sum(1)).max()))
+            _, v = _core().body_points(corners, tag, initial.bodies, float(t))
+            top = max(top, float(np.sqrt((np.asarray(v, np.float64) ** 2).sum(1)).max()))
         out.append(top)
     return out
 
