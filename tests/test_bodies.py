@@ -88,8 +88,12 @@ def test_keyframe_keys_are_checked():
         scene_from_dict(piston_scene(keyframes=keys, velocity=[0.1, 0, 0]))
     with pytest.raises(SceneError, match="increase"):
         scene_from_dict(piston_scene(keyframes=[{"time": 0.1}, {"time": 0.1}]))
-    with pytest.raises(SceneError, match="1 to 64"):
-        scene_from_dict(piston_scene(keyframes=[{"time": 0.01 * k} for k in range(65)]))
+    from vesph import _core
+    from vesph.scene import MAX_KEYFRAMES
+
+    assert MAX_KEYFRAMES == _core.max_body_keys  # the scene's limit is the core's
+    with pytest.raises(SceneError, match="1 to 256"):
+        scene_from_dict(piston_scene(keyframes=[{"time": 0.01 * k} for k in range(257)]))
     with pytest.raises(SceneError, match="positon"):
         scene_from_dict(piston_scene(keyframes=[{"time": 0.0, "positon": [0, 0, 0]}]))
     with pytest.raises(SceneError, match="interpolation"):

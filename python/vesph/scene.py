@@ -407,7 +407,7 @@ class MeshShape(Mesh, _ShapeBase):
 
 
 # A keyframed path's keys per obstacle (the core's kMaxBodyKeys).
-MAX_KEYFRAMES = 64
+MAX_KEYFRAMES = 256
 
 
 class Keyframe(_Model):
@@ -442,7 +442,7 @@ class Motion(_Model):
     stop: Positive | None = _f(None, "When it stops (s), after start; unset = never.")
     keyframes: list[Keyframe] | None = _f(
         None, "A keyframed path instead of the terms above (inline tables {time, position, "
-        "rotation}, at most 64, the first at the scene's pose: position and rotation 0): the "
+        "rotation}, at most 256, the first at the scene's pose: position and rotation 0): the "
         "obstacle passes through each key's pose at its time, rests in the first before it "
         "and in the last after; velocity, amplitude, frequency, phase, angular_velocity, "
         "start and stop stay unset.")

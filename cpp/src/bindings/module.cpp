@@ -485,6 +485,7 @@ NB_MODULE(_core, m) {
   m.attr("connection_radius_slack") = kConnectionRadiusSlack;
   m.attr("max_connection_slots") = kMaxConnectionSlots;
   m.attr("max_grid_cells") = kMaxGridCells;
+  m.attr("max_body_keys") = kMaxBodyKeys;
   m.attr("viscous_step_factor") = kViscousStepFactor;
   m.def("cuda_compiled", &cuda_compiled);
   m.def("cuda_device_count", &cuda_device_count);

@@ -39,8 +39,8 @@ namespace vesph {
 // position it loads anyway.
 constexpr int kMaxBodies = 64;
 // A keyframed path's keys per body (held in BodyMotion, so that a body is one flat record
-// on the device: 64 keys are 3.6 KB).
-constexpr int kMaxBodyKeys = 64;
+// on the device: 256 keys are 14 KB, of which a step reads the two around t).
+constexpr int kMaxBodyKeys = 256;
 
 struct BodyKey {
   double time = 0.0;  // s
