@@ -428,9 +428,10 @@ class DistributedSimulation:
         self._axis = int(np.argmax(box_hi.astype(np.float64) - box_lo))
         # The walls' positions at t = 0 (a moving body's particles then move with it).
         self._bpos = np.ascontiguousarray(init.boundary_positions, np.float32).reshape(-1, 3)
-        self._bodies = ([list(map(float, b)) for b in init.bodies] if init.bodies else [])
-        self._bbody = (np.ascontiguousarray(init.boundary_body, np.int32) if self._bodies
-                       else np.zeros(len(self._bpos), np.int32))
+        # The motions and each wall's body as the Solver takes them (solver_parameters).
+        self._bodies = self._base.get("bodies", [])
+        self._bbody = self._base.get("boundary_body", np.zeros(len(self._bpos), np.int32))
+        self._moving = np.nonzero(self._bbody)[0]
         self._walls_key = None
         # The single run's grid box: the domain box and every boundary particle.
         pts = np.vstack([box_lo, box_hi, self._bpos])
@@ -571,15 +572,15 @@ class DistributedSimulation:
 
     def _walls_at(self, t: float) -> tuple[np.ndarray, float]:
         """As _walls_now, at time t (cached for the last t)."""
-        key = t
-        if self._walls_key != key:
-            if self._bodies:
-                x, v = _core().body_points(self._bpos, self._bbody, self._bodies, t)
-                x = np.asarray(x, np.float32)
-                vmax = float(np.sqrt((np.asarray(v, np.float64) ** 2).sum(axis=1).max()))
-            else:
-                x, vmax = self._bpos, 0.0
-            self._walls_cache, self._walls_key = (x, vmax), key
+        if self._walls_key != t:
+            x, vmax = self._bpos, 0.0
+            if len(self._moving):  # only the moving walls are placed (the others stay)
+                m = self._moving
+                xm, vm = _core().body_points(self._bpos[m], self._bbody[m], self._bodies, t)
+                x = self._bpos.copy()
+                x[m] = xm
+                vmax = float(np.sqrt((np.asarray(vm, np.float64) ** 2).sum(axis=1).max()))
+            self._walls_cache, self._walls_key = (x, vmax), t
         return self._walls_cache
 
     def halo_width(self) -> float:

@@ -270,12 +270,9 @@ def fastest_body_speeds(initial) -> list[float]:
         lo, hi = ref[mine].min(axis=0), ref[mine].max(axis=0)
         corners = np.array([[(hi if c >> a & 1 else lo)[a] for a in range(3)]
                             for c in range(8)], np.float32)
-        tag = np.full(8, k, np.int32)
-        top = 0.0
-        for t in samples:
-            _, v = _core().body_points(corners, tag, initial.bodies, float(t))
-            top = max(top, float(np.sqrt((np.asarray(v, np.float64) ** 2).sum(1)).max()))
-        out.append(top)
+        _, v = _core().body_points_at(corners, np.full(8, k, np.int32), initial.bodies,
+                                      [float(t) for t in samples])
+        out.append(float(np.sqrt((np.asarray(v, np.float64) ** 2).sum(axis=2)).max()))
     return out
 
 

@@ -982,6 +982,19 @@ static D3 ref_rotate(D3 th, D3 r0) {
   return std::cos(a) * r0 + std::sin(a) * cross3(k, r0) + (dot3(k, r0) * (1.0 - std::cos(a))) * k;
 }
 
+// The central difference (f(t + e) - f(t - e)) / 2e of a body point's position or velocity.
+template <class F>
+static Vec3 central_difference(F f, double t, double e) {
+  return (f(t + e) - f(t - e)) * static_cast<float>(1.0 / (2.0 * e));
+}
+
+// a and b component by component within tol.
+static void expect_near3(const Vec3& a, const Vec3& b, double tol, const std::string& what) {
+  EXPECT_NEAR(a.x, b.x, tol) << what;
+  EXPECT_NEAR(a.y, b.y, tol) << what;
+  EXPECT_NEAR(a.z, b.z, tol) << what;
+}
+
 // The path passes through each key's pose at its time and rests before the first and
 // after the last; a rigid motion (distances kept).
 TEST(BodyMotion, KeyframesPassThroughTheirPoses) {
@@ -1014,13 +1027,10 @@ TEST(BodyMotion, KeyframedVelocityIsThePositionsDerivative) {
     const BodyMotion m = keyed_motion(linear, false);
     const Vec3 x0 = m.center + Vec3{0.05f, -0.02f, 0.01f};
     for (double t : {0.3, 0.45, 0.7, 0.9, 1.2, 1.35}) {
-      const double e = 1e-3;
       const Vec3 v = body_point(m, x0, t).v;
-      const Vec3 dx = (body_point(m, x0, t + e).x - body_point(m, x0, t - e).x) *
-                      static_cast<float>(1.0 / (2.0 * e));
-      EXPECT_NEAR(v.x, dx.x, 2e-3 * (1.0f + norm(v))) << t << " linear " << linear;
-      EXPECT_NEAR(v.y, dx.y, 2e-3 * (1.0f + norm(v))) << t << " linear " << linear;
-      EXPECT_NEAR(v.z, dx.z, 2e-3 * (1.0f + norm(v))) << t << " linear " << linear;
+      const Vec3 dx = central_difference([&](double s) { return body_point(m, x0, s).x; }, t, 1e-3);
+      expect_near3(v, dx, 2e-3 * (1.0f + norm(v)),
+                   std::to_string(t) + " linear " + std::to_string(linear));
       EXPECT_GT(norm(v), 0.01f) << t;
     }
   }
@@ -1044,13 +1054,10 @@ TEST(BodyMotion, KeyframedAccelerationIsTheVelocitysDerivative) {
     const BodyMotion m = keyed_motion(false, fixed_axis);
     const Vec3 x0 = m.center + Vec3{0.05f, -0.02f, 0.01f};
     for (double t : {0.3, 0.7, 0.9, 1.2}) {
-      const double e = 1e-3;
       const Vec3 a = body_acceleration(m, x0, t);
-      const Vec3 dv = (body_point(m, x0, t + e).v - body_point(m, x0, t - e).v) *
-                      static_cast<float>(1.0 / (2.0 * e));
-      EXPECT_NEAR(a.x, dv.x, 5e-3 * (1.0f + norm(a))) << t << " fixed axis " << fixed_axis;
-      EXPECT_NEAR(a.y, dv.y, 5e-3 * (1.0f + norm(a))) << t << " fixed axis " << fixed_axis;
-      EXPECT_NEAR(a.z, dv.z, 5e-3 * (1.0f + norm(a))) << t << " fixed axis " << fixed_axis;
+      const Vec3 dv = central_difference([&](double s) { return body_point(m, x0, s).v; }, t, 1e-3);
+      expect_near3(a, dv, 5e-3 * (1.0f + norm(a)),
+                   std::to_string(t) + " fixed axis " + std::to_string(fixed_axis));
       EXPECT_GT(norm(a), 0.05f) << t;
     }
     EXPECT_EQ(norm(body_acceleration(m, x0, 0.1)), 0.0f);

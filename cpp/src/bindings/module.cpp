@@ -112,25 +112,54 @@ std::vector<BodyMotion> bodies_of(const std::vector<std::vector<double>>& bodies
   return out;
 }
 
-// Where the moving bodies put boundary particles at time t, and their velocities: ref[b] is
-// particle b's position at t = 0, body[b] its body (0: static, kept where it is).
-std::pair<nb::ndarray<nb::numpy, float>, nb::ndarray<nb::numpy, float>> body_points(
-    Points ref, Indices body, const std::vector<std::vector<double>>& bodies, double t) {
-  const size_t n = ref.shape(0);
+// The motions of body_points(_at), with every particle's body checked against them.
+std::vector<BodyMotion> motions_of(Indices body, size_t n,
+                                   const std::vector<std::vector<double>>& bodies) {
   if (body.shape(0) != n) throw InputError("body must give every boundary particle's body");
-  const std::vector<BodyMotion> motions = bodies_of(bodies);
-  std::vector<float> x(3 * n), v(3 * n, 0.0f);
-  for (size_t b = 0; b < n; ++b) {
+  std::vector<BodyMotion> motions = bodies_of(bodies);
+  for (size_t b = 0; b < n; ++b)
+    if (body(b) < 0 || static_cast<size_t>(body(b)) > motions.size())
+      throw InputError("body index out of range");
+  return motions;
+}
+
+// Where the moving bodies put boundary particles at time t, and their velocities, into
+// x, v (3 floats each a particle): ref[b] is particle b's position at t = 0, body[b] its
+// body (0: static, kept where it is, at rest).
+void place_points(Points ref, Indices body, const std::vector<BodyMotion>& motions, double t,
+                  float* x, float* v) {
+  for (size_t b = 0; b < ref.shape(0); ++b) {
     const Vec3 x0{ref(b, 0), ref(b, 1), ref(b, 2)};
     const int32_t k = body(b);
-    if (k < 0 || static_cast<size_t>(k) > motions.size())
-      throw InputError("body index out of range");
     const BodyPoint q =
         k == 0 ? BodyPoint{x0, Vec3{0.0f, 0.0f, 0.0f}} : body_point(motions[k - 1], x0, t);
-    std::memcpy(&x[3 * b], &q.x, 3 * sizeof(float));
-    if (k != 0) std::memcpy(&v[3 * b], &q.v, 3 * sizeof(float));
+    std::memcpy(x + 3 * b, &q.x, 3 * sizeof(float));
+    std::memcpy(v + 3 * b, &q.v, 3 * sizeof(float));
   }
+}
+
+using PointsAndVelocities = std::pair<nb::ndarray<nb::numpy, float>, nb::ndarray<nb::numpy, float>>;
+
+// (positions, velocities) (M, 3) at time t.
+PointsAndVelocities body_points(Points ref, Indices body,
+                                const std::vector<std::vector<double>>& bodies, double t) {
+  const size_t n = ref.shape(0);
+  const std::vector<BodyMotion> motions = motions_of(body, n, bodies);
+  std::vector<float> x(3 * n), v(3 * n);
+  place_points(ref, body, motions, t, x.data(), v.data());
   return {to_numpy(std::move(x), {n, 3}), to_numpy(std::move(v), {n, 3})};
+}
+
+// (positions, velocities) (T, M, 3) at each of the times, the motions read once.
+PointsAndVelocities body_points_at(Points ref, Indices body,
+                                   const std::vector<std::vector<double>>& bodies,
+                                   const std::vector<double>& times) {
+  const size_t n = ref.shape(0), n_t = times.size();
+  const std::vector<BodyMotion> motions = motions_of(body, n, bodies);
+  std::vector<float> x(3 * n * n_t), v(3 * n * n_t);
+  for (size_t i = 0; i < n_t; ++i)
+    place_points(ref, body, motions, times[i], x.data() + 3 * n * i, v.data() + 3 * n * i);
+  return {to_numpy(std::move(x), {n_t, n, 3}), to_numpy(std::move(v), {n_t, n, 3})};
 }
 
 class Solver {
@@ -496,4 +525,6 @@ NB_MODULE(_core, m) {
   m.def("body_points", &body_points, "ref"_a, "body"_a, "bodies"_a, "t"_a,
         "(positions, velocities) (M, 3) of boundary particles at time t: ref their positions "
         "at t = 0, body their bodies (0: static), bodies the motions as Solver takes them.");
+  m.def("body_points_at", &body_points_at, "ref"_a, "body"_a, "bodies"_a, "times"_a,
+        "As body_points at each of the times: (positions, velocities) (T, M, 3).");
 }

@@ -721,7 +721,8 @@ def _spread_findings(r: dict) -> str:
             "layers) instead of shearing across its depth as a no-slip floor makes it; that "
             "is why it spread as t^0.23-t^0.25 at every resolution (0.005, 0.0035, 0.0025 "
             "in earlier runs: NVIDIA H200, 238248c). Adami's walls take their pressure "
-            "from the fluid around them each step (plus the hydrostatic difference to them) and give the viscous term "
+            "from the fluid around them each step (plus the hydrostatic difference to them) "
+            "and give the viscous term "
             "the fluid's velocity mirrored through the wall's; delta-SPH keeps the thin "
             "current's pressure smooth (without it, 1.07 of r_N at 2 s at dp = 0.01 with "
             "Adami's walls; 1.02 with it; 1.19 with neither; CPU runs).")

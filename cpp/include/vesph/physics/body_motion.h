@@ -91,15 +91,19 @@ VESPH_HD VESPH_INLINE double oscillation_phase(const BodyMotion& m, double tau) 
   return fmod(kTwoPi * double(m.frequency) * tau, kTwoPi) + double(m.phase);
 }
 
-// r0 (a point's offset from the centre at t = 0) turned by |omega| tau about omega
-// (Rodrigues); r0 itself when the body does not turn.
+// r0 turned about the unit axis k by the angle whose sine and cosine are sa, ca (Rodrigues).
+VESPH_HD VESPH_INLINE Vec3 rodrigues(const Vec3& k, float sa, float ca, const Vec3& r0) {
+  return r0 * ca + cross(k, r0) * sa + k * (dot(k, r0) * (1.0f - ca));
+}
+
+// r0 (a point's offset from the centre at t = 0) turned by |omega| tau about omega, the
+// angle reduced in double; r0 itself when the body does not turn.
 VESPH_HD VESPH_INLINE Vec3 body_turn(const BodyMotion& m, const Vec3& r0, double tau) {
   const float w = norm(m.omega);
   if (!(w > 0.0f)) return r0;
-  const Vec3 k = m.omega * (1.0f / w);
   const double angle = fmod(double(w) * tau, kTwoPi);
-  const float sa = static_cast<float>(sin(angle)), ca = static_cast<float>(cos(angle));
-  return r0 * ca + cross(k, r0) * sa + k * (dot(k, r0) * (1.0f - ca));
+  return rodrigues(m.omega * (1.0f / w), static_cast<float>(sin(angle)),
+                   static_cast<float>(cos(angle)), r0);
 }
 
 // A keyframed path's pose at t: translation d, rotation vector th, and their first and
@@ -154,13 +158,11 @@ VESPH_HD VESPH_INLINE KeyedPose keyed_pose(const BodyMotion& m, double t) {
   return q;
 }
 
-// r0 turned by the rotation vector th (Rodrigues).
+// r0 turned by the rotation vector th.
 VESPH_HD VESPH_INLINE Vec3 rotate_by(const Vec3& th, const Vec3& r0) {
   const float angle = norm(th);
   if (!(angle > 0.0f)) return r0;
-  const Vec3 k = th * (1.0f / angle);
-  const float sa = sinf(angle), ca = cosf(angle);
-  return r0 * ca + cross(k, r0) * sa + k * (dot(k, r0) * (1.0f - ca));
+  return rodrigues(th * (1.0f / angle), sinf(angle), cosf(angle), r0);
 }
 
 // J(th) x: the angular velocity of the rotation exp([th]x) whose vector changes at x.
