@@ -18,6 +18,7 @@ SECTIONS = [(None, "Scene"), ("simulation", "SimulationConfig"), ("fluid", "Flui
             ("domain.obstacles[] (mesh)", "MeshObstacle"),
             ("domain.obstacles[].motion", "Motion"),
             ("domain.obstacles[].motion.keyframes[]", "Keyframe"),
+            ("domain.obstacles[].floating", "Floating"),
             ("output", "OutputConfig")]
 
 

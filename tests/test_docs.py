@@ -152,7 +152,7 @@ def test_scene_keys_doc_has_every_key_with_its_default():
     tomllib = pytest.importorskip("tomllib")
     from pydantic import BaseModel
 
-    from vesph.scene import _OBSTACLE_MODELS, _SHAPE_MODELS, Keyframe, Motion, Scene
+    from vesph.scene import _OBSTACLE_MODELS, _SHAPE_MODELS, Floating, Keyframe, Motion, Scene
 
     def submodel(field) -> bool:  # a table (also an optional one: Motion | None)
         import typing
@@ -173,6 +173,7 @@ def test_scene_keys_doc_has_every_key_with_its_default():
                 if listed == "domain.obstacles":  # a table of every obstacle's
                     sections["`[domain.obstacles[].motion]`"] = Motion
                     sections["`[domain.obstacles[].motion.keyframes[]]`"] = Keyframe
+                    sections["`[domain.obstacles[].floating]`"] = Floating
     documented = _documented_keys()
     assert list(documented) == list(sections)
 

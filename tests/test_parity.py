@@ -56,6 +56,9 @@ CASES = {
     "wave_tank_adami": {"simulation.dp": 0.02, "simulation.boundary": "adami",
                         "domain.obstacles.0.min": [0.01, -0.05, -0.05]},
     "dam_break_adami": {"simulation.dp": 0.01, "simulation.boundary": "adami"},
+    # Floating bodies: a ball dropped in, a board on the water, a stone that sinks (Adami's
+    # walls; the bodies' loads summed on the device).
+    "floating": {"simulation.dp": 0.02},
 }
 # Cases that are a scene with other settings.
 SCENE_OF = {"dam_break_verlet": "dam_break", "slime_stirred": "slime_ball",
@@ -98,10 +101,17 @@ def test_cuda_matches_cpu(name, scenes_dir, parity_log):
         rows.append({"step": n, "time": cpu.time, "max_dx_over_dp": dx, "max_dv_rel": dv,
                      "fluid_cpu": cpu.fluid_count, "fluid_gpu": gpu.fluid_count,
                      "conn_cpu": cpu.connection_stats(), "conn_gpu": gpu.connection_stats()})
+        fc, fg = cpu.floating_bodies(), gpu.floating_bodies()
+        if fc:  # the floating bodies' centres
+            rows[-1]["floating_dx_over_dp"] = max(
+                float(np.abs(np.subtract(a["center"], b["center"])).max()) / dp
+                for a, b in zip(fc, fg))
         if n == 1:
             # One step: float rounding only.
             assert dx < 1e-4, rows[-1]
             assert dv < 1e-3, rows[-1]
+        if fc:
+            assert rows[-1]["floating_dx_over_dp"] < (1e-4 if n == 1 else 0.05), rows[-1]
     parity_log[name] = rows
     # Counts of connections and stuck particles match.
     cc, cg = cpu.connection_stats(), gpu.connection_stats()

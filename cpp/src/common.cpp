@@ -310,6 +310,25 @@ ConnectionStats count_connections(const InitialState& init, const std::vector<in
   return c;
 }
 
+bool any_floating(const std::vector<BodyMotion>& bodies) {
+  for (const BodyMotion& m : bodies)
+    if (m.floating) return true;
+  return false;
+}
+
+std::vector<double> floating_states(const std::vector<BodyMotion>& bodies) {
+  if (!any_floating(bodies)) return {};
+  std::vector<double> out(bodies.size() * kFloatingStateSize, 0.0);
+  for (size_t b = 0; b < bodies.size(); ++b)
+    if (bodies[b].floating) floating_state_of(bodies[b], &out[b * kFloatingStateSize]);
+  return out;
+}
+
+void load_floating_states(const std::vector<double>& states, std::vector<BodyMotion>* bodies) {
+  for (size_t b = 0; b < bodies->size(); ++b)
+    if ((*bodies)[b].floating) set_floating_state(&(*bodies)[b], &states[b * kFloatingStateSize]);
+}
+
 void check_state(const InitialState& init, const BackendState& st) {
   const uint32_t n = init.n_total(), nf = init.params.n_fluid;
   const size_t nb_conn = init.params.stick ? size_t(nf) * kMaxBoundaryConnections : 0;
@@ -332,6 +351,11 @@ void check_state(const InitialState& init, const BackendState& st) {
     throw InputError(init.params.verlet
                          ? "checkpoint has no previous-step state for the Verlet integrator"
                          : "checkpoint holds Verlet state, the scene's integrator is not Verlet");
+  if (st.floating.size() !=
+      (any_floating(init.bodies) ? init.bodies.size() * kFloatingStateSize : 0))
+    throw InputError("checkpoint's floating bodies do not match the scene's");
+  for (double x : st.floating)
+    if (!std::isfinite(x)) throw InputError("checkpoint's floating body state is not finite");
   if (!(std::isfinite(st.step.time) && std::isfinite(st.step.dt) && st.step.dt > 0.0))
     throw InputError("checkpoint's time is not finite or its time step not a finite number > 0");
   // Indices the step follows unchecked: a wrong one would read out of bounds.

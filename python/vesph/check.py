@@ -44,7 +44,7 @@ def summary(scene: Scene, backend: str = "auto", end_time: float | None = None
         "cpu_threads": _core().openmp_threads() if name == "cpu" else None,
         "dp": sim.dp, "h": sim.h_factor * sim.dp, "wall_layers": wall_layers(sim.h_factor),
         "shapes": len(fluid.shapes), "obstacles": len(scene.domain.obstacles),
-        "moving_obstacles": sum(o.motion is not None for o in scene.domain.obstacles),
+        "moving_obstacles": sum(o.moves for o in scene.domain.obstacles),
         "connection_slots": estimate_connection_slots(scene),
         "grid_cells": cells, "host_bytes": need, "host_bytes_available": avail,
         "end_time": float(sim.end_time if end_time is None else end_time),

@@ -24,7 +24,7 @@ _ARRAYS = ("ids", "pos", "velrho", "conn_partner", "conn_rest", "conn_count", "b
            "brest", "bcount", "bbest")
 # Present only where the integrator keeps it: the Verlet scheme's previous-step v, rho
 # (a decomposed run's by id: fluid `prev`, walls' `boundary_prev_rho`).
-_OPTIONAL_ARRAYS = ("prev", "boundary_prev_rho")
+_OPTIONAL_ARRAYS = ("prev", "boundary_prev_rho", "floating")
 # A decomposed run's checkpoint (vesph.distributed): the global state by particle id, which
 # any number of ranks resumes. Its own tag, so a reader never mistakes one for the other.
 BY_ID_FORMAT = "by-id/1"

@@ -403,6 +403,11 @@ class DistributedSimulation:
                  state: dict | None = None):
         self.ranks = ranks if ranks is not None else make_ranks()
         scene = scene_and_threads(scene, threads, "DistributedSimulation")
+        floating = [i for i, o in enumerate(scene.domain.obstacles) if o.floating is not None]
+        if floating:  # (every rank would need the whole body's load each step)
+            raise DistributedError(
+                f"{scene.source}: domain.obstacles.{floating[0]} floats; a decomposed run "
+                "does not move floating obstacles yet (run it on one rank)")
         self.scene: Scene = scene
         # The Verlet integrator's previous-step state travels with the particles.
         self._verlet = scene.simulation.integrator == "verlet"

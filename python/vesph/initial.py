@@ -86,7 +86,7 @@ class InitialState:
     boundary_positions: np.ndarray  # (M, 3) float32 (m)
     verlet_steps: int = 0  # simulation.integrator = "verlet": Euler step every N; 0 = Euler
     # Moving obstacles: each boundary particle's body (M,) int32 (0: fixed, k: bodies[k - 1])
-    # and each body's motion, the core's 16 numbers (scene.Motion.core_tuple).
+    # and each body's motion, the core's numbers (scene._ObstacleBase.body_numbers).
     boundary_body: np.ndarray | None = None
     bodies: list[list[float]] = field(default_factory=list)
 
@@ -287,7 +287,7 @@ def _obstacle_points(scene: Scene, lattice: _Lattice, layers: int
         ijk = _filled(obstacle, lattice, f"{scene.source}: domain.obstacles.{index}",
                       " inside the domain")
         inside.append(ijk)
-        if obstacle.motion is None:
+        if not obstacle.moves:
             shells.append(_shell(ijk, lattice.n, layers))
         else:
             moving.append(_shell(ijk, lattice.n, layers, edge_inside=False))
@@ -455,7 +455,7 @@ def build_initial_state(scene: Scene) -> InitialState:
         depth = np.maximum(surface - boundary[:, 2].astype(np.float64), 0.0)
         g = float(np.linalg.norm(gravity))
         boundary_rho = fluid.rho0 * (1.0 + fluid.rho0 * g * depth / B) ** (1.0 / GAMMA)
-    moving = [o for o in domain.obstacles if o.motion is not None]
+    moving = [o for o in domain.obstacles if o.moves]
     return InitialState(
         dp=dp,
         h=h,
@@ -493,7 +493,7 @@ def build_initial_state(scene: Scene) -> InitialState:
         boundary_densities=boundary_rho.astype(np.float32),
         boundary_body=np.concatenate([np.zeros(len(boundary) - len(obstacle_ijk), np.int32),
                                       obstacle_body]),
-        bodies=[o.motion.core_tuple(o.bounds()) for o in moving],
+        bodies=[o.body_numbers() for o in moving],
     )
 
 

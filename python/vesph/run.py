@@ -374,10 +374,12 @@ def run_scene(scene: Scene | None = None, out_dir: str | Path | None = None,
         if bodies_name:  # the moving obstacles' particles where they are now
             bodies_pos = sim.boundary_positions()[moving > 0]
             bodies_fields = {"id": moving_ids, "body": moving[moving > 0]}
+        floating = getattr(sim, "floating_bodies", list)()
         wait_writes()  # one frame in flight at a time
         meta["frames"].append({"index": index, "time": sim.time, "step": sim.step_count,
                                "file": name, "fluid_count": int(sim.fluid_count),
                                **({"bodies": bodies_name} if bodies_name else {}),
+                               **({"floating": floating} if floating else {}),
                                **({"interrupted": True} if interrupted else {}),
                                **({"end": True} if end else {})})
         record = {**meta, "frames": list(meta["frames"])}

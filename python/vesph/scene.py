@@ -522,12 +522,66 @@ def keyframe_rows(keys: list[Keyframe], interpolation: str) -> np.ndarray:
     return np.column_stack([t, d, dd, th, dth])
 
 
+class Floating(_Model):
+    """A floating obstacle (``floating`` of a [[domain.obstacles]] table): a rigid body the
+    fluid moves (two-way coupling). The fluid's pressure and viscous forces on its particles
+    (the reaction to theirs on the fluid), gravity, and contact with the walls and other
+    bodies push and turn it; its mass and inertia are its shape's, solid, at this density
+    (or mass)."""
+
+    density: Positive | None = _f(None, "The body's density (kg/m^3): it floats below the "
+                                  "fluid's rho0 and sinks above it. Give density or mass.")
+    mass: Positive | None = _f(None, "The body's mass (kg), instead of density.")
+    rotates: StrictBool = _f(True, "false: it only translates (its rotation held).")
+    velocity: Vec3 = _f((0.0, 0.0, 0.0), "Its velocity at the start (m/s).")
+    angular_velocity: Vec3 = _f((0.0, 0.0, 0.0), "Its angular velocity at the start (rad/s, a "
+                                "vector along the axis), about its centre of mass.")
+
+    @model_validator(mode="after")
+    def _density_or_mass(self):
+        if (self.density is None) == (self.mass is None):
+            raise PydanticCustomError("vesph_value", "expected density or mass (one of them)")
+        return self
+
+
 class _ObstacleBase(_Model):
     """What an obstacle adds to its shape's geometry."""
 
     motion: Motion | None = _f(None, "Prescribed motion ([domain.obstacles.motion] keys "
                                "velocity, amplitude, frequency, phase, angular_velocity, "
                                "center, start, stop); unset = fixed.")
+    floating: Floating | None = _f(None, "Moved by the fluid instead ([domain.obstacles."
+                                   "floating] keys density or mass, rotates, velocity, "
+                                   "angular_velocity); unset = fixed or its motion.")
+
+    @model_validator(mode="after")
+    def _motion_or_floating(self):
+        if self.motion is not None and self.floating is not None:
+            raise PydanticCustomError(
+                "vesph_value", "expected motion or floating, not both (a floating obstacle's "
+                "motion is the fluid's doing)")
+        return self
+
+    @property
+    def moves(self) -> bool:
+        """Whether it moves (a motion, or floating): a body of its own."""
+        return self.motion is not None or self.floating is not None
+
+    def body_numbers(self) -> list[float]:
+        """The core's numbers of its body: the motion's (Motion.core_tuple), or a floating
+        body's: its centre of mass, 13 zeros, then -1, mass, inertia (xx yy zz xy xz yz
+        about the centre of mass), rotates, velocity, angular velocity."""
+        if self.motion is not None:
+            return self.motion.core_tuple(self.bounds())
+        from .rigid import solid_properties
+
+        fl = self.floating
+        volume, com, inertia = solid_properties(self)
+        mass = fl.mass if fl.mass is not None else fl.density * volume
+        i = inertia * (mass / volume)
+        return [*map(float, com), *[0.0] * 12, 1e300, -1.0, float(mass),
+                *map(float, (i[0, 0], i[1, 1], i[2, 2], i[0, 1], i[0, 2], i[1, 2])),
+                float(fl.rotates), *map(float, fl.velocity), *map(float, fl.angular_velocity)]
 
 
 class SphereObstacle(Sphere, _ObstacleBase):
@@ -897,6 +951,7 @@ def _key_tables() -> dict[str, set[str]]:
         if isinstance(field.annotation, type) and issubclass(field.annotation, BaseModel):
             tables[name] = set(field.annotation.model_fields)
     tables["domain.obstacles.motion"] = set(Motion.model_fields)
+    tables["domain.obstacles.floating"] = set(Floating.model_fields)
     tables["domain.obstacles.motion.keyframes"] = set(Keyframe.model_fields)
     return tables
 

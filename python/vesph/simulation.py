@@ -245,9 +245,28 @@ def step_count_warning(initial, start: float, end_time: float) -> str | None:
     return f"the run takes {'at least ' * (initial.dt_fixed <= 0)}{steps:.3g} steps: {why}"
 
 
+def is_floating(numbers) -> bool:
+    """Whether a body's core numbers (InitialState.bodies) are a floating body's."""
+    return len(numbers) > 16 and numbers[16] == -1.0
+
+
+# A floating body's state in the core's numbers (Solver.floating_states' rows).
+FLOATING_STATE_SIZE = 19
+
+
+def floating_record(body: int, numbers, state) -> dict:
+    """A floating body's pose now from its core numbers (its centre of mass at t = 0
+    first) and its state row (translation 3, quaternion 4, velocity 3, angular velocity 3,
+    accelerations 6)."""
+    state = [float(x) for x in state]
+    return {"body": body, "center": [float(numbers[a]) + state[a] for a in range(3)],
+            "rotation": state[3:7], "velocity": state[7:10], "angular_velocity": state[10:13]}
+
+
 def fastest_body_speeds(initial) -> list[float]:
     """The largest speed (m/s) of any particle of each moving body over its path: the
-    closed form's bound |u| + 2 pi f |A| + |omega| r_max, or a keyframed path's speed
+    closed form's bound |u| + 2 pi f |A| + |omega| r_max (a floating body's at the start,
+    |v| + |omega| r_max: the fluid moves it later), or a keyframed path's speed
     sampled (the core's placement) 32 times in each segment at the 8 corners of the body's
     box (a rigid body's speed d' + w x r is largest at an extreme point, and the corners'
     hull holds the body: an upper bound)."""
@@ -258,9 +277,10 @@ def fastest_body_speeds(initial) -> list[float]:
     out = []
     for k, m in enumerate(initial.bodies, start=1):
         mine = body == k
-        if len(m) == 16:
+        if len(m) == 16 or is_floating(m):  # (a floating body: its speed at the start)
             r = float(np.linalg.norm(ref[mine].astype(np.float64) - m[0:3], axis=1).max())
-            u, omega, amplitude = (np.linalg.norm(m[a:a + 3]) for a in (3, 6, 9))
+            u, omega, amplitude = (np.linalg.norm(m[a:a + 3]) for a in (
+                (25, 28, 9) if is_floating(m) else (3, 6, 9)))
             out.append(float(u + 2 * math.pi * m[12] * amplitude + omega * r))
             continue
         keys = np.asarray(m[18:], np.float64).reshape(-1, 13)
@@ -291,7 +311,7 @@ def body_speed_warning(initial, scene: Scene | None) -> str | None:
     squeeze = (speeds[k] / initial.c0) ** 2
     if squeeze <= BODY_COMPRESSION_LIMIT:
         return None
-    index = [i for i, o in enumerate(scene.domain.obstacles) if o.motion is not None][k]
+    index = [i for i, o in enumerate(scene.domain.obstacles) if o.moves][k]
     return (f"domain.obstacles.{index} moves at up to {speeds[k]:.3g} m/s against c0 = "
             f"{initial.c0:.3g} m/s: the fluid it pushes is compressed by about (v / c0)^2 = "
             f"{squeeze:.1%}; set fluid.c0 >= {scene.fluid.coef_sound * speeds[k]:.3g} m/s "
@@ -627,6 +647,12 @@ class Simulation:
                     0 <= a.min() and a.max() <= np.iinfo(dtype).max):
                 raise ValueError(f"'{key}' holds values outside {np.dtype(dtype)}'s range")
             out[key] = np.ascontiguousarray(a, dtype=dtype)
+        if "floating" in state:  # (the core checks its size against the scene's bodies)
+            floating = np.asarray(state["floating"])
+            if floating.dtype.kind not in "iuf" or floating.ndim != 2:
+                raise ValueError(f"'floating' holds {floating.dtype} {floating.shape}, expected "
+                                 f"float64 (bodies, {FLOATING_STATE_SIZE})")
+            out["floating"] = np.ascontiguousarray(floating, np.float64)
         ids, pos = out["ids"], out["pos"]
         if not (ids < n).all():
             raise ValueError(f"ids must be below {n}")
@@ -733,9 +759,20 @@ class Simulation:
         boundary index (as boundary_positions)."""
         return np.array(self._snapshot()["boundary_pressure"], dtype=np.float32)
 
+    def floating_bodies(self) -> list[dict]:
+        """The floating obstacles now, a dict each ([[domain.obstacles]] tables with
+        `floating`, in order): "body" (its index in boundary_bodies()), "center" (its centre
+        of mass, m), "rotation" (unit quaternion w, x, y, z from the scene's pose), "velocity"
+        (m/s), "angular_velocity" (rad/s); [] when none floats."""
+        if not any(is_floating(m) for m in self.initial.bodies):
+            return []
+        states = np.asarray(self._solver.floating_states(), np.float64)
+        return [floating_record(k, m, states[k - 1])
+                for k, m in enumerate(self.initial.bodies, start=1) if is_floating(m)]
+
     def boundary_bodies(self) -> np.ndarray:
         """Each boundary particle's body (M,) int32: 0 fixed, k the k-th moving obstacle
-        (the [[domain.obstacles]] tables with a motion, in order)."""
+        (the [[domain.obstacles]] tables with a motion or floating, in order)."""
         body = self.initial.boundary_body
         return (np.zeros(self.boundary_count, np.int32) if body is None
                 else np.asarray(body, np.int32).copy())

@@ -1103,3 +1103,113 @@ TEST(StepReference, StillBodyIsBitwiseTheStaticWalls) {
   }
   EXPECT_EQ(a->state().dt, b->state().dt);
 }
+
+// A floating body of mass 2 kg and inertia diag(I) about its centre at (0.1, 0.2, 0.3).
+static BodyMotion floating_body(double ixx, double iyy, double izz) {
+  BodyMotion m;
+  m.center = Vec3{0.1f, 0.2f, 0.3f};
+  m.floating = 1;
+  m.mass = 2.0;
+  m.inertia[0] = ixx;
+  m.inertia[1] = iyy;
+  m.inertia[2] = izz;
+  return m;
+}
+
+// Gravity alone: symplectic Euler's v_n = g n dt and d_n = g dt^2 n (n + 1) / 2; a point of
+// the body moves with its centre (no turn).
+TEST(BodyMotion, FloatingFreeFlightIsSymplecticEuler) {
+  BodyMotion m = floating_body(1.0, 1.0, 1.0);
+  const Vec3 g{0.0f, 0.0f, -9.81f};
+  const double dt = 1e-3;
+  const int n = 500;
+  for (int k = 0; k < n; ++k) advance_floating(&m, BodyLoad{}, g, dt);
+  const double gz = g.z;  // (the float's value)
+  EXPECT_NEAR(m.v[2], gz * n * dt, 1e-12);
+  EXPECT_NEAR(m.d[2], gz * dt * dt * n * (n + 1) / 2.0, 1e-12);
+  EXPECT_NEAR(m.d[0], 0.0, 1e-12);
+  EXPECT_NEAR(m.a.z, -9.81f, 1e-5);
+  const Vec3 x0 = m.center + Vec3{0.05f, 0.0f, 0.0f};
+  const BodyPoint b = body_point(m, x0, 0.0);
+  expect_near3(b.x, x0 + Vec3{0.0f, 0.0f, float(m.d[2])}, 1e-6, "free flight x");
+  expect_near3(b.v, vec3_of(m.v), 1e-7, "free flight v");
+  // A force F: a = F / M + g.
+  BodyLoad load;
+  load.f[2] = 2.0 * 9.81;  // its weight, up
+  advance_floating(&m, load, g, dt);
+  EXPECT_NEAR(m.a.z, 0.0f, 1e-5);
+}
+
+// A spin about a principal axis stays steady; the points turn about the centre at |w| t.
+TEST(BodyMotion, FloatingSpinAboutAPrincipalAxisIsSteady) {
+  BodyMotion m = floating_body(1.0, 2.0, 3.0);
+  m.w[2] = 2.0;
+  const double dt = 1e-3;
+  const int n = 1000;
+  for (int k = 0; k < n; ++k) advance_floating(&m, BodyLoad{}, Vec3{0.0f, 0.0f, 0.0f}, dt);
+  expect_near3(vec3_of(m.w), Vec3{0.0f, 0.0f, 2.0f}, 1e-12, "w");
+  const Vec3 r0{0.05f, 0.0f, 0.0f};
+  const double angle = 2.0 * n * dt;
+  const BodyPoint b = body_point(m, m.center + r0, 0.0);
+  const Vec3 r{float(0.05 * std::cos(angle)), float(0.05 * std::sin(angle)), 0.0f};
+  expect_near3(b.x, m.center + r, 1e-6, "turned point");
+  expect_near3(b.v, cross(vec3_of(m.w), r), 1e-6, "its velocity");
+  // A held rotation: the same body with rotates = 0 keeps every point's offset.
+  BodyMotion held = floating_body(1.0, 2.0, 3.0);
+  held.rotates = 0;
+  BodyLoad torque;
+  torque.t[2] = 5.0;
+  for (int k = 0; k < 10; ++k) advance_floating(&held, torque, Vec3{0.0f, 0.0f, 0.0f}, dt);
+  EXPECT_EQ(norm(vec3_of(held.w)), 0.0f);
+  EXPECT_EQ(held.q[0], 1.0f);
+}
+
+// Torque-free tumbling near the major axis of an asymmetric body: the angular momentum
+// R I0 R^T w and the kinetic energy w . L / 2 are kept (first-order Euler: to 1% over
+// 2 s), while w itself precesses.
+TEST(BodyMotion, FloatingTumblingKeepsAngularMomentumAndEnergy) {
+  BodyMotion m = floating_body(1.0, 2.0, 3.0);
+  m.w[0] = 0.3;
+  m.w[1] = 0.2;
+  m.w[2] = 2.0;
+  auto momentum = [](const BodyMotion& b, double* energy) {
+    // L = R I0 R^T w, from the turned unit axes (R's columns).
+    Vec3 col[3];
+    for (int a = 0; a < 3; ++a)
+      col[a] =
+          quat_rotate(b.q, Vec3{a == 0 ? 1.0f : 0.0f, a == 1 ? 1.0f : 0.0f, a == 2 ? 1.0f : 0.0f});
+    const double I0[3] = {b.inertia[0], b.inertia[1], b.inertia[2]};
+    Vec3 L{0.0f, 0.0f, 0.0f};
+    const Vec3 w = vec3_of(b.w);
+    for (int a = 0; a < 3; ++a) L += col[a] * float(I0[a] * dot(col[a], w));
+    *energy = 0.5 * dot(w, L);
+    return L;
+  };
+  double e0, e1;
+  const Vec3 L0 = momentum(m, &e0);
+  const Vec3 w0 = vec3_of(m.w);
+  for (int k = 0; k < 2000; ++k) advance_floating(&m, BodyLoad{}, Vec3{0.0f, 0.0f, 0.0f}, 1e-3);
+  const Vec3 L1 = momentum(m, &e1);
+  expect_near3(L1, L0, 0.01 * norm(L0), "angular momentum");
+  EXPECT_NEAR(e1, e0, 0.01 * e0);
+  EXPECT_GT(norm(vec3_of(m.w) - w0), 0.05f);  // (it did tumble)
+  EXPECT_NEAR(m.q[0] * m.q[0] + m.q[1] * m.q[1] + m.q[2] * m.q[2] + m.q[3] * m.q[3], 1.0f, 1e-6);
+}
+
+// A constant torque about a principal axis: w = T t / I; the load's torque about the
+// centre from a force at an offset: r x f.
+TEST(BodyMotion, FloatingTorqueSpinsItUp) {
+  BodyMotion m = floating_body(1.0, 2.0, 4.0);
+  BodyLoad load;
+  add_body_load(&load, m.center + Vec3{0.5f, 0.0f, 0.0f}, m.center, Vec3{0.0f, 2.0f, 0.0f});
+  EXPECT_NEAR(load.t[2], 1.0, 1e-7);
+  EXPECT_NEAR(load.f[1], 2.0, 1e-7);
+  for (int k = 0; k < 100; ++k) {
+    BodyLoad pure;  // the torque alone (no force)
+    pure.t[2] = load.t[2];
+    advance_floating(&m, pure, Vec3{0.0f, 0.0f, 0.0f}, 1e-3);
+  }
+  EXPECT_NEAR(m.w[2], 1.0 * 0.1 / 4.0, 1e-8);  // (the load's lever arm in float)
+  EXPECT_NEAR(m.alpha.z, 0.25f, 1e-6);
+  EXPECT_EQ(norm(vec3_of(m.v)), 0.0f);
+}

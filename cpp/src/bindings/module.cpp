@@ -67,14 +67,49 @@ Vec3 vec3_of(const std::vector<float>& v, const char* what) {
   return Vec3{v[0], v[1], v[2]};
 }
 
+// A floating body's numbers after the 16: -1 (the mark), mass, inertia 6 (xx yy zz xy xz
+// yz about the centre, which is its centre of mass), rotates (0 or 1), velocity 3,
+// angular velocity 3 at the start.
+constexpr size_t kFloatingNumbers = 31;
+
+BodyMotion floating_of(const std::vector<double>& m) {
+  if (m.size() != kFloatingNumbers)
+    throw InputError("a floating body has " + std::to_string(kFloatingNumbers) + " numbers");
+  BodyMotion b;
+  b.center = Vec3{float(m[0]), float(m[1]), float(m[2])};
+  b.floating = 1;
+  b.mass = m[17];
+  for (int k = 0; k < 6; ++k) b.inertia[k] = m[18 + k];
+  b.rotates = m[24] != 0.0 ? 1 : 0;
+  for (int k = 0; k < 3; ++k) {
+    b.v[k] = m[25 + k];
+    b.w[k] = b.rotates ? m[28 + k] : 0.0;
+  }
+  for (double x : m)
+    if (!std::isfinite(x)) throw InputError("a floating body's numbers must be finite");
+  if (!(b.mass > 0.0)) throw InputError("a floating body's mass must be > 0");
+  const double* I = b.inertia;  // positive definite: its leading minors > 0
+  const double m2 = I[0] * I[1] - I[3] * I[3];
+  const double m3 = I[0] * (I[1] * I[2] - I[5] * I[5]) - I[3] * (I[3] * I[2] - I[5] * I[4]) +
+                    I[4] * (I[3] * I[5] - I[1] * I[4]);
+  if (b.rotates && !(I[0] > 0.0 && m2 > 0.0 && m3 > 0.0))
+    throw InputError("a floating body's inertia must be positive definite");
+  return b;
+}
+
 // bodies[k - 1] = (centre 3, velocity 3, omega 3, amplitude 3, frequency, phase, start,
 // stop): body k's motion (body_motion.h); a keyframed path follows them: linear (0 or 1),
-// the number of keys n, then n keys of (time, d 3, dd 3, theta 3, dtheta 3).
+// the number of keys n, then n keys of (time, d 3, dd 3, theta 3, dtheta 3); a floating
+// body's follow them as floating_of reads them.
 std::vector<BodyMotion> bodies_of(const std::vector<std::vector<double>>& bodies) {
   std::vector<BodyMotion> out;
   for (const auto& m : bodies) {
     for (double x : m)
       if (std::isnan(x)) throw InputError("a body's motion has a NaN");
+    if (m.size() > 16 && m[16] == -1.0) {
+      out.push_back(floating_of(m));
+      continue;
+    }
     // The key count: a whole number in [1, kMaxBodyKeys] (checked before the cast).
     const double count = m.size() >= 18 ? m[17] : 0.0;
     if (m.size() >= 18 && !(count >= 1.0 && count <= kMaxBodyKeys && count == std::floor(count)))
@@ -362,7 +397,20 @@ class Solver {
     d["bcount"] = to_numpy(std::move(st.bcount), {nc});
     d["bbest"] = to_numpy(std::move(st.bbest), {nc});
     if (!st.prev.empty()) d["prev"] = to_numpy(flatten(st.prev), {n, 4});
+    if (!st.floating.empty()) {
+      const size_t nbodies = st.floating.size() / kFloatingStateSize;
+      d["floating"] = to_numpy(std::move(st.floating), {nbodies, size_t(kFloatingStateSize)});
+    }
     return d;
+  }
+
+  // Each body's floating state (n_bodies, kFloatingStateSize): its centre's translation 3,
+  // rotation quaternion 4 (w x y z), velocity 3, angular velocity 3, accelerations 3 + 3
+  // (zeros for a body that does not float; (0, 19) when none does).
+  nb::ndarray<nb::numpy, double> floating_states() {
+    std::vector<double> st = backend_->floating_states();
+    const size_t n = st.size() / kFloatingStateSize;
+    return to_numpy(std::move(st), {n, size_t(kFloatingStateSize)});
   }
 
   void load_state(nb::dict d) {
@@ -382,6 +430,7 @@ class Solver {
     st.bcount = array_of<uint8_t>(d["bcount"]);
     st.bbest = array_of<uint16_t>(d["bbest"]);
     if (d.contains("prev")) st.prev = vec4_of(array_of<float>(d["prev"]));
+    if (d.contains("floating")) st.floating = array_of<double>(d["floating"]);
     backend_->load_state(st);
   }
 
@@ -502,6 +551,10 @@ NB_MODULE(_core, m) {
       .def("connection_stats", &Solver::connection_stats)
       .def("save_state", &Solver::save_state)
       .def("load_state", &Solver::load_state, "state"_a)
+      .def("floating_states", &Solver::floating_states,
+           "Each body's floating state (n_bodies, 19): translation of its centre of mass 3, "
+           "rotation quaternion 4 (w x y z), velocity 3, angular velocity 3, acceleration 3, "
+           "angular acceleration 3; zeros for a body that does not float.")
       .def_prop_ro("backend", &Solver::backend_name)
       .def_prop_ro("device", &Solver::device)
       .def_prop_ro("bytes_allocated", &Solver::bytes_allocated)

@@ -97,7 +97,18 @@ bool lane_particle(uint32_t i, const StepViews& v) {
 // stages that did not run since the last take are left out.
 class StageClock {
  public:
-  enum Stage { kSort, kReorder, kWalls, kSweep1, kStick, kMinBound, kSweep2, kMerge, kCount };
+  enum Stage {
+    kSort,
+    kReorder,
+    kWalls,
+    kBodies,
+    kSweep1,
+    kStick,
+    kMinBound,
+    kSweep2,
+    kMerge,
+    kCount
+  };
   void start() { t_ = std::chrono::steady_clock::now(); }
   void lap(Stage s) {
     const auto now = std::chrono::steady_clock::now();
@@ -109,6 +120,7 @@ class StageClock {
     static constexpr const char* kNames[kCount] = {"bin + sort",
                                                    "reorder",
                                                    "walls from the fluid",
+                                                   "floating bodies",
                                                    "sweep 1 (density, forces)",
                                                    "boundary connections",
                                                    "step bound",
@@ -145,6 +157,7 @@ class CpuBackend final : public Backend {
     boundary_near_ = std::move(layout.near);
     static_near_ = std::move(layout.static_near);
     moving_ = !init.bodies.empty();
+    floating_ = any_floating(init.bodies);
     initial_layout(init, layout, ids_, state_pos_, state_velrho_,
                    init.params.verlet ? &state_prev_ : nullptr);
     pos_.resize(n);
@@ -254,7 +267,8 @@ class CpuBackend final : public Backend {
                         brest_,
                         bcount_,
                         bbest_,
-                        state_prev_};
+                        state_prev_,
+                        vesph::floating_states(init_.bodies)};
   }
 
   void load_state(const BackendState& s) override {
@@ -271,11 +285,14 @@ class CpuBackend final : public Backend {
     bcount_ = s.bcount;
     bbest_ = s.bbest;
     if (init_.params.verlet) state_prev_ = s.prev;  // check_state: present and sized
+    load_floating_states(s.floating, &init_.bodies);
     for (uint32_t i = 0; i < ids_.size(); ++i) index_of_id_[ids_[i]] = static_cast<int32_t>(i);
     if (moving_) start_moving_order();
   }
 
   std::vector<std::pair<std::string, double>> stage_times() override { return clock_.take(); }
+
+  std::vector<double> floating_states() override { return vesph::floating_states(init_.bodies); }
 
   std::size_t bytes_allocated() const override {
     auto b = [](const auto& v) { return v.capacity() * sizeof(v[0]); };
@@ -373,6 +390,10 @@ class CpuBackend final : public Backend {
       });
       clock_.lap(StageClock::kWalls);
     }
+    if (floating_) {  // 1c. the floating bodies moved by the forces on their particles
+      advance_floating_bodies(p, grids, v, st_.dt);
+      clock_.lap(StageClock::kBodies);
+    }
     float min_bound;
     if (nlist_cap_ > 0) {
       v.nlist = NeighborListView{nlist_index_.get(), nlist_count_.get(), nlist_cap_, nlist_cap_, 1,
@@ -385,6 +406,31 @@ class CpuBackend final : public Backend {
     st_.time += st_.dt;
     st_.step += 1;
     st_.dt = next_time_step(init_.params, init_.time_step, min_bound);
+  }
+
+  // Stage 1c: each floating body's particles' forces (stages.h, floating_force), summed
+  // into its load in the moving particles' order, then the body advanced over dt.
+  void advance_floating_bodies(const SphParams& p, const StepGrids& grids, const StepViews& v,
+                               double dt) {
+    const uint32_t nf = p.n_fluid;
+    const uint32_t nm = static_cast<uint32_t>(msort_.mid.size());
+    const uint32_t* mid = msort_.mid.data();
+    floating_force_.resize(nm);
+    parallel_for(threads_, nm, [&](uint32_t k) {
+      const uint32_t i = static_cast<uint32_t>(index_of_id_[nf + mid[k]]);
+      floating_force_[k] = init_.bodies[body_of(pos_[i]) - 1].floating
+                               ? floating_force(i, p, kernel_, grids, v)
+                               : Vec3{0.0f, 0.0f, 0.0f};
+    });
+    std::vector<BodyLoad> loads(init_.bodies.size());
+    for (uint32_t k = 0; k < nm; ++k) {
+      const Vec4 pos = pos_[index_of_id_[nf + mid[k]]];
+      const int b = body_of(pos) - 1;
+      if (init_.bodies[b].floating)
+        add_body_load(&loads[b], xyz(pos), floating_center(init_.bodies[b]), floating_force_[k]);
+    }
+    for (size_t b = 0; b < loads.size(); ++b)
+      if (init_.bodies[b].floating) advance_floating(&init_.bodies[b], loads[b], p.gravity, dt);
   }
 
   // The moving particles' order (moving_sort.h) from the state's, at the start and after a
@@ -575,6 +621,8 @@ class CpuBackend final : public Backend {
   // Moving bodies: the boundary's cell keys and sort order of this step, and the near
   // flags of the static walls.
   bool moving_ = false;
+  bool floating_ = false;
+  std::vector<Vec3> floating_force_;  // stage 1c: by moving particle (msort_.mid's order)
   MovingSortTables msort_;
   std::vector<uint32_t> mkey_, mperm_, mkey_sorted_, mid_new_, bperm_;
   std::vector<uint8_t> static_near_;

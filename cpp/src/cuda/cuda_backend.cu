@@ -67,6 +67,42 @@ __global__ void finish_step_kernel(DeviceControl* ctrl, SphParams p, TimeStepRul
   ctrl->dt = next_time_step(p, rule, *min_bound);
 }
 
+// Stage 1c's sum: block b sums floating body b's particles' loads (force[k], at where[k],
+// of the nm moving particles), thread t those of k = t, t + kBlock, ..., then a tree in
+// shared memory (a fixed order: the same sums every run), and thread 0 advances the body
+// over the step's dt.
+__global__ void __launch_bounds__(kBlock)
+    floating_bodies_kernel(const DeviceControl* ctrl, uint32_t nm, const Vec4* force,
+                           const Vec4* where, BodyMotion* bodies, Vec3 gravity) {
+  if (!running(ctrl)) return;
+  BodyMotion& m = bodies[blockIdx.x];
+  if (!m.floating) return;
+  const int body = static_cast<int>(blockIdx.x) + 1;
+  const Vec3 c = floating_center(m);
+  BodyLoad load;
+  for (uint32_t k = threadIdx.x; k < nm; k += kBlock)
+    if (body_of(where[k]) == body) add_body_load(&load, xyz(where[k]), c, xyz(force[k]));
+  __shared__ double sums[6][kBlock];
+  for (int a = 0; a < 3; ++a) {
+    sums[a][threadIdx.x] = load.f[a];
+    sums[3 + a][threadIdx.x] = load.t[a];
+  }
+  __syncthreads();
+  for (unsigned half = kBlock / 2; half > 0; half /= 2) {
+    if (threadIdx.x < half)
+      for (int a = 0; a < 6; ++a) sums[a][threadIdx.x] += sums[a][threadIdx.x + half];
+    __syncthreads();
+  }
+  if (threadIdx.x == 0) {
+    BodyLoad total;
+    for (int a = 0; a < 3; ++a) {
+      total.f[a] = sums[a][0];
+      total.t[a] = sums[3 + a][0];
+    }
+    advance_floating(&m, total, gravity, ctrl->dt);
+  }
+}
+
 __global__ void set_stop_kernel(DeviceControl* ctrl, double t_stop) { ctrl->t_stop = t_stop; }
 __global__ void set_dt_kernel(DeviceControl* ctrl, double dt) { ctrl->dt = dt; }
 
@@ -229,6 +265,11 @@ class CudaBackend final : public Backend {
     download(s.pos, state_pos_);
     download(s.velrho, state_velrho_);
     if (init_.params.verlet) download(s.prev, state_prev_);
+    if (floating_) {
+      std::vector<BodyMotion> bodies;
+      download(bodies, bodies_);
+      s.floating = vesph::floating_states(bodies);
+    }
     download(s.conn_partner, conn_partner_);
     download(s.conn_rest, conn_rest_);
     download(s.conn_count, conn_count_);
@@ -249,6 +290,10 @@ class CudaBackend final : public Backend {
     state_pos_.upload(s.pos.data(), n, stream_);
     state_velrho_.upload(s.velrho.data(), n, stream_);
     if (init_.params.verlet) state_prev_.upload(s.prev.data(), n, stream_);
+    if (floating_) {
+      load_floating_states(s.floating, &init_.bodies);
+      bodies_.upload(init_.bodies.data(), init_.bodies.size(), stream_);
+    }
     if (!s.conn_partner.empty()) {
       conn_partner_.upload(s.conn_partner.data(), s.conn_partner.size(), stream_);
       conn_rest_.upload(s.conn_rest.data(), s.conn_rest.size(), stream_);
@@ -271,6 +316,14 @@ class CudaBackend final : public Backend {
   }
 
   std::size_t bytes_allocated() const override { return allocated_; }
+
+  std::vector<double> floating_states() override {
+    if (!floating_) return {};
+    VESPH_CUDA_CHECK(cudaStreamSynchronize(stream_));
+    std::vector<BodyMotion> bodies;
+    download(bodies, bodies_);
+    return vesph::floating_states(bodies);
+  }
 
   // In stream order on the device, and in the host mirror that advance() batches by (the
   // constructor, load_state and advance leave the mirror equal to the device's): no sync,
@@ -467,6 +520,29 @@ class CudaBackend final : public Backend {
       stage_kernel<<<grid_blocks(nb), kBlock, 0, stream_>>>(nb, ctrl, [=] __device__(uint32_t i) {
         update_wall(i, p, k, grids.fluid, vw, ctrl->time, velrho, p_over_rho2);
       });
+      VESPH_CUDA_CHECK(cudaGetLastError());
+    }
+
+    // 1c. The floating bodies moved by the forces on their particles.
+    if (floating_ && moving) {
+      const uint32_t nm = n_moving_;
+      const uint32_t* mid = mid_.data();
+      const int32_t* index_of_id = index_of_id_.data();
+      const BodyMotion* bodies = bodies_.data();
+      Vec4* force = floating_force_.data();
+      Vec4* where = floating_where_.data();
+      const StepViews vf = v;
+      stage_kernel<<<grid_blocks(nm), kBlock, 0, stream_>>>(nm, ctrl, [=] __device__(uint32_t m) {
+        const uint32_t i = static_cast<uint32_t>(index_of_id[nf + mid[m]]);
+        const Vec4 pos_i = vf.pos[i];
+        force[m] = bodies[body_of(pos_i) - 1].floating
+                       ? make_vec4(floating_force(i, p, k, grids, vf))
+                       : Vec4{0.0f, 0.0f, 0.0f, 0.0f};
+        where[m] = pos_i;
+      });
+      VESPH_CUDA_CHECK(cudaGetLastError());
+      floating_bodies_kernel<<<static_cast<unsigned>(init_.bodies.size()), kBlock, 0, stream_>>>(
+          ctrl, nm, force, where, bodies_.data(), p.gravity);
       VESPH_CUDA_CHECK(cudaGetLastError());
     }
 
@@ -683,6 +759,7 @@ class CudaBackend final : public Backend {
       alloc(box_hi_, init_.bodies.size());
       alloc(cell_boxes_, init_.bodies.size());
     }
+    floating_ = any_floating(init_.bodies);
     alloc(min_bound_, 1);
     alloc(ctrl_, 1);
     alloc(conn_partner_, init_.conn_partner.size());
@@ -748,6 +825,10 @@ class CudaBackend final : public Backend {
   void start_moving_order(const std::vector<uint32_t>& state_ids) {
     const MovingSortTables t = moving_sort_tables(init_, state_ids);
     n_moving_ = static_cast<uint32_t>(t.mid.size());
+    if (floating_ && floating_force_.size() != t.mid.size()) {
+      alloc(floating_force_, t.mid.size());
+      alloc(floating_where_, t.mid.size());
+    }
     auto upload = [&](DeviceBuffer<uint32_t>& b, const std::vector<uint32_t>& v) {
       if (b.size() != v.size()) alloc(b, v.size());
       b.upload(v.data(), v.size(), stream_);
@@ -797,7 +878,9 @@ class CudaBackend final : public Backend {
   DeviceBuffer<Vec3> box_lo_, box_hi_;
   DeviceBuffer<CellBox> cell_boxes_;
   DeviceBuffer<uint8_t> static_near_;
-  DeviceBuffer<BodyMotion> bodies_;
+  DeviceBuffer<BodyMotion> bodies_;  // (a floating body's state advances in it)
+  bool floating_ = false;
+  DeviceBuffer<Vec4> floating_force_, floating_where_;  // stage 1c, by moving particle
   DeviceBuffer<Vec4> body_ref_;
   DeviceBuffer<int32_t> index_of_id_, wanted_;
   DeviceBuffer<uint8_t> free_slots_, near_connected_, boundary_near_;

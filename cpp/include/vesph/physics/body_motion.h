@@ -61,8 +61,27 @@ struct BodyMotion {
   double stop = 1e300;     // s; the body rests in its last pose after it
   int n_keys = 0;          // > 0: the keyframed path below instead of the terms above
   int linear = 0;          // keyframes joined by straight lines instead of Hermite cubics
+  // A floating body (floating = 1; the terms and keys above unused, center its centre of
+  // mass at t = 0): its pose is state, advanced every step by advance_floating from the
+  // force and torque its particles received (two-way coupling), and placed from it.
+  int floating = 0;
+  int rotates = 1;         // 0: it only translates (its rotation held)
+  double mass = 0.0;       // kg
+  double inertia[6] = {};  // about its centre of mass at t = 0: xx yy zz xy xz yz (kg m^2)
+  double d[3] = {};        // its centre's translation since t = 0 (m), summed in double
+  // Its rotation since t = 0 (unit quaternion w x y z), velocity (m/s) and angular velocity
+  // (rad/s), and its accelerations over the last step (m/s^2, rad/s^2).
+  float q[4] = {1.0f, 0.0f, 0.0f, 0.0f};
+  double v[3] = {};
+  double w[3] = {};
+  Vec3 a{};
+  Vec3 alpha{};
   BodyKey keys[kMaxBodyKeys];
 };
+
+// A floating body's state as numbers (checkpoints, the Python side): d 3, q 4, v 3, w 3,
+// a 3, alpha 3.
+constexpr int kFloatingStateSize = 19;
 
 VESPH_HD VESPH_INLINE int body_of(const Vec4& pos) { return static_cast<int>(-pos.w + 0.5f) - 1; }
 VESPH_HD VESPH_INLINE float body_tag(int body) { return -1.0f - static_cast<float>(body); }
@@ -199,11 +218,31 @@ VESPH_HD VESPH_INLINE Vec3 keyed_angular_acceleration(const KeyedPose& q) {
          cross(dth, txd) * float(c2);
 }
 
+// r0 turned by the unit quaternion q = (w, u): r0 + 2 w (u x r0) + 2 u x (u x r0).
+VESPH_HD VESPH_INLINE Vec3 quat_rotate(const float q[4], const Vec3& r0) {
+  const Vec3 u{q[1], q[2], q[3]};
+  const Vec3 t = cross(u, r0) * 2.0f;
+  return r0 + t * q[0] + cross(u, t);
+}
+
+// A double triple as a Vec3.
+VESPH_HD VESPH_INLINE Vec3 vec3_of(const double* x) {
+  return Vec3{float(x[0]), float(x[1]), float(x[2])};
+}
+
+// A floating body's centre of mass now.
+VESPH_HD VESPH_INLINE Vec3 floating_center(const BodyMotion& m) { return m.center + vec3_of(m.d); }
+
 // Where the body point that started at x0 is at time t, and its velocity, written as x0 +
 // d + (R - 1)(x0 - c) so that a body at rest keeps its points bit for bit. The angles are
 // reduced in double (a body may turn or oscillate for many periods), then evaluated in
 // float.
 VESPH_HD VESPH_INLINE BodyPoint body_point(const BodyMotion& m, const Vec3& x0, double t) {
+  if (m.floating) {  // its pose now (t is the time its state was advanced to)
+    const Vec3 r0 = x0 - m.center;
+    const Vec3 r = quat_rotate(m.q, r0);
+    return BodyPoint{x0 + vec3_of(m.d) + (r - r0), vec3_of(m.v) + cross(vec3_of(m.w), r)};
+  }
   if (m.n_keys > 0) {
     const KeyedPose q = keyed_pose(m, t);
     const Vec3 r0 = x0 - m.center;
@@ -233,6 +272,11 @@ VESPH_HD VESPH_INLINE BodyPoint body_point(const BodyMotion& m, const Vec3& x0, 
 // -A (2 pi f)^2 sin(2 pi f tau + phi) and the rotation's centripetal omega x (omega x r);
 // 0 outside the motion's window (the start's and stop's jumps in velocity are not in it).
 VESPH_HD VESPH_INLINE Vec3 body_acceleration(const BodyMotion& m, const Vec3& x0, double t) {
+  if (m.floating) {  // a + alpha x r + w x (w x r), from the last step's accelerations
+    const Vec3 r = quat_rotate(m.q, x0 - m.center);
+    const Vec3 w = vec3_of(m.w);
+    return m.a + cross(m.alpha, r) + cross(w, cross(w, r));
+  }
   if (m.n_keys > 0) {  // d'' + alpha x r + w x (w x r), alpha = dw/dt (keyed_angular_acceleration)
     const KeyedPose q = keyed_pose(m, t);
     const Vec3 r = rotate_by(q.th, x0 - m.center);
@@ -246,6 +290,116 @@ VESPH_HD VESPH_INLINE Vec3 body_acceleration(const BodyMotion& m, const Vec3& x0
   const float s = static_cast<float>(sin(oscillation_phase(m, tau)));
   const Vec3 r = body_turn(m, x0 - m.center, tau);
   return m.amplitude * (-two_pi_f * two_pi_f * s) + cross(m.omega, cross(m.omega, r));
+}
+
+// The force and torque (about the centre of mass now) a floating body's particles
+// received in one step, summed in double.
+struct BodyLoad {
+  double f[3] = {}, t[3] = {};
+};
+
+// Adds particle force f at x to a body's load about its centre c.
+VESPH_HD VESPH_INLINE void add_body_load(BodyLoad* load, const Vec3& x, const Vec3& c,
+                                         const Vec3& f) {
+  const double r[3] = {double(x.x) - c.x, double(x.y) - c.y, double(x.z) - c.z};
+  const double fd[3] = {f.x, f.y, f.z};
+  for (int a = 0; a < 3; ++a) load->f[a] += fd[a];
+  load->t[0] += r[1] * fd[2] - r[2] * fd[1];
+  load->t[1] += r[2] * fd[0] - r[0] * fd[2];
+  load->t[2] += r[0] * fd[1] - r[1] * fd[0];
+}
+
+// One step dt of a floating body under its load and gravity g, symplectic Euler as the
+// fluid's step (velocities from the forces at the step's start, then the pose from the new
+// velocities):
+//   a = F / M + g,  v += a dt,  d += v dt
+//   alpha = I^-1 (T - w x I w),  I = R I_0 R^T (the inertia turned with the body),
+//   w += alpha dt,  q <- exp(w dt / 2) q  (normalised)
+// Euler's equations in the world frame; a body that does not rotate keeps w = 0.
+VESPH_HD VESPH_INLINE void advance_floating(BodyMotion* m, const BodyLoad& load, const Vec3& g,
+                                            double dt) {
+  double a[3];
+  const double gd[3] = {g.x, g.y, g.z};
+  for (int k = 0; k < 3; ++k) {
+    a[k] = load.f[k] / m->mass + gd[k];
+    m->v[k] += a[k] * dt;
+    m->d[k] += m->v[k] * dt;
+  }
+  m->a = vec3_of(a);
+  if (!m->rotates) return;
+  // R from q, I = R I0 R^T.
+  const double qw = m->q[0], qx = m->q[1], qy = m->q[2], qz = m->q[3];
+  const double R[3][3] = {
+      {1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)},
+      {2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)},
+      {2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)}};
+  const double* c = m->inertia;
+  const double I0[3][3] = {{c[0], c[3], c[4]}, {c[3], c[1], c[5]}, {c[4], c[5], c[2]}};
+  double RI[3][3], I[3][3];
+  for (int r = 0; r < 3; ++r)
+    for (int s = 0; s < 3; ++s)
+      RI[r][s] = R[r][0] * I0[0][s] + R[r][1] * I0[1][s] + R[r][2] * I0[2][s];
+  for (int r = 0; r < 3; ++r)
+    for (int s = 0; s < 3; ++s)
+      I[r][s] = RI[r][0] * R[s][0] + RI[r][1] * R[s][1] + RI[r][2] * R[s][2];
+  double* w = m->w;
+  double L[3], rhs[3];
+  for (int r = 0; r < 3; ++r) L[r] = I[r][0] * w[0] + I[r][1] * w[1] + I[r][2] * w[2];
+  rhs[0] = load.t[0] - (w[1] * L[2] - w[2] * L[1]);
+  rhs[1] = load.t[1] - (w[2] * L[0] - w[0] * L[2]);
+  rhs[2] = load.t[2] - (w[0] * L[1] - w[1] * L[0]);
+  // alpha = I^-1 rhs by Cramer's rule (I symmetric positive definite).
+  const double det = I[0][0] * (I[1][1] * I[2][2] - I[1][2] * I[2][1]) -
+                     I[0][1] * (I[1][0] * I[2][2] - I[1][2] * I[2][0]) +
+                     I[0][2] * (I[1][0] * I[2][1] - I[1][1] * I[2][0]);
+  double al[3];
+  for (int k = 0; k < 3; ++k) {
+    double M[3][3];
+    for (int r = 0; r < 3; ++r)
+      for (int s = 0; s < 3; ++s) M[r][s] = s == k ? rhs[r] : I[r][s];
+    al[k] = (M[0][0] * (M[1][1] * M[2][2] - M[1][2] * M[2][1]) -
+             M[0][1] * (M[1][0] * M[2][2] - M[1][2] * M[2][0]) +
+             M[0][2] * (M[1][0] * M[2][1] - M[1][1] * M[2][0])) /
+            det;
+    w[k] += al[k] * dt;
+  }
+  m->alpha = vec3_of(al);
+  // q <- (cos(|w| dt / 2), sin(|w| dt / 2) w / |w|) q.
+  const double wn = sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]);
+  if (wn > 0.0) {
+    const double half = 0.5 * wn * dt, s = sin(half) / wn;
+    const double pw = cos(half), px = w[0] * s, py = w[1] * s, pz = w[2] * s;
+    double n[4] = {pw * qw - px * qx - py * qy - pz * qz, pw * qx + px * qw + py * qz - pz * qy,
+                   pw * qy - px * qz + py * qw + pz * qx, pw * qz + px * qy - py * qx + pz * qw};
+    const double len = sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2] + n[3] * n[3]);
+    for (int k = 0; k < 4; ++k) m->q[k] = float(n[k] / len);
+  }
+}
+
+// A floating body's state into / from kFloatingStateSize numbers.
+inline void floating_state_of(const BodyMotion& m, double* out) {
+  const Vec3* acc[2] = {&m.a, &m.alpha};
+  for (int k = 0; k < 3; ++k) {
+    out[k] = m.d[k];
+    out[7 + k] = m.v[k];
+    out[10 + k] = m.w[k];
+  }
+  for (int k = 0; k < 4; ++k) out[3 + k] = m.q[k];
+  for (int j = 0; j < 2; ++j) {
+    out[13 + 3 * j] = acc[j]->x;
+    out[14 + 3 * j] = acc[j]->y;
+    out[15 + 3 * j] = acc[j]->z;
+  }
+}
+inline void set_floating_state(BodyMotion* m, const double* in) {
+  for (int k = 0; k < 3; ++k) {
+    m->d[k] = in[k];
+    m->v[k] = in[7 + k];
+    m->w[k] = in[10 + k];
+  }
+  for (int k = 0; k < 4; ++k) m->q[k] = float(in[3 + k]);
+  m->a = vec3_of(in + 13);
+  m->alpha = vec3_of(in + 16);
 }
 
 }  // namespace vesph

@@ -90,6 +90,9 @@ struct BackendState {
   std::vector<uint16_t> bbest;
   // Verlet only (empty otherwise): the previous step's v, rho, in the order of ids.
   std::vector<Vec4> prev;
+  // Floating bodies (empty when none floats): kFloatingStateSize numbers a body, every body
+  // of InitialState::bodies in order (zeros for a body that does not float).
+  std::vector<double> floating;
 };
 
 struct ConnectionStats {
@@ -116,6 +119,8 @@ class Backend {
   virtual BackendState save_state() = 0;
   virtual void load_state(const BackendState& state) = 0;
   virtual std::size_t bytes_allocated() const = 0;
+  // The floating bodies' states now (BackendState::floating's layout; empty: none floats).
+  virtual std::vector<double> floating_states() = 0;
   // Wall time (ms) of each stage the steps ran, summed since the last call (which starts
   // the sums again), in step order. Empty where the backend does not time its stages (the
   // GPU's step is asynchronous: time it with Nsight Systems).
@@ -143,6 +148,12 @@ ConnectionStats count_connections(const InitialState& init, const std::vector<in
                                   const std::vector<float>& conn_rest,
                                   const std::vector<uint8_t>& conn_count,
                                   const std::vector<uint8_t>& bcount);
+
+// Whether any of the bodies floats.
+bool any_floating(const std::vector<BodyMotion>& bodies);
+// The floating bodies' states (BackendState::floating), and their load back.
+std::vector<double> floating_states(const std::vector<BodyMotion>& bodies);
+void load_floating_states(const std::vector<double>& states, std::vector<BodyMotion>* bodies);
 
 // Throws InputError unless `state` fits `init` (sizes, a permutation of the ids).
 void check_state(const InitialState& init, const BackendState& state);

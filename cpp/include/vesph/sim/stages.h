@@ -141,6 +141,46 @@ VESPH_HD VESPH_INLINE void update_wall(uint32_t i, const SphParams& p, const Wen
   if (s.wall_v) s.wall_v[i] = make_vec4(v_wall, 0.0f);
 }
 
+// Stage 1c (floating bodies; after the walls' update, before sweep 1): the force on wall
+// particle i of a floating body from the step's start state:
+//  * the reaction to each fluid neighbour j's pressure and viscous terms from i in stage 2
+//    (m a_ji, the pair written from i's side: the same coefficient, x_ij = -x_ji, so the
+//    pair's momentum balances), m the particles' mass;
+//  * contact with another body's wall particle k (static walls, moving or floating bodies)
+//    closer than dp: a normal spring-dashpot K (dp - r) - D v_ik . n, n = x_ik / r, pushing
+//    only, K = m c0^2 / dp^2 (the fluid's own stiffness: rho0 c0^2 on a face dp^2 over a
+//    strain (dp - r) / dp), D = 2 sqrt(K m). No friction.
+VESPH_HD VESPH_INLINE Vec3 floating_force(uint32_t i, const SphParams& p, const WendlandC2& k,
+                                          const StepGrids& grids, const StepViews& s) {
+  const Vec4 pos_i = s.pos[i];
+  const Vec3 x_i = xyz(pos_i);
+  const Vec4 vr_i = s.velrho[i];
+  const Vec3 v_i = xyz(vr_i);
+  const Vec3 v_nu_i = s.wall_v ? xyz(s.wall_v[i]) : v_i;  // (as stage 2's fluid sees it)
+  const float p_over_rho2_i = s.p_over_rho2[i];
+  Vec3 acc{0.0f, 0.0f, 0.0f};
+  MuMax mu;
+  grids.fluid.for_each_neighbor(
+      i, x_i, s.pos, k.support2, [&](uint32_t j, const Vec4&, const Vec3& x_ij, float r2) {
+        const Vec4 vr_j = s.velrho[j];
+        acc += momentum_term(p, make_pair(k, x_ij, r2), v_i - xyz(vr_j), v_nu_i - xyz(vr_j), vr_i.w,
+                             p_over_rho2_i, vr_j.w, s.p_over_rho2[j], &mu);
+      });
+  Vec3 force = acc * p.mass;
+  const int body = body_of(pos_i);
+  const float stiffness = p.mass * p.c0 * p.c0 / (p.dp * p.dp);
+  const float damping = 2.0f * sqrtf(stiffness * p.mass);
+  grids.boundary.for_each_neighbor(
+      i, x_i, s.pos, p.dp * p.dp, [&](uint32_t j, const Vec4& pos_j, const Vec3& x_ij, float r2) {
+        if (body_of(pos_j) == body || !(r2 > 0.0f)) return;
+        const float r = sqrtf(r2);
+        const Vec3 n = x_ij * (1.0f / r);
+        const float push = stiffness * (p.dp - r) - damping * dot(v_i - xyz(s.velrho[j]), n);
+        if (push > 0.0f) force += n * push;
+      });
+  return force;
+}
+
 // A wall particle at the end of the step (s.time_next): a moving body's where its motion
 // puts it, with that velocity in *v_next; a static wall where it is, at rest.
 VESPH_HD VESPH_INLINE Vec4 wall_next(const Vec4& pos_i, uint32_t i, const SphParams& p,
