@@ -47,6 +47,8 @@
 #   scenes     the paper's scenes at full resolution; frames come back for rendering
 #   validation python -m vesph.validate --full (VALIDATE_CASES)
 #   bodies     a moving obstacle's cost per step (scripts/bench_bodies.py)
+#   floating   floating obstacles' cost per step (scripts/bench_floating.py) and the
+#              floating scene's run
 #   gate       the dam break released by a rising gate (scripts/gate_sweep.py)
 #   ncu_bodies each kernel's time on the moving path (scripts/profile_bodies.py)
 # REUSE_BUILD=1 skips the build where a warm machine kept the last call's /tmp/vesph.
@@ -385,6 +387,17 @@ stage_bodies() {
   timeout 200 python3 scripts/bench_bodies.py "${BODIES_A_OVER_DP:-80}" cuda 200 3 \
     > "$R/bench_bodies.json" 2> "$R/bench_bodies.log"
   cat "$R/bench_bodies.json"
+}
+# floating: floating obstacles' cost (scripts/bench_floating.py, FLOATING_DP), then
+# scenes/floating.toml as shipped (dp = 0.01, 3 s) on the GPU: its run.json (the bodies'
+# poses at every frame).
+stage_floating() {
+  timeout 200 python3 scripts/bench_floating.py "${FLOATING_DP:-0.005}" cuda 200 3 \
+    > "$R/bench_floating.json" 2> "$R/bench_floating.log"
+  cat "$R/bench_floating.json"
+  timeout 240 $V run scenes/floating.toml --backend cuda --quiet --out /tmp/runs/floating \
+    | tail -2
+  cp /tmp/runs/floating/run.json "$R/floating_run.json"
 }
 # gate: the dam break released by a gate rising at GATE_SPEEDS m/s (scripts/gate_sweep.py).
 stage_gate() {

@@ -1,0 +1,58 @@
+"""What floating obstacles cost a step: scenes/floating.toml (a ball, a board and a stone
+floating in a tank) at DP with its three bodies fixed in place, as moving bodies that do
+not move (the boundary sorted again every step), and floating (stage 1c: the loads on their
+particles, summed, and the bodies advanced), on one backend; ms/step (the core's timed
+steps: CUDA events on the GPU), median of REPS interleaved runs of STEPS.
+
+usage: python scripts/bench_floating.py [DP=0.005] [BACKEND=cuda] [STEPS=200] [REPS=3]
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import warnings
+
+import numpy as np
+
+import vesph
+from vesph.scene import builtin_scene_path
+
+
+def main() -> None:
+    dp = float(sys.argv[1]) if len(sys.argv) > 1 else 0.005
+    backend = sys.argv[2] if len(sys.argv) > 2 else "cuda"
+    steps = int(sys.argv[3]) if len(sys.argv) > 3 else 200
+    reps = int(sys.argv[4]) if len(sys.argv) > 4 else 3
+    scene = vesph.load_scene(builtin_scene_path("floating"), overrides={"simulation.dp": dp})
+    obstacles = scene.domain.obstacles
+
+    def variant(**update):
+        s = scene.model_copy(deep=True)
+        s.domain.obstacles = [o.model_copy(update=update) for o in obstacles]
+        return s
+
+    still = {"velocity": (0.0, 0.0, 0.0)}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sims = {"fixed": vesph.Simulation(variant(floating=None), backend=backend),
+                "still": vesph.Simulation(variant(floating=None, motion=vesph.scene.Motion(
+                    **still)), backend=backend),
+                "floating": vesph.Simulation(scene, backend=backend)}
+    ms = {k: [] for k in sims}
+    for s in sims.values():
+        s._solver.timed_steps(20)  # warm-up
+    for _ in range(reps):
+        for k, s in sims.items():
+            ms[k].append(float(np.mean(s._solver.timed_steps(steps))))
+    out = {"dp": dp, "backend": backend, "device": sims["floating"].device,
+           "fluid": {k: s.fluid_count for k, s in sims.items()},
+           "boundary": {k: s.boundary_count for k, s in sims.items()},
+           "floating_particles": int((sims["floating"].boundary_bodies() > 0).sum()),
+           "ms_per_step": {k: float(np.median(v)) for k, v in ms.items()}, "runs_ms": ms,
+           "bodies": sims["floating"].floating_bodies()}
+    print(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()
