@@ -2,14 +2,15 @@
 prints the numbers that show each behaviour: the gel bar that tears, the two gel spheres
 that merge, the plastic sphere that stays flat, the stiff gel dropped on the soft one, the
 honey that sits on a ball (fluid.viscosity) where a runnier one slides off, and the spoon
-(a keyframed obstacle) that pulls strands of slime out of a pool.
+(a keyframed obstacle) that pulls strands of slime out of a pool, and the floating
+bodies (a ball, a board and a stone the water moves).
 
     python scripts/readme_images_control.py [RUNS_DIR] [docs/images] [PICTURE,...]
 
 Run it from the repository root; RUNS_DIR defaults to runs/. A run missing there (no
 finished run.json) is made first, on the CPU, with the `vesph run` command printed (RUNS
 below: scene and --set overrides); delete a run directory to make it again. Writes
-docs/images/control_*.png, honey.png and spoon.png (three 640x480 stills each, labelled
+docs/images/control_*.png, honey.png, spoon.png and floating.png (three 640x480 stills each, labelled
 with the time).
 """
 
@@ -53,6 +54,8 @@ RUNS = {
         "simulation.dp=0.015", "simulation.output_interval=0.02"]),
     "honey": ("scenes/honey.toml", ["simulation.output_interval=0.05"]),
     "spoon": ("scenes/spoon.toml", []),
+    "floating": ("scenes/floating.toml", [
+        "simulation.dp=0.015", "simulation.output_interval=0.05"]),
     # The control: a runnier honey (only its numbers are used).
     "honey_runny": ("scenes/honey.toml", [
         "simulation.output_interval=0.05", "fluid.viscosity=0.02"]),
@@ -74,6 +77,8 @@ STRIPS = {
                "obstacle_color": (0.55, 0.58, 0.63)}),
     "spoon": ("spoon", (0.4, 1.0, 1.8),
               {"camera_pos": (0.2, -0.45, 0.4), "camera_target": (0.2, 0.15, 0.08)}),
+    "floating": ("floating", (0.1, 0.25, 3.0),
+                 {"camera_pos": (0.3, -0.55, 0.55), "camera_target": (0.3, 0.15, 0.15)}),
 }
 
 
@@ -105,7 +110,7 @@ def frame_at(run: Path, t: float):
     entry = min(info.frames, key=lambda f: abs(f.time - t))
     frame = read_frame(entry.file)
     ids = frame.point_data["id"].astype(int)
-    x = np.full((info.fluid_count or ids.max() + 1, 3), np.nan)
+    x = np.full((max(info.fluid_count or 0, ids.max() + 1), 3), np.nan)  # (some removed)
     x[ids] = frame.positions
     return entry.index, entry.time, x
 
@@ -206,6 +211,24 @@ def spoon_numbers(runs: Path) -> str:
     return "; ".join(parts)
 
 
+def floating_numbers(runs: Path) -> str:
+    """The floating bodies' centres of mass over the run (run.json's floating records):
+    the ball's lowest and highest after it falls in, each body's mean height over the last
+    second and how far it still moves."""
+    frames = [f for f in json.loads((runs / "floating" / "run.json").read_text())["frames"]
+              if "floating" in f]
+    t = np.array([f["time"] for f in frames])
+    z = np.array([[b["center"][2] for b in f["floating"]] for f in frames])
+    late = t >= t[-1] - 1.0
+    fell = t > 0.1
+    parts = [f"ball: lowest {z[fell, 0].min() * 100:.1f} cm at {t[fell][z[fell, 0].argmin()]:.2f}"
+             f" s, then up to {z[t > t[fell][z[fell, 0].argmin()], 0].max() * 100:.1f} cm"]
+    for k, name in enumerate(("ball", "board", "stone")):
+        parts.append(f"{name} over the last second: {z[late, k].mean() * 100:.2f} cm "
+                     f"(+- {np.ptp(z[late, k]) * 50:.2f} cm)")
+    return "; ".join(parts)
+
+
 def save_small(image: Image.Image, path: Path, limit: int = 400_000) -> None:
     image.save(path, optimize=True)
     if path.stat().st_size > limit:
@@ -241,6 +264,8 @@ def main(runs: Path, out: Path, only: list[str] | None = None) -> None:
         print(f"honey: {honey_numbers(runs)}")
     if "spoon" in strips:
         print(f"spoon: {spoon_numbers(runs)}")
+    if "floating" in strips:
+        print(f"floating: {floating_numbers(runs)}")
     print("wrote", *sorted(str(out / f"{p}.png") for p in strips))
 
 

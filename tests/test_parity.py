@@ -64,6 +64,10 @@ CASES = {
 SCENE_OF = {"dam_break_verlet": "dam_break", "slime_stirred": "slime_ball",
             "wave_tank_adami": "wave_tank", "dam_break_adami": "dam_break"}
 CHECKPOINTS = [1, 10, 100, 400, 1000]
+# The simulated time after n steps (the adaptive step) must agree to this, relatively (1e-5
+# unless named). The floating ball's splash is chaotic in the step: a 1e-6 m/s nudge of the
+# ball moves the CPU's own time at step 1000 by 2.8e-4 (and by 5e-8 at step 400).
+TIME_RTOL = {"floating": 1e-3}
 
 
 @pytest.fixture(scope="module")
@@ -90,7 +94,7 @@ def test_cuda_matches_cpu(name, scenes_dir, parity_log):
         cpu.step(n - done)
         gpu.step(n - done)
         done = n
-        assert cpu.time == pytest.approx(gpu.time, rel=1e-5)
+        assert cpu.time == pytest.approx(gpu.time, rel=TIME_RTOL.get(name, 1e-5))
         xc, xg = cpu.positions(), gpu.positions()
         vc, vg = cpu.velocities(), gpu.velocities()
         assert xc.shape == xg.shape

@@ -97,9 +97,11 @@ TEST(XsphFormulas, TermIsVolumeTimesKernelTimesVelocityDifference) {
 
 // Molteni-Colagrossi delta-SPH (wcsph_pair.h, PHYSICS.md):
 //   drho_i/dt += 2 delta h c0 (rho_j - rho_i) (x_ji . grad_i W_ij) / (r^2 + 0.01 h^2) m_j / rho_j
-// x_ji . grad_i W_ij = -r^2 F(r) > 0, so density diffuses from the denser particle.
+// x_ji . grad_i W_ij = -r^2 F(r) > 0, so density diffuses from the denser particle. (No
+// gravity here: the hydrostatic part is 0; HydrostaticColumnHasNone below.)
 TEST(DensityDiffusion, AnalyticValueAndDirection) {
   SphParams p = water();
+  p.gravity = Vec3{0.0f, 0.0f, 0.0f};
   p.delta = 0.1f;
   const WendlandC2 k = WendlandC2::make(p.h);
   const Vec3 x_ij{0.006f, -0.004f, 0.009f};
@@ -112,6 +114,39 @@ TEST(DensityDiffusion, AnalyticValueAndDirection) {
     EXPECT_NEAR(got, want, 1e-5 * std::fabs(want)) << rho_i << " " << rho_j;
     EXPECT_EQ(got > 0.0f, rho_j > rho_i);  // toward the neighbour's density
   }
+}
+
+// Fourtakas et al.'s correction: a column at rest diffuses no density, however its
+// neighbours are cut (here the bottom particle of a column, with neighbours above only);
+// without the correction (g taken out of the term while the densities keep the column's
+// profile) it does, by about the column's gradient. At rest dP / rho = g dz, with Tait's
+// P(rho): c0^2 / 6 ((rho / rho0)^6 - 1) = g (H - z).
+TEST(DensityDiffusion, HydrostaticColumnHasNone) {
+  SphParams p = water();
+  p.delta = 0.1f;
+  const WendlandC2 k = WendlandC2::make(p.h);
+  const double g = 9.81, H = 0.5;
+  auto rho_at = [&](double z) {
+    return float(p.rho0 * std::pow(1.0 + 6.0 * g * (H - z) / (p.c0 * p.c0), 1.0 / 6.0));
+  };
+  float with = 0.0f, without = 0.0f, scale = 0.0f;
+  SphParams flat = p;
+  flat.gravity = Vec3{0.0f, 0.0f, 0.0f};
+  const float z_i = 0.5f * p.dp;
+  for (int a = -3; a <= 3; ++a)
+    for (int b = -3; b <= 3; ++b)
+      for (int c = 1; c <= 3; ++c) {  // the neighbours above the bottom particle
+        const Vec3 x_ij{-a * p.dp, -b * p.dp, -c * p.dp};
+        const float r2 = norm2(x_ij);
+        if (!(r2 < k.support2)) continue;
+        const PairGeometry pg = make_pair(k, x_ij, r2);
+        const float rho_i = rho_at(z_i), rho_j = rho_at(z_i + c * p.dp);
+        with += density_diffusion_term(p, pg, rho_i, rho_j);
+        without += density_diffusion_term(flat, pg, rho_i, rho_j);
+        scale += std::fabs(density_diffusion_term(flat, pg, rho_i, rho_j));
+      }
+  EXPECT_LT(without, -0.5f * scale);          // the bottom particle loses density: the drift
+  EXPECT_LT(std::fabs(with), 2e-3f * scale);  // (float rounding of the densities)
 }
 
 // SPEC §1 momentum: a_i = -sum_j m (P_i / rho_i^2 + P_j / rho_j^2 + Pi_ij + V_ij) grad_i W_ij,
@@ -385,9 +420,13 @@ class Reference {
         const D3 v_ij = s_.v[i] - s_.v[j];
         const double vx = dot3(v_ij, x_ij);
         if (!p_.symplectic_density) drho += m_ * vx * f;
-        if (fluid_j && p_.delta > 0.0f)
-          drho += 2.0 * p_.delta * h_ * c0_ * (s_.rho[j] - s_.rho[i]) * (-r2 * f) / (r2 + eta2) *
-                  m_ / s_.rho[j];
+        if (fluid_j && p_.delta > 0.0f) {  // less the hydrostatic difference rho_ij g . x_ji / c^2
+          const double rho_m = 0.5 * (s_.rho[i] + s_.rho[j]), ratio = rho_m / p_.rho0;
+          const double hydro =
+              rho_m * dot3(d3(p_.gravity), x_ij) / (c0_ * c0_ * std::pow(ratio, 6));
+          drho += 2.0 * p_.delta * h_ * c0_ * (s_.rho[j] - s_.rho[i] + hydro) * (-r2 * f) /
+                  (r2 + eta2) * m_ / s_.rho[j];
+        }
         double coef = q[i] + q[j];
         const double mu = h_ * vx / (r2 + eta2);
         if (p_.alpha > 0.0f && vx < 0.0)

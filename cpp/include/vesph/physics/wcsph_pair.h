@@ -62,14 +62,29 @@ VESPH_HD VESPH_INLINE F continuity_term(const SphParams& p, const PairGeometryT<
   return p.mass * dot(v_ij, g.x_ij) * g.f;
 }
 
-// Molteni-Colagrossi delta-SPH diffusion, fluid-fluid pairs only:
-// drho_i/dt += 2 delta h c0 (rho_j - rho_i) (x_ji . grad_i W_ij) / (r^2 + 0.01 h^2) m_j / rho_j
+// Molteni-Colagrossi delta-SPH diffusion, fluid-fluid pairs only, less the hydrostatic part
+// of the density difference (Fourtakas et al. 2019, Comput. Fluids 190, 346: DualSPHysics'
+// default density diffusion):
+//   drho_i/dt += 2 delta h c0 ((rho_j - rho_i) - rho^H_ji) (x_ji . grad_i W_ij) / (r^2 + 0.01 h^2)
+//   m_j / rho_j rho^H_ji = rho_ij g . x_ji / c_ij^2,  c_ij^2 = c0^2 (rho_ij / rho0)^6  (Tait's
+//   dP/drho)
+// with rho_ij = (rho_i + rho_j) / 2: the density difference a column at rest holds between
+// the two (rho g per unit depth, over c^2), antisymmetric in i, j (mass is kept). Without it
+// the diffusion of a column's density gradient is one-sided where the kernel is cut (the
+// bottom, the free surface), and still water drifted: on Adami's walls its bottom layer sank
+// into the floor and leaked through it after 2.5 s (dp = 0.015 m, 0.2 m deep), on dynamic
+// walls it blew up (docs/PHYSICS.md).
 template <class F>
 VESPH_HD VESPH_INLINE F density_diffusion_term(const SphParams& p, const PairGeometryT<F>& g,
                                                F rho_i, F rho_j) {
   const float eta2 = 0.01f * p.h * p.h;
-  return 2.0f * p.delta * p.h * p.c0 * (rho_j - rho_i) * (-g.r2 * g.f) / (g.r2 + eta2) * p.mass /
-         rho_j;
+  const F rho_m = 0.5f * (rho_i + rho_j);
+  const F ratio = rho_m * (1.0f / p.rho0);
+  const F ratio2 = ratio * ratio;
+  const F g_x = p.gravity.x * g.x_ij.x + p.gravity.y * g.x_ij.y + p.gravity.z * g.x_ij.z;
+  const F hydrostatic = rho_m * g_x / ((p.c0 * p.c0) * (ratio2 * ratio2 * ratio2));  // -rho^H_ji
+  return 2.0f * p.delta * p.h * p.c0 * ((rho_j - rho_i) + hydrostatic) * (-g.r2 * g.f) /
+         (g.r2 + eta2) * p.mass / rho_j;
 }
 
 // a_i += -m_j (P_i / rho_i^2 + P_j / rho_j^2 + Pi_ij + V_ij) grad_i W_ij  (seed Eq. 4)
