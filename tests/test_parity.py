@@ -66,8 +66,10 @@ SCENE_OF = {"dam_break_verlet": "dam_break", "slime_stirred": "slime_ball",
 CHECKPOINTS = [1, 10, 100, 400, 1000]
 # The simulated time after n steps (the adaptive step) must agree to this, relatively (1e-5
 # unless named). The floating ball's splash is chaotic in the step: a 1e-6 m/s nudge of the
-# ball moves the CPU's own time at step 1000 by 2.8e-4 (and by 5e-8 at step 400).
-TIME_RTOL = {"floating": 1e-3}
+# ball moves the CPU's own time at step 1000 by 2.8e-4 (and by 5e-8 at step 400); the Verlet
+# dam break's splash, a 1e-6 m/s nudge of the column by 1.1e-5 (the GPU's difference: 1.2e-5
+# on an H100 at 098d383).
+TIME_RTOL = {"floating": 1e-3, "dam_break_verlet": 5e-5}
 
 
 @pytest.fixture(scope="module")
