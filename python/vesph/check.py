@@ -28,6 +28,7 @@ def summary(scene: Scene, backend: str = "auto", end_time: float | None = None
         _core,
         adaptive_step_bound,
         fastest_body_speeds,
+        is_floating,
         memory_need,
         memory_refusal,
         resolve_backend,
@@ -45,6 +46,7 @@ def summary(scene: Scene, backend: str = "auto", end_time: float | None = None
         "dp": sim.dp, "h": sim.h_factor * sim.dp, "wall_layers": wall_layers(sim.h_factor),
         "shapes": len(fluid.shapes), "obstacles": len(scene.domain.obstacles),
         "moving_obstacles": sum(o.moves for o in scene.domain.obstacles),
+        "floating_obstacles": sum(o.floating is not None for o in scene.domain.obstacles),
         "connection_slots": estimate_connection_slots(scene),
         "grid_cells": cells, "host_bytes": need, "host_bytes_available": avail,
         "end_time": float(sim.end_time if end_time is None else end_time),
@@ -67,7 +69,8 @@ def summary(scene: Scene, backend: str = "auto", end_time: float | None = None
     interval = sim.output_interval
     on_grid = math.floor(t_end / interval + 1e-9) + 1 if interval > 0 else 0
     off_grid = interval > 0 and abs(t_end / interval - round(t_end / interval)) > 1e-9
-    speeds = fastest_body_speeds(init)
+    # (Prescribed motions only: a floating body's speed is the fluid's doing.)
+    speeds = [v for v, m in zip(fastest_body_speeds(init), init.bodies) if not is_floating(m)]
     facts.update(
         fastest_obstacle=max(speeds) if speeds else None,
         fits=True, exact_counts=True, fluid_particles=init.fluid_count,
@@ -115,7 +118,9 @@ def report(facts: dict[str, Any]) -> str:
         boundary += (f" ({f['wall_particles']:,} in the walls, {f['obstacle_particles']:,} in "
                      f"{f['obstacles']} obstacle{'s' * (f['obstacles'] > 1)}"
                      + ("" if not moving else ", moving" if f["obstacles"] == 1 else
-                        f", {moving} of them moving") + ")")
+                        f", {moving} of them moving") + (
+                         f", {f['floating_obstacles']} floating" if f.get("floating_obstacles")
+                         else "") + ")")
     shapes = f"{f['shapes']} shape{'s' * (f['shapes'] > 1)}"
     lines = [f"{f['scene']} ({f['source']})",
              f"  particles   {about}{f['fluid_particles']:,} fluid in {shapes}, {boundary}",
