@@ -328,11 +328,13 @@ def _still_water(r: dict, rel: str) -> str:
         f = delta[-1]
         lines += [
             "",
-            f"With delta-SPH (0.1) the layering is gone, but the gauge profile drifts low "
-            f"near the floor (max {_pct(f['max_abs_error'], 1)} at dp = {f['dp']:g}): the "
-            "Molteni-Colagrossi term diffuses the hydrostatic density gradient itself and "
-            "its sum is one-sided at the wall (the known defect that Fourtakas et al. 2019 "
-            "correct by diffusing only the departure from hydrostatic).",
+            f"With delta-SPH (0.1) the layering is gone; the profile is within "
+            f"{_pct(f['max_abs_error'], 1)} at dp = {f['dp']:g}. The diffusion is that of "
+            "Fourtakas et al. (2019), which diffuses only the departure from the hydrostatic "
+            "density difference (docs/PHYSICS.md). Without it (Molteni-Colagrossi alone, as before "
+            "commit 098d383) the term diffused the hydrostatic gradient itself, one-sided at "
+            "the floor: 5.5%, 4.0% and 2.6% at dp = 0.01, 0.005 and 0.0025, and the column "
+            "sank into the floor within a few seconds (docs/PHYSICS.md).",
         ]
     seed = [x for x in r["runs"] if x["config"] == "water_seed"]
     symp = [x for x in r["runs"] if x["config"] == "water_symplectic"]
