@@ -17,7 +17,7 @@ from vesph.errors import SceneError
 from vesph.rigid import polyhedron_properties, solid_properties
 from vesph.scene import (Box, Sphere, Tetrahedron, builtin_scene_path, load_scene,
                          scene_from_dict)
-from vesph.simulation import Simulation
+from vesph.simulation import Simulation, floating_stick_warning
 
 
 def tank_scene(density: float, end_time: float = 2.0, **floating) -> dict:
@@ -221,6 +221,17 @@ def test_floating_scene_frames_record_the_bodies(tmp_path):
     assert ball["center"][2] < 0.32 and ball["velocity"][2] < 0  # falling
     assert math.isclose(sum(q * q for q in ball["rotation"]), 1.0, rel_tol=1e-6)
     assert (tmp_path / "frames" / "bodies_000002.vtp").exists()
+
+
+def test_stick_with_a_floating_obstacle_warns():
+    from vesph.errors import VesphWarning
+
+    d = tank_scene(500.0)
+    d["domain"]["stick"] = True
+    d["simulation"].update(integrator="euler", density_update="symplectic")
+    with pytest.warns(VesphWarning, match="does not feel that pull"):
+        Simulation(scene_from_dict(d), backend="cpu")
+    assert floating_stick_warning(scene_from_dict(tank_scene(500.0))) is None  # (no stick)
 
 
 def test_decomposed_run_refuses_floating():

@@ -318,13 +318,24 @@ def body_speed_warning(initial, scene: Scene | None) -> str | None:
             f"(coef_sound x its speed) to keep it near 1%")
 
 
+def floating_stick_warning(scene: Scene) -> str | None:
+    """A one-line warning when fluid sticks (domain.stick) with a floating obstacle in the
+    scene: the stuck fluid is held to the body, but the body does not feel that pull."""
+    index = [i for i, o in enumerate(scene.domain.obstacles) if o.floating is not None]
+    if not (scene.domain.stick and index):
+        return None
+    return (f"domain.stick with a floating obstacle (domain.obstacles.{index[0]}): fluid stuck "
+            "to it is held to it, but it does not feel that pull (pressure and viscosity "
+            "still move it)")
+
+
 def warn_initial_state(initial, scene: Scene | None = None) -> None:
     """Warns of a fixed step over the acoustic limit, of coarse float32 positions, of
-    stick without walls and (with the scene) of obstacles too thin for Adami's walls or
-    moving too fast for c0."""
+    stick without walls and (with the scene) of obstacles too thin for Adami's walls,
+    moving too fast for c0 or floating under fluid that sticks."""
     for msg in (fixed_step_warning(initial), precision_warning(initial),
                 stick_warning(initial), scene and thin_obstacle_warning(scene),
-                body_speed_warning(initial, scene)):
+                body_speed_warning(initial, scene), scene and floating_stick_warning(scene)):
         if msg is not None:
             warnings.warn(msg, VesphWarning, stacklevel=3)
 
