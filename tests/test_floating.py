@@ -239,3 +239,30 @@ def test_decomposed_run_refuses_floating():
 
     with pytest.raises(DistributedError, match="floats"):
         DistributedSimulation(scene_from_dict(tank_scene(500.0)), backend="cpu")
+
+
+def test_two_bodies_bounce_off_each_other():
+    """No gravity, no fluid near: two balls meet at 0.5 m/s each. The contact pushes them
+    apart without letting them through each other, and their momentum is kept (the pair's
+    forces are equal and opposite)."""
+    d = tank_scene(500.0)
+    d["simulation"].update(gravity=[0, 0, 0], end_time=0.5)
+    d["fluid"].update(hydrostatic_init=False, c0=10.0, shapes=[
+        {"type": "box", "min": [0.0, 0.0, 0.0], "max": [0.06, 0.06, 0.06]}])
+    d["domain"].update(walls=[], max=[0.6, 0.4, 0.4], obstacles=[
+        {"type": "sphere", "center": [0.2, 0.2, 0.2], "radius": 0.05,
+         "floating": {"density": 500.0, "velocity": [0.5, 0, 0]}},
+        {"type": "sphere", "center": [0.4, 0.2, 0.2], "radius": 0.05,
+         "floating": {"density": 500.0, "velocity": [-0.5, 0, 0]}}])
+    sim = quiet(d)
+    dp, body = sim.initial.dp, sim.boundary_bodies()
+    closest = np.inf
+    while sim.time < 0.4:
+        sim.step(10)
+        x = sim.boundary_positions()
+        a, b = x[body == 1].astype(np.float64), x[body == 2].astype(np.float64)
+        closest = min(closest, float(np.sqrt(((a[:, None] - b[None]) ** 2).sum(-1)).min()))
+    va, vb = (sim.floating_bodies()[k]["velocity"][0] for k in (0, 1))
+    assert va == pytest.approx(-vb, abs=1e-6)  # equal masses: the momentum stays 0
+    assert va < -0.05 and vb > 0.05  # they bounced (measured 0.092 m/s: the dashpot takes most)
+    assert 0.5 * dp < closest < dp
