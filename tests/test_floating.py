@@ -223,15 +223,29 @@ def test_floating_scene_frames_record_the_bodies(tmp_path):
     assert (tmp_path / "frames" / "bodies_000002.vtp").exists()
 
 
-def test_stick_with_a_floating_obstacle_warns():
+def test_fluid_does_not_stick_to_floating_obstacles():
+    """With domain.stick, a gel sticks to the walls but not to a floating board (the stuck
+    fluid's pull on it is not modelled; one-way, the floating scene with a sticky gel blew up
+    in 200 steps): the scene warns, no connection has a partner on the board, and the board
+    floats on steadily."""
     from vesph.errors import VesphWarning
 
     d = tank_scene(500.0)
     d["domain"]["stick"] = True
     d["simulation"].update(integrator="euler", density_update="symplectic")
-    with pytest.warns(VesphWarning, match="does not feel that pull"):
-        Simulation(scene_from_dict(d), backend="cpu")
+    d["fluid"].update(correction=0.3)
+    with pytest.warns(VesphWarning, match="does not stick to floating obstacles"):
+        sim = Simulation(scene_from_dict(d), backend="cpu")
     assert floating_stick_warning(scene_from_dict(tank_scene(500.0))) is None  # (no stick)
+    sim.step(200)
+    state = sim.save_state()
+    nf = sim.initial_fluid_count
+    partners = state["bpartner"].reshape(nf, -1)
+    used = np.arange(partners.shape[1])[None] < state["bcount"][:, None]
+    body = sim.boundary_bodies()[partners[used].astype(np.int64) - nf]
+    assert len(body) > 100 and (body == 0).all()  # stuck to the tank's walls only
+    assert float(np.abs(sim.velocities()).max()) < 0.5
+    assert abs(sim.floating_bodies()[0]["velocity"][2]) < 0.2
 
 
 def test_decomposed_run_refuses_floating():

@@ -320,13 +320,13 @@ def body_speed_warning(initial, scene: Scene | None) -> str | None:
 
 def floating_stick_warning(scene: Scene) -> str | None:
     """A one-line warning when fluid sticks (domain.stick) with a floating obstacle in the
-    scene: the stuck fluid is held to the body, but the body does not feel that pull."""
+    scene: the fluid does not stick to a floating obstacle (the stuck fluid's pull on it is
+    not modelled, and a one-way pull on a body the fluid pushes ran away)."""
     index = [i for i, o in enumerate(scene.domain.obstacles) if o.floating is not None]
     if not (scene.domain.stick and index):
         return None
-    return (f"domain.stick with a floating obstacle (domain.obstacles.{index[0]}): fluid stuck "
-            "to it is held to it, but it does not feel that pull (pressure and viscosity "
-            "still move it)")
+    return (f"domain.stick: fluid does not stick to floating obstacles (domain.obstacles."
+            f"{index[0]}), only to the walls and the fixed or moving obstacles")
 
 
 def warn_initial_state(initial, scene: Scene | None = None) -> None:

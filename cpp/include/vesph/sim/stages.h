@@ -388,10 +388,19 @@ VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, con
   if (s.pred_by_id) s.pred_by_id[id_i] = make_vec4(x_i + dt * vstar, pos_i.w);
 }
 
-// Stage 3b, stick on (seed Eq. 10): when more boundary particles are within the connection
-// radius of fluid particle i than at its last rebuild, connect it to them (the first
-// kMaxBoundaryConnections in neighbour order) at their current distance. The paper: "updated
-// to the point where the fluid has the highest number of boundary neighbour particles".
+// Fluid sticks to every wall but a floating body's: the stuck fluid's pull on a body is not
+// modelled, and a one-way pull on a body that the fluid also pushes drives it on and on
+// (the floating scene with a sticky gel blew up in 200 steps).
+VESPH_HD VESPH_INLINE bool sticks_to(const Vec4& pos_j, const StepViews& s) {
+  const int body = body_of(pos_j);
+  return body == 0 || !s.bodies || !s.bodies[body - 1].floating;
+}
+
+// Stage 3b, stick on (seed Eq. 10): when more boundary particles it sticks to (sticks_to)
+// are within the connection radius of fluid particle i than at its last rebuild, connect it
+// to them (the first kMaxBoundaryConnections in neighbour order) at their current distance.
+// The paper: "updated to the point where the fluid has the highest number of boundary
+// neighbour particles".
 VESPH_HD VESPH_INLINE void rebuild_boundary_connections(uint32_t i, const SphParams& p,
                                                         const StepGrids& grids,
                                                         const StepViews& s) {
@@ -400,13 +409,15 @@ VESPH_HD VESPH_INLINE void rebuild_boundary_connections(uint32_t i, const SphPar
   const uint32_t id_i = s.id[i];
   const float conn_r2 = p.connection_radius * p.connection_radius;
   uint32_t n_found = 0;
-  grids.boundary.for_each_neighbor(i, x_i, s.pos, conn_r2,
-                                   [&](uint32_t, const Vec4&, const Vec3&, float) { ++n_found; });
+  grids.boundary.for_each_neighbor(
+      i, x_i, s.pos, conn_r2,
+      [&](uint32_t, const Vec4& pos_j, const Vec3&, float) { n_found += sticks_to(pos_j, s); });
   if (n_found <= s.bconn.best[id_i]) return;
   uint32_t n = 0;
   grids.boundary.for_each_neighbor(i, x_i, s.pos, conn_r2,
-                                   [&](uint32_t j, const Vec4&, const Vec3&, float r2) {
-                                     if (n >= kMaxBoundaryConnections) return;
+                                   [&](uint32_t j, const Vec4& pos_j, const Vec3&, float r2) {
+                                     if (n >= kMaxBoundaryConnections || !sticks_to(pos_j, s))
+                                       return;
                                      const size_t slot = size_t(id_i) * kMaxBoundaryConnections + n;
                                      s.bconn.partner[slot] = s.id[j];
                                      s.bconn.rest[slot] = sqrtf(r2);
