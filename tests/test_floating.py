@@ -17,7 +17,7 @@ from vesph.errors import SceneError
 from vesph.rigid import polyhedron_properties, solid_properties
 from vesph.scene import (Box, Sphere, Tetrahedron, builtin_scene_path, load_scene,
                          scene_from_dict)
-from vesph.simulation import Simulation, floating_stick_warning
+from vesph.simulation import Simulation
 
 
 def tank_scene(density: float, end_time: float = 2.0, **floating) -> dict:
@@ -223,29 +223,85 @@ def test_floating_scene_frames_record_the_bodies(tmp_path):
     assert (tmp_path / "frames" / "bodies_000002.vtp").exists()
 
 
-def test_fluid_does_not_stick_to_floating_obstacles():
-    """With domain.stick, a gel sticks to the walls but not to a floating board (the stuck
-    fluid's pull on it is not modelled; one-way, the floating scene with a sticky gel blew up
-    in 200 steps): the scene warns, no connection has a partner on the board, and the board
-    floats on steadily."""
-    from vesph.errors import VesphWarning
-
+def test_fluid_sticks_to_floating_obstacles():
+    """With domain.stick, water of correction 0.3 sticks to the tank's walls and to the
+    floating board (its pull shared by the two, stuck_pull), and the board floats on
+    steadily: the floating scene under a gel stuck one-way blew up within 200 steps."""
     d = tank_scene(500.0)
     d["domain"]["stick"] = True
     d["simulation"].update(integrator="euler", density_update="symplectic")
     d["fluid"].update(correction=0.3)
-    with pytest.warns(VesphWarning, match="does not stick to floating obstacles"):
-        sim = Simulation(scene_from_dict(d), backend="cpu")
-    assert floating_stick_warning(scene_from_dict(tank_scene(500.0))) is None  # (no stick)
+    sim = quiet(d)
     sim.step(200)
     state = sim.save_state()
     nf = sim.initial_fluid_count
     partners = state["bpartner"].reshape(nf, -1)
     used = np.arange(partners.shape[1])[None] < state["bcount"][:, None]
     body = sim.boundary_bodies()[partners[used].astype(np.int64) - nf]
-    assert len(body) > 100 and (body == 0).all()  # stuck to the tank's walls only
+    assert (body == 0).sum() > 100 and (body == 1).sum() > 20  # walls and the board
     assert float(np.abs(sim.velocities()).max()) < 0.5
     assert abs(sim.floating_bodies()[0]["velocity"][2]) < 0.2
+
+
+def stuck_gel_scene(stick: bool) -> dict:
+    """No gravity, no walls: a heavy ball (2.6 kg) leaves a 0.58 kg gel slab that lies on it
+    at 0.5 m/s, spinning at 4 rad/s."""
+    return {"name": "pull",
+            "simulation": {"dp": 0.01, "end_time": 0.1, "output_interval": 0.0,
+                           "gravity": [0, 0, 0], "integrator": "euler",
+                           "density_update": "symplectic"},
+            "fluid": {"correction": 0.3, "xsph_eps": 0.0, "c0": 10.0,
+                      "shapes": [{"type": "box", "min": [0.24, 0.24, 0.35],
+                                  "max": [0.36, 0.36, 0.39]}]},
+            "domain": {"min": [0, 0, 0], "max": [0.6, 0.6, 0.6], "walls": [], "stick": stick,
+                       "obstacles": [{"type": "sphere", "center": [0.3, 0.3, 0.3],
+                                      "radius": 0.05, "floating": {
+                                          "density": 5000.0, "velocity": [0.0, 0.0, -0.5],
+                                          "angular_velocity": [0.0, 0.0, 4.0]}}]}}
+
+
+def test_stuck_gel_and_body_keep_their_momentum():
+    """A ball leaves the gel stuck to it. The stuck connections pull the gel after it and
+    the ball back (the pull's shares: stuck_pull; the ball's: stage 3c): the linear and
+    angular momentum of gel and ball together are kept, the gel follows the ball and turns
+    with it, and the ball slows. Without stick the ball leaves the gel behind."""
+    def run(stick: bool):
+        sim = quiet(stuck_gel_scene(stick))
+        m, numbers = sim.initial.mass, sim.initial.bodies[0]
+        mass, inertia = numbers[17], numbers[18]  # (a ball: I = inertia 1)
+
+        def momenta():
+            x, v = sim.positions().astype(np.float64), sim.velocities().astype(np.float64)
+            b = sim.floating_bodies()[0]
+            c, vb = np.array(b["center"]), np.array(b["velocity"])
+            linear = m * v.sum(axis=0) + mass * vb
+            angular = (m * np.cross(x, v).sum(axis=0) + mass * np.cross(c, vb)
+                       + inertia * np.array(b["angular_velocity"]))
+            return linear, angular
+
+        p0, l0 = momenta()
+        sim.advance_to(0.1)
+        p1, l1 = momenta()
+        return sim, (p0, l0), (p1, l1)
+
+    sim, (p0, l0), (p1, l1) = run(True)
+    np.testing.assert_allclose(p1, p0, atol=1e-5 * np.linalg.norm(p0))
+    # (The angular momentum to 1e-4: the gel's own connections and pressure lose about
+    # 1.3e-5 kg m^2/s of it over 0.1 s when it spins and moves alone, as it does here.)
+    np.testing.assert_allclose(l1, l0, atol=1e-4 * np.linalg.norm(l0))
+    ball = sim.floating_bodies()[0]
+    v, x = sim.velocities().astype(np.float64), sim.positions().astype(np.float64)
+    gel_vz = v[:, 2].mean()
+    assert gel_vz < -0.1  # the gel follows
+    assert -0.48 < ball["velocity"][2] < gel_vz + 0.1  # and the ball slows, pulling it
+    r = x[:, :2] - np.array(ball["center"][:2])
+    spin = ((r[:, 0] * v[:, 1] - r[:, 1] * v[:, 0]) / (r**2).sum(axis=1)).mean()
+    assert spin > 0.3  # the gel turns with the ball (it has no spin of its own)
+    assert ball["angular_velocity"][2] < 4.0
+
+    free, _, _ = run(False)
+    assert free.velocities()[:, 2].mean() > -0.1  # left behind (its pressure's suction)
+    assert free.floating_bodies()[0]["velocity"][2] == pytest.approx(-0.5, abs=0.01)
 
 
 def test_decomposed_run_refuses_floating():

@@ -318,24 +318,13 @@ def body_speed_warning(initial, scene: Scene | None) -> str | None:
             f"(coef_sound x its speed) to keep it near 1%")
 
 
-def floating_stick_warning(scene: Scene) -> str | None:
-    """A one-line warning when fluid sticks (domain.stick) with a floating obstacle in the
-    scene: the fluid does not stick to a floating obstacle (the stuck fluid's pull on it is
-    not modelled, and a one-way pull on a body the fluid pushes ran away)."""
-    index = [i for i, o in enumerate(scene.domain.obstacles) if o.floating is not None]
-    if not (scene.domain.stick and index):
-        return None
-    return (f"domain.stick: fluid does not stick to floating obstacles (domain.obstacles."
-            f"{index[0]}), only to the walls and the fixed or moving obstacles")
-
-
 def warn_initial_state(initial, scene: Scene | None = None) -> None:
     """Warns of a fixed step over the acoustic limit, of coarse float32 positions, of
-    stick without walls and (with the scene) of obstacles too thin for Adami's walls,
-    moving too fast for c0 or floating under fluid that sticks."""
+    stick without walls and (with the scene) of obstacles too thin for Adami's walls or
+    moving too fast for c0."""
     for msg in (fixed_step_warning(initial), precision_warning(initial),
                 stick_warning(initial), scene and thin_obstacle_warning(scene),
-                body_speed_warning(initial, scene), scene and floating_stick_warning(scene)):
+                body_speed_warning(initial, scene)):
         if msg is not None:
             warnings.warn(msg, VesphWarning, stacklevel=3)
 

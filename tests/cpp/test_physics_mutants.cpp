@@ -25,6 +25,7 @@
 #include "vesph/physics/xsph.h"
 #include "vesph/sim/backend.h"
 #include "vesph/sim/setup.h"
+#include "vesph/sim/stages.h"
 #include "water_params.h"
 
 using namespace vesph;
@@ -1251,4 +1252,152 @@ TEST(BodyMotion, FloatingTorqueSpinsItUp) {
   EXPECT_NEAR(m.w[2], 1.0 * 0.1 / 4.0, 1e-8);  // (the load's lever arm in float)
   EXPECT_NEAR(m.alpha.z, 0.25f, 1e-6);
   EXPECT_EQ(norm(vec3_of(m.v)), 0.0f);
+}
+
+// A body tumbled into a general pose: the inverse inertia in the world frame inverts
+// R I0 R^T, and a stuck pull's impulse J at an offset r changes its velocity by J / M, its
+// angular velocity by I^-1 (r x J), and the pose they move it to over the step.
+TEST(BodyMotion, StuckImpulseMovesAndTurnsTheBody) {
+  BodyMotion m = floating_body(1.0, 2.0, 4.0);
+  m.w[0] = 0.7;
+  m.w[1] = -0.4;
+  m.w[2] = 1.1;
+  for (int k = 0; k < 300; ++k) advance_floating(&m, BodyLoad{}, Vec3{0.0f, 0.0f, 0.0f}, 1e-2);
+  double I[3][3];
+  world_inertia(m, I);
+  const float* s = m.inv_inertia;
+  const double inv[3][3] = {{s[0], s[3], s[4]}, {s[3], s[1], s[5]}, {s[4], s[5], s[2]}};
+  for (int r = 0; r < 3; ++r)
+    for (int c = 0; c < 3; ++c)
+      EXPECT_NEAR(I[r][0] * inv[0][c] + I[r][1] * inv[1][c] + I[r][2] * inv[2][c],
+                  r == c ? 1.0 : 0.0, 1e-6);
+  EXPECT_GT(std::fabs(I[0][1]) + std::fabs(I[0][2]) + std::fabs(I[1][2]), 0.1);  // (turned)
+  for (int a = 0; a < 3; ++a)
+    EXPECT_FLOAT_EQ((&m.pull_center.x)[a], (&m.center.x)[a] + float(m.d[a]));
+
+  const BodyMotion before = m;
+  const Vec3 r{0.3f, -0.1f, 0.2f}, J{0.5f, 1.0f, -0.25f};
+  BodyLoad pull;
+  add_body_load(&pull, m.pull_center + r, m.pull_center, J);
+  const double dt = 1e-3;
+  apply_stuck_impulse(&m, pull, dt);
+  for (int a = 0; a < 3; ++a) {
+    const double j = (&J.x)[a];
+    EXPECT_NEAR(m.v[a] - before.v[a], j / 2.0, 1e-12);
+    EXPECT_NEAR(m.d[a] - before.d[a], j / 2.0 * dt, 1e-14);
+    EXPECT_NEAR((&m.a.x)[a] - (&before.a.x)[a], j / 2.0 / dt, 1e-2);
+  }
+  // I dw = r x J.
+  const double dw[3] = {m.w[0] - before.w[0], m.w[1] - before.w[1], m.w[2] - before.w[2]};
+  const Vec3 h = cross(r, J);
+  for (int a = 0; a < 3; ++a)
+    EXPECT_NEAR(I[a][0] * dw[0] + I[a][1] * dw[1] + I[a][2] * dw[2], (&h.x)[a], 1e-5);
+  // The pose turned by dw dt on top of the step's turn: q = exp(dw dt / 2) q_before.
+  float q[4] = {before.q[0], before.q[1], before.q[2], before.q[3]};
+  turn_quaternion(q, dw, dt);
+  for (int a = 0; a < 4; ++a) EXPECT_FLOAT_EQ(m.q[a], q[a]);
+  EXPECT_GT(std::fabs(m.q[0] - before.q[0]) + std::fabs(m.q[3] - before.q[3]), 1e-6f);
+
+  // A body that does not rotate takes the momentum and not the moment.
+  BodyMotion held = floating_body(1.0, 2.0, 4.0);
+  held.rotates = 0;
+  advance_floating(&held, BodyLoad{}, Vec3{0.0f, 0.0f, 0.0f}, dt);
+  EXPECT_EQ(held.inv_inertia[0], 0.0f);
+  apply_stuck_impulse(&held, pull, dt);
+  EXPECT_NEAR(held.v[1], 0.5, 1e-12);
+  EXPECT_EQ(held.w[0] + held.w[1] + held.w[2], 0.0);
+  EXPECT_EQ(held.q[0], 1.0f);
+}
+
+// A fluid particle stuck to a floating body's particle: it takes C / (1 + m w) of the
+// connection's correction C, the body the opposite momentum (stuck_momenta), and after both
+// (apply_stuck_impulse) their relative velocity along the connection changed by exactly C,
+// as with a wall that does not move, which takes none.
+TEST(Stick, FloatingBodyTakesItsShareOfAStuckConnection) {
+  SphParams p = water(0.01f);
+  p.mass = 0.4f;  // a heavy particle against the body's 2 kg: a share well below 1
+  p.materials[0].correction = 0.4f;
+  p.stick = 1;
+  BodyMotion body = floating_body(1.0, 2.0, 4.0);
+  body.w[0] = 0.5;
+  body.w[2] = 1.5;
+  for (int k = 0; k < 100; ++k) advance_floating(&body, BodyLoad{}, Vec3{0.0f, 0.0f, 0.0f}, 1e-2);
+  body.stuck = 1.0f;
+  BodyMotion bodies[1] = {body};
+  const float dt = 1e-3f;
+  // Sorted index 0: the body's particle (id 1), 1: a static wall's (id 2), 2: the fluid (id 0).
+  const Vec3 r{0.2f, -0.15f, 0.1f};
+  const Vec3 x_k = body.pull_center + r;
+  Vec4 pos[3] = {make_vec4(x_k, body_tag(1)), make_vec4(x_k, body_tag(0)),
+                 make_vec4(x_k + Vec3{0.012f, 0.004f, -0.003f}, 0.0f)};
+  Vec4 vstar[3] = {make_vec4(Vec3{0.1f, 0.0f, -0.05f}, 1000.0f), Vec4{0.0f, 0.0f, 0.0f, 1000.0f},
+                   make_vec4(Vec3{0.3f, 0.2f, 0.1f}, 1000.0f)};
+  uint32_t ids[3] = {1, 2, 0};
+  int32_t index_of_id[3] = {2, 0, 1};
+  uint32_t partner[kMaxBoundaryConnections] = {1, 2};
+  float rest[kMaxBoundaryConnections] = {0.005f, 0.005f};
+  uint8_t count[1] = {2};
+  uint16_t best[1] = {2};
+  StepViews s{};
+  s.n_total = 3;
+  s.n_boundary = 2;
+  s.n_active = 3;
+  s.pos = pos;
+  s.vstar = vstar;
+  s.id = ids;
+  s.index_of_id = index_of_id;
+  s.bodies = bodies;
+  s.bconn = BoundaryConnectionView{partner, rest, count, best};
+
+  const Vec3 pred_i = xyz(pos[2]) + dt * xyz(vstar[2]);
+  const Vec3 pred_k = x_k + dt * xyz(vstar[0]);
+  const Vec3 C = connection_correction(pred_i - pred_k, rest[0], 0.4f, 1.0f / dt);
+  ASSERT_GT(norm(C), 1.0f);
+  EXPECT_EQ(norm(stuck_pull(p, s, 1, 1, pred_i, 0.4f, dt) -
+                 connection_correction(pred_i - xyz(pos[1]), rest[1], 0.4f, 1.0f / dt)),
+            0.0f);  // the static wall: all of it
+  const Vec3 dv = stuck_pull(p, s, 0, 0, pred_i, 0.4f, dt);
+  // w = 1/M + (r' x n) . I^-1 (r' x n), in double from the world inertia.
+  const Vec3 n = (pred_i - pred_k) * (1.0f / norm(pred_i - pred_k));
+  const Vec3 u = cross(pred_k - body.pull_center, n);
+  double I[3][3];
+  world_inertia(body, I);
+  const double ud[3] = {u.x, u.y, u.z};
+  // Solve I y = u (Cramer), then w = 1/M + u . y.
+  auto det3 = [](const double a[3][3]) {
+    return a[0][0] * (a[1][1] * a[2][2] - a[1][2] * a[2][1]) -
+           a[0][1] * (a[1][0] * a[2][2] - a[1][2] * a[2][0]) +
+           a[0][2] * (a[1][0] * a[2][1] - a[1][1] * a[2][0]);
+  };
+  double w = 1.0 / body.mass;
+  for (int c = 0; c < 3; ++c) {
+    double M[3][3];
+    for (int a = 0; a < 3; ++a)
+      for (int b = 0; b < 3; ++b) M[a][b] = b == c ? ud[a] : I[a][b];
+    w += ud[c] * det3(M) / det3(I);
+  }
+  const double share = 1.0 / (1.0 + double(p.mass) * w);
+  EXPECT_LT(share, 0.9);
+  for (int a = 0; a < 3; ++a) EXPECT_NEAR((&dv.x)[a], (&C.x)[a] * share, 2e-5 * norm(C));
+
+  // The body's momentum and moment from it, at the step's end; then the relative velocity.
+  int visits = 0;
+  BodyLoad pull;
+  stuck_momenta(2, p, s, dt, [&](int b, const Vec3& j, const Vec3& hm) {
+    EXPECT_EQ(b, 1);
+    ++visits;
+    for (int a = 0; a < 3; ++a) {
+      EXPECT_FLOAT_EQ((&j.x)[a], -p.mass * (&dv.x)[a]);
+      pull.f[a] += (&j.x)[a];
+      pull.t[a] += (&hm.x)[a];
+    }
+  });
+  EXPECT_EQ(visits, 1);  // (the static wall's connection is not the body's)
+  BodyMotion moved = body;
+  apply_stuck_impulse(&moved, pull, dt);
+  const Vec3 rk = pred_k - body.pull_center;
+  const Vec3 dv_k =
+      vec3_of(moved.v) - vec3_of(body.v) + cross(vec3_of(moved.w) - vec3_of(body.w), rk);
+  EXPECT_NEAR(dot(dv - dv_k, n), dot(C, n), 2e-4f * norm(C));
+  EXPECT_GT(norm(dv_k), 0.05f * norm(C));
 }

@@ -433,6 +433,29 @@ class CpuBackend final : public Backend {
       if (init_.bodies[b].floating) advance_floating(&init_.bodies[b], loads[b], p.gravity, dt);
   }
 
+  // Stage 3c (stick on): each floating body's stuck connections counted (their shares in
+  // stuck_pull), then the momentum they take from the fluid this step summed in the sorted
+  // order and given to the body (apply_stuck_impulse), before stage 4-5 places its
+  // particles.
+  void pull_floating_bodies(const SphParams& p, const StepViews& v, float dt) {
+    std::vector<uint32_t> count(init_.bodies.size(), 0);
+    for (uint32_t i = v.n_boundary; i < v.n_active; ++i)
+      for_each_floating_stuck(i, v, [&](int body, size_t, uint32_t) { ++count[body - 1]; });
+    for (size_t b = 0; b < count.size(); ++b) init_.bodies[b].stuck = float(count[b]);
+    std::vector<BodyLoad> pull(init_.bodies.size());
+    for (uint32_t i = v.n_boundary; i < v.n_active; ++i)
+      stuck_momenta(i, p, v, dt, [&](int body, const Vec3& j, const Vec3& h) {
+        BodyLoad& l = pull[body - 1];
+        const double jd[3] = {j.x, j.y, j.z}, hd[3] = {h.x, h.y, h.z};
+        for (int a = 0; a < 3; ++a) {
+          l.f[a] += jd[a];
+          l.t[a] += hd[a];
+        }
+      });
+    for (size_t b = 0; b < count.size(); ++b)
+      if (count[b] > 0) apply_stuck_impulse(&init_.bodies[b], pull[b], st_.dt);
+  }
+
   // The moving particles' order (moving_sort.h) from the state's, at the start and after a
   // load_state.
   void start_moving_order() {
@@ -581,6 +604,7 @@ class CpuBackend final : public Backend {
     clock_.lap(StageClock::kSweep1);
     if (p.stick) {
       parallel_for(threads_, n, [&](uint32_t i) { rebuild_boundary_connections(i, p, grids, v); });
+      if (floating_) pull_floating_bodies(p, v, dt);  // 3c. the stuck fluid's pull
       clock_.lap(StageClock::kStick);
     }
     float min_bound = std::numeric_limits<float>::max();

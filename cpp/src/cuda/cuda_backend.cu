@@ -103,6 +103,16 @@ __global__ void __launch_bounds__(kBlock)
   }
 }
 
+// Stage 3c's sums per body (stuck_sums_): the stuck connections' count, then the momentum
+// and its moment the body takes from them, each divided by the fluid particle's mass (m/s,
+// m^2/s) in 64-bit fixed point (2^-40: 9e-13 m/s, up to 8e6 m/s), which integer atomics
+// add in any order to the same sum.
+constexpr int kStuckSums = 7;
+constexpr double kStuckFixed = 1099511627776.0;  // 2^40
+__device__ __forceinline__ unsigned long long stuck_fixed(float x, float mass) {
+  return static_cast<unsigned long long>(llrint(double(x) / mass * kStuckFixed));
+}
+
 __global__ void set_stop_kernel(DeviceControl* ctrl, double t_stop) { ctrl->t_stop = t_stop; }
 __global__ void set_dt_kernel(DeviceControl* ctrl, double dt) { ctrl->dt = dt; }
 
@@ -580,6 +590,7 @@ class CudaBackend final : public Backend {
         rebuild_boundary_connections(i, p, grids, s);
       });
       VESPH_CUDA_CHECK(cudaGetLastError());
+      if (floating_ && moving) enqueue_stuck_pull(n, ctrl, p, v, n_active_ptr);
     }
     size_t tb = temp_bytes_;
     VESPH_CUDA_CHECK(
@@ -620,6 +631,54 @@ class CudaBackend final : public Backend {
   }
 
   // (Public only for nvcc's extended lambdas, as enqueue_step_with.)
+  // Stage 3c (stick on, floating bodies; the CPU's pull_floating_bodies): each body's stuck
+  // connections counted (their shares in stuck_pull), then the momentum and moment they
+  // take from the fluid this step summed (kStuckSums) and given to the body
+  // (apply_stuck_impulse), before stage 4-5 places its particles.
+  void enqueue_stuck_pull(uint32_t n, const DeviceControl* ctrl, const SphParams& p,
+                          const StepViews& v, const uint32_t* n_active_ptr) {
+    long long* sums = stuck_sums_.data();
+    unsigned long long* usums = reinterpret_cast<unsigned long long*>(sums);
+    BodyMotion* bodies = bodies_.data();
+    const uint32_t n_bodies = static_cast<uint32_t>(init_.bodies.size());
+    VESPH_CUDA_CHECK(cudaMemsetAsync(sums, 0, stuck_sums_.bytes(), stream_));
+    stage_kernel<<<grid_blocks(n), kBlock, 0, stream_>>>(n, ctrl, [=] __device__(uint32_t i) {
+      StepViews s = v;
+      s.n_active = *n_active_ptr;
+      for_each_floating_stuck(i, s, [&](int body, size_t, uint32_t) {
+        atomicAdd(usums + kStuckSums * (body - 1), 1ull);
+      });
+    });
+    VESPH_CUDA_CHECK(cudaGetLastError());
+    stage_kernel<<<1, kBlock, 0, stream_>>>(n_bodies, ctrl, [=] __device__(uint32_t b) {
+      bodies[b].stuck = static_cast<float>(sums[kStuckSums * b]);
+    });
+    VESPH_CUDA_CHECK(cudaGetLastError());
+    stage_kernel<<<grid_blocks(n), kBlock, 0, stream_>>>(n, ctrl, [=] __device__(uint32_t i) {
+      StepViews s = v;
+      s.n_active = *n_active_ptr;
+      stuck_momenta(i, p, s, static_cast<float>(ctrl->dt),
+                    [&](int body, const Vec3& j, const Vec3& h) {
+                      unsigned long long* out = usums + kStuckSums * (body - 1) + 1;
+                      const float q[6] = {j.x, j.y, j.z, h.x, h.y, h.z};
+                      for (int a = 0; a < 6; ++a) atomicAdd(out + a, stuck_fixed(q[a], p.mass));
+                    });
+    });
+    VESPH_CUDA_CHECK(cudaGetLastError());
+    stage_kernel<<<1, kBlock, 0, stream_>>>(n_bodies, ctrl, [=] __device__(uint32_t b) {
+      const long long* sb = sums + kStuckSums * b;
+      if (sb[0] == 0) return;
+      BodyLoad pull;
+      const double unit = double(p.mass) / kStuckFixed;
+      for (int a = 0; a < 3; ++a) {
+        pull.f[a] = double(sb[1 + a]) * unit;
+        pull.t[a] = double(sb[4 + a]) * unit;
+      }
+      apply_stuck_impulse(&bodies[b], pull, ctrl->dt);
+    });
+    VESPH_CUDA_CHECK(cudaGetLastError());
+  }
+
   // start[c] = base + the first index of the sorted keys[0, n) with key >= c, for c in
   // [0, n_cells + 1]: each run's first index scattered to its cell (first_, else base + n),
   // then a suffix minimum (CUB's scan, reversed) fills the empty cells. A binary search per
@@ -760,6 +819,7 @@ class CudaBackend final : public Backend {
       alloc(cell_boxes_, init_.bodies.size());
     }
     floating_ = any_floating(init_.bodies);
+    if (floating_ && init_.params.stick) alloc(stuck_sums_, kStuckSums * init_.bodies.size());
     alloc(min_bound_, 1);
     alloc(ctrl_, 1);
     alloc(conn_partner_, init_.conn_partner.size());
@@ -881,6 +941,7 @@ class CudaBackend final : public Backend {
   DeviceBuffer<BodyMotion> bodies_;  // (a floating body's state advances in it)
   bool floating_ = false;
   DeviceBuffer<Vec4> floating_force_, floating_where_;  // stage 1c, by moving particle
+  DeviceBuffer<long long> stuck_sums_;                  // stage 3c, kStuckSums per body
   DeviceBuffer<Vec4> body_ref_;
   DeviceBuffer<int32_t> index_of_id_, wanted_;
   DeviceBuffer<uint8_t> free_slots_, near_connected_, boundary_near_;

@@ -76,6 +76,14 @@ struct BodyMotion {
   double w[3] = {};
   Vec3 a{};
   Vec3 alpha{};
+  // Fluid stuck to it (stick on; derived each step, not state): the step's count of stuck
+  // connections to its particles; its inverse inertia in the world frame (xx yy zz xy xz
+  // yz, 1 / (kg m^2); 0 when it does not rotate) and its centre, both at the step's end
+  // pose before the stuck fluid's pull moves it, which the connections' shares and the
+  // pull's moment are taken with (advance_floating sets them).
+  float stuck = 0.0f;
+  float inv_inertia[6] = {};
+  Vec3 pull_center{};
   BodyKey keys[kMaxBodyKeys];
 };
 
@@ -309,6 +317,65 @@ VESPH_HD VESPH_INLINE void add_body_load(BodyLoad* load, const Vec3& x, const Ve
   load->t[2] += r[0] * fd[1] - r[1] * fd[0];
 }
 
+// Its inertia about its centre in the world frame now, I = R I_0 R^T (R from q).
+VESPH_HD VESPH_INLINE void world_inertia(const BodyMotion& m, double I[3][3]) {
+  const double qw = m.q[0], qx = m.q[1], qy = m.q[2], qz = m.q[3];
+  const double R[3][3] = {
+      {1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)},
+      {2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)},
+      {2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)}};
+  const double* c = m.inertia;
+  const double I0[3][3] = {{c[0], c[3], c[4]}, {c[3], c[1], c[5]}, {c[4], c[5], c[2]}};
+  double RI[3][3];
+  for (int r = 0; r < 3; ++r)
+    for (int s = 0; s < 3; ++s)
+      RI[r][s] = R[r][0] * I0[0][s] + R[r][1] * I0[1][s] + R[r][2] * I0[2][s];
+  for (int r = 0; r < 3; ++r)
+    for (int s = 0; s < 3; ++s)
+      I[r][s] = RI[r][0] * R[s][0] + RI[r][1] * R[s][1] + RI[r][2] * R[s][2];
+}
+
+// q <- (cos(|w| dt / 2), sin(|w| dt / 2) w / |w|) q, normalised: the turn by w over dt.
+VESPH_HD VESPH_INLINE void turn_quaternion(float q[4], const double w[3], double dt) {
+  const double wn = sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]);
+  if (!(wn > 0.0)) return;
+  const double qw = q[0], qx = q[1], qy = q[2], qz = q[3];
+  const double half = 0.5 * wn * dt, s = sin(half) / wn;
+  const double pw = cos(half), px = w[0] * s, py = w[1] * s, pz = w[2] * s;
+  const double n[4] = {pw * qw - px * qx - py * qy - pz * qz, pw * qx + px * qw + py * qz - pz * qy,
+                       pw * qy - px * qz + py * qw + pz * qx,
+                       pw * qz + px * qy - py * qx + pz * qw};
+  const double len = sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2] + n[3] * n[3]);
+  for (int k = 0; k < 4; ++k) q[k] = float(n[k] / len);
+}
+
+// m->inv_inertia from its pose now: I^-1 = adj(I) / det(I) (I symmetric positive
+// definite); 0 for a body that does not rotate.
+VESPH_HD VESPH_INLINE void set_world_inverse_inertia(BodyMotion* m) {
+  if (!m->rotates) {
+    for (int k = 0; k < 6; ++k) m->inv_inertia[k] = 0.0f;
+    return;
+  }
+  double I[3][3];
+  world_inertia(*m, I);
+  const double a00 = I[1][1] * I[2][2] - I[1][2] * I[2][1];
+  const double a11 = I[0][0] * I[2][2] - I[0][2] * I[2][0];
+  const double a22 = I[0][0] * I[1][1] - I[0][1] * I[1][0];
+  const double a01 = I[0][2] * I[2][1] - I[0][1] * I[2][2];
+  const double a02 = I[0][1] * I[1][2] - I[0][2] * I[1][1];
+  const double a12 = I[0][2] * I[1][0] - I[0][0] * I[1][2];
+  const double det = I[0][0] * a00 + I[0][1] * (I[1][2] * I[2][0] - I[1][0] * I[2][2]) +
+                     I[0][2] * (I[1][0] * I[2][1] - I[1][1] * I[2][0]);
+  const double adj[6] = {a00, a11, a22, a01, a02, a12};
+  for (int k = 0; k < 6; ++k) m->inv_inertia[k] = float(adj[k] / det);
+}
+
+// The symmetric matrix s (xx yy zz xy xz yz) times x.
+VESPH_HD VESPH_INLINE Vec3 symmetric_times(const float s[6], const Vec3& x) {
+  return Vec3{s[0] * x.x + s[3] * x.y + s[4] * x.z, s[3] * x.x + s[1] * x.y + s[5] * x.z,
+              s[4] * x.x + s[5] * x.y + s[2] * x.z};
+}
+
 // One step dt of a floating body under its load and gravity g, symplectic Euler as the
 // fluid's step (velocities from the forces at the step's start, then the pose from the new
 // velocities):
@@ -326,22 +393,10 @@ VESPH_HD VESPH_INLINE void advance_floating(BodyMotion* m, const BodyLoad& load,
     m->d[k] += m->v[k] * dt;
   }
   m->a = vec3_of(a);
+  m->pull_center = floating_center(*m);
   if (!m->rotates) return;
-  // R from q, I = R I0 R^T.
-  const double qw = m->q[0], qx = m->q[1], qy = m->q[2], qz = m->q[3];
-  const double R[3][3] = {
-      {1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)},
-      {2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)},
-      {2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)}};
-  const double* c = m->inertia;
-  const double I0[3][3] = {{c[0], c[3], c[4]}, {c[3], c[1], c[5]}, {c[4], c[5], c[2]}};
-  double RI[3][3], I[3][3];
-  for (int r = 0; r < 3; ++r)
-    for (int s = 0; s < 3; ++s)
-      RI[r][s] = R[r][0] * I0[0][s] + R[r][1] * I0[1][s] + R[r][2] * I0[2][s];
-  for (int r = 0; r < 3; ++r)
-    for (int s = 0; s < 3; ++s)
-      I[r][s] = RI[r][0] * R[s][0] + RI[r][1] * R[s][1] + RI[r][2] * R[s][2];
+  double I[3][3];
+  world_inertia(*m, I);
   double* w = m->w;
   double L[3], rhs[3];
   for (int r = 0; r < 3; ++r) L[r] = I[r][0] * w[0] + I[r][1] * w[1] + I[r][2] * w[2];
@@ -364,16 +419,31 @@ VESPH_HD VESPH_INLINE void advance_floating(BodyMotion* m, const BodyLoad& load,
     w[k] += al[k] * dt;
   }
   m->alpha = vec3_of(al);
-  // q <- (cos(|w| dt / 2), sin(|w| dt / 2) w / |w|) q.
-  const double wn = sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]);
-  if (wn > 0.0) {
-    const double half = 0.5 * wn * dt, s = sin(half) / wn;
-    const double pw = cos(half), px = w[0] * s, py = w[1] * s, pz = w[2] * s;
-    double n[4] = {pw * qw - px * qx - py * qy - pz * qz, pw * qx + px * qw + py * qz - pz * qy,
-                   pw * qy - px * qz + py * qw + pz * qx, pw * qz + px * qy - py * qx + pz * qw};
-    const double len = sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2] + n[3] * n[3]);
-    for (int k = 0; k < 4; ++k) m->q[k] = float(n[k] / len);
+  turn_quaternion(m->q, w, dt);
+  set_world_inverse_inertia(m);
+}
+
+// Stage 5b (stick on): the pull of the fluid stuck to a floating body over the step, the
+// momentum J its stuck connections took from the fluid particles (impulse.f) and its
+// moment H about the centre (impulse.t), given to the body at the step's end: to its
+// velocities and to the pose they move it to over this step,
+//   dv = J / M,    v += dv,  d += dv dt,  a += dv / dt
+//   dw = I^-1 H,   w += dw,  q <- exp(dw dt / 2) q,  alpha += dw / dt
+// (I^-1 at the step's end pose, as the connections' shares were computed with).
+VESPH_HD VESPH_INLINE void apply_stuck_impulse(BodyMotion* m, const BodyLoad& impulse, double dt) {
+  double dv[3];
+  for (int k = 0; k < 3; ++k) {
+    dv[k] = impulse.f[k] / m->mass;
+    m->v[k] += dv[k];
+    m->d[k] += dv[k] * dt;
   }
+  m->a += vec3_of(dv) * float(1.0 / dt);
+  if (!m->rotates) return;
+  const Vec3 dw = symmetric_times(m->inv_inertia, vec3_of(impulse.t));
+  const double dwd[3] = {dw.x, dw.y, dw.z};
+  for (int k = 0; k < 3; ++k) m->w[k] += dwd[k];
+  m->alpha += dw * float(1.0 / dt);
+  turn_quaternion(m->q, dwd, dt);
 }
 
 // A floating body's state into / from kFloatingStateSize numbers.

@@ -388,17 +388,9 @@ VESPH_HD VESPH_INLINE void interact_particle(uint32_t i, const SphParams& p, con
   if (s.pred_by_id) s.pred_by_id[id_i] = make_vec4(x_i + dt * vstar, pos_i.w);
 }
 
-// Fluid sticks to every wall but a floating body's: the stuck fluid's pull on a body is not
-// modelled, and a one-way pull on a body that the fluid also pushes drives it on and on
-// (the floating scene with a sticky gel blew up in 200 steps).
-VESPH_HD VESPH_INLINE bool sticks_to(const Vec4& pos_j, const StepViews& s) {
-  const int body = body_of(pos_j);
-  return body == 0 || !s.bodies || !s.bodies[body - 1].floating;
-}
-
-// Stage 3b, stick on (seed Eq. 10): when more boundary particles it sticks to (sticks_to)
-// are within the connection radius of fluid particle i than at its last rebuild, connect it
-// to them (the first kMaxBoundaryConnections in neighbour order) at their current distance.
+// Stage 3b, stick on (seed Eq. 10): when more boundary particles are within the
+// connection radius of fluid particle i than at its last rebuild, connect it to them (the
+// first kMaxBoundaryConnections in neighbour order) at their current distance.
 // The paper: "updated to the point where the fluid has the highest number of boundary
 // neighbour particles".
 VESPH_HD VESPH_INLINE void rebuild_boundary_connections(uint32_t i, const SphParams& p,
@@ -409,15 +401,13 @@ VESPH_HD VESPH_INLINE void rebuild_boundary_connections(uint32_t i, const SphPar
   const uint32_t id_i = s.id[i];
   const float conn_r2 = p.connection_radius * p.connection_radius;
   uint32_t n_found = 0;
-  grids.boundary.for_each_neighbor(
-      i, x_i, s.pos, conn_r2,
-      [&](uint32_t, const Vec4& pos_j, const Vec3&, float) { n_found += sticks_to(pos_j, s); });
+  grids.boundary.for_each_neighbor(i, x_i, s.pos, conn_r2,
+                                   [&](uint32_t, const Vec4&, const Vec3&, float) { ++n_found; });
   if (n_found <= s.bconn.best[id_i]) return;
   uint32_t n = 0;
   grids.boundary.for_each_neighbor(i, x_i, s.pos, conn_r2,
-                                   [&](uint32_t j, const Vec4& pos_j, const Vec3&, float r2) {
-                                     if (n >= kMaxBoundaryConnections || !sticks_to(pos_j, s))
-                                       return;
+                                   [&](uint32_t j, const Vec4&, const Vec3&, float r2) {
+                                     if (n >= kMaxBoundaryConnections) return;
                                      const size_t slot = size_t(id_i) * kMaxBoundaryConnections + n;
                                      s.bconn.partner[slot] = s.id[j];
                                      s.bconn.rest[slot] = sqrtf(r2);
@@ -425,6 +415,77 @@ VESPH_HD VESPH_INLINE void rebuild_boundary_connections(uint32_t i, const SphPar
                                    });
   s.bconn.count[id_i] = static_cast<uint8_t>(n);
   s.bconn.best[id_i] = static_cast<uint16_t>(n_found > 65535u ? 65535u : n_found);
+}
+
+// The floating body (1..) whose particle is a fluid particle's stuck partner, or 0 (a
+// static wall, a moving obstacle).
+VESPH_HD VESPH_INLINE int floating_body_of(const Vec4& pos_k, const StepViews& s) {
+  const int body = body_of(pos_k);
+  return body > 0 && s.bodies && s.bodies[body - 1].floating ? body : 0;
+}
+
+// The velocity change of fluid particle i (predicted position pred_i, coefficient c_i)
+// from its stuck connection in `slot` to wall particle k (sorted index; seed Eq. 10 with
+// the wall's predicted position x_k + dt v_k). A static or moving wall has infinite mass
+// and takes none of the correction C (factor 1, c_k = c_i). A floating body takes its
+// position-based share: the fluid particle's
+//   dv_i = C / (1 + m N w_k),  w_k = 1/M + (r x n) . I^-1 (r x n)
+// with m the fluid particle's mass, M and I^-1 the body's (world frame), r from its centre
+// to the wall particle, n the connection's direction and N the body's stuck connections
+// this step; the body takes the opposite momentum (stage 3c). One connection alone closes
+// C (both ends' velocities change by the pair's share); the body's N connections, in one
+// pass, close at most C together where they all pull one way, and never overshoot.
+VESPH_HD VESPH_INLINE Vec3 stuck_pull(const SphParams& p, const StepViews& s, size_t slot,
+                                      uint32_t k, const Vec3& pred_i, float c_i, float dt,
+                                      Vec3* pred_k_out = nullptr) {
+  const Vec4 pos_k = s.pos[k];
+  const Vec3 pred_k = xyz(pos_k) + dt * xyz(s.vstar[k]);
+  if (pred_k_out) *pred_k_out = pred_k;
+  const Vec3 p_ik = pred_i - pred_k;
+  const Vec3 dv = connection_correction(p_ik, s.bconn.rest[slot], c_i, 1.0f / dt);
+  const int body = floating_body_of(pos_k, s);
+  if (body == 0) return dv;
+  const BodyMotion& m = s.bodies[body - 1];
+  const float d = norm(p_ik);
+  float w = float(1.0 / m.mass);
+  if (d > 0.0f) {
+    const Vec3 u = cross(pred_k - m.pull_center, p_ik * (1.0f / d));
+    w += dot(u, symmetric_times(m.inv_inertia, u));
+  }
+  return dv * (1.0f / (1.0f + p.mass * m.stuck * w));
+}
+
+// fn(body, slot, k) for each of fluid particle i's stuck connections to a floating body
+// (body 1.., k the wall particle's sorted index).
+template <class Fn>
+VESPH_HD VESPH_INLINE void for_each_floating_stuck(uint32_t i, const StepViews& s, Fn&& fn) {
+  if (i < s.n_boundary || i >= s.n_active) return;
+  const uint32_t id_i = s.id[i];
+  const uint32_t n_b = s.bconn.count[id_i];
+  for (uint32_t c = 0; c < n_b; ++c) {
+    const size_t slot = size_t(id_i) * kMaxBoundaryConnections + c;
+    const uint32_t k = static_cast<uint32_t>(s.index_of_id[s.bconn.partner[slot]]);
+    const int body = floating_body_of(s.pos[k], s);
+    if (body > 0) fn(body, slot, k);
+  }
+}
+
+// Stage 3c: fn(body, j, h) for each of fluid particle i's stuck connections to a floating
+// body: the momentum j = -m dv_i the body takes from it (stuck_pull, with i's predicted
+// position and coefficient as stage 4-5 computes them) and its moment h = (x_k - c) x j
+// about the body's centre, x_k the wall particle's predicted position.
+template <class Fn>
+VESPH_HD VESPH_INLINE void stuck_momenta(uint32_t i, const SphParams& p, const StepViews& s,
+                                         float dt, Fn&& fn) {
+  if (i < s.n_boundary || i >= s.n_active || s.bconn.count[s.id[i]] == 0) return;
+  const Vec4 pos_i = s.pos[i];
+  const Vec3 pred_i = xyz(pos_i) + dt * xyz(s.vstar[i]);
+  const float c_i = effective_correction(p, p.materials[material_of(pos_i)].correction, dt);
+  for_each_floating_stuck(i, s, [&](int body, size_t slot, uint32_t k) {
+    Vec3 pred_k;
+    const Vec3 j = stuck_pull(p, s, slot, k, pred_i, c_i, dt, &pred_k) * (-p.mass);
+    fn(body, j, cross(pred_k - s.bodies[body - 1].pull_center, j));
+  });
 }
 
 // Stage 4's terms of fluid neighbour j for particle i: XSPH's share and, with
@@ -566,11 +627,8 @@ VESPH_HD VESPH_INLINE void correct_particle(uint32_t i, const SphParams& p, cons
     const uint32_t n_b = s.bconn.count[id_i];
     for (uint32_t c = 0; c < n_b; ++c) {
       const size_t slot = size_t(id_i) * kMaxBoundaryConnections + c;
-      // The wall particle's predicted position x_k + dt v_k (a moving body's v_k).
-      const int32_t k_i = s.index_of_id[s.bconn.partner[slot]];
-      const Vec3 pred_k = xyz(s.pos[k_i]) + dt * xyz(s.vstar[k_i]);
-      // A wall has infinite mass (factor 1) and takes the fluid's coefficient: c_k = c_i.
-      dv += connection_correction(pred_i - pred_k, s.bconn.rest[slot], c_i, inv_dt);
+      const uint32_t k_i = static_cast<uint32_t>(s.index_of_id[s.bconn.partner[slot]]);
+      dv += stuck_pull(p, s, slot, k_i, pred_i, c_i, dt);
     }
   }
   v += dv;
