@@ -59,7 +59,7 @@ CASES = {
     # Floating bodies: a ball dropped in, a board on the water, a stone that sinks (Adami's
     # walls; the bodies' loads summed on the device).
     "floating": {"simulation.dp": 0.02},
-    # The same bodies under a gel that sticks to them (their stuck fluid's pull, stage 5b).
+    # The same bodies under a gel that sticks to them (the stuck fluid's pull, stage 3c).
     "floating_stick": {"simulation.dp": 0.02, "simulation.integrator": "euler",
                        "simulation.density_update": "symplectic", "domain.stick": True,
                        "fluid.correction": 0.3},

@@ -433,14 +433,14 @@ class CpuBackend final : public Backend {
       if (init_.bodies[b].floating) advance_floating(&init_.bodies[b], loads[b], p.gravity, dt);
   }
 
-  // Stage 3c (stick on): each floating body's stuck connections counted (their shares in
-  // stuck_pull), then the momentum they take from the fluid this step summed in the sorted
-  // order and given to the body (apply_stuck_impulse), before stage 4-5 places its
+  // Stage 3c (stick on): each floating body's pulling stuck connections counted (their
+  // shares in stuck_pull), then the momentum they take from the fluid this step summed in
+  // the sorted order and given to the body (apply_stuck_impulse), before stage 4-5 places its
   // particles.
   void pull_floating_bodies(const SphParams& p, const StepViews& v, float dt) {
     std::vector<uint32_t> count(init_.bodies.size(), 0);
     for (uint32_t i = v.n_boundary; i < v.n_active; ++i)
-      for_each_floating_stuck(i, v, [&](int body, size_t, uint32_t) { ++count[body - 1]; });
+      count_floating_pulls(i, v, dt, [&](int body) { ++count[body - 1]; });
     for (size_t b = 0; b < count.size(); ++b) init_.bodies[b].stuck = float(count[b]);
     std::vector<BodyLoad> pull(init_.bodies.size());
     for (uint32_t i = v.n_boundary; i < v.n_active; ++i)
@@ -604,7 +604,7 @@ class CpuBackend final : public Backend {
     clock_.lap(StageClock::kSweep1);
     if (p.stick) {
       parallel_for(threads_, n, [&](uint32_t i) { rebuild_boundary_connections(i, p, grids, v); });
-      if (floating_) pull_floating_bodies(p, v, dt);  // 3c. the stuck fluid's pull
+      if (floating_ && !p.verlet) pull_floating_bodies(p, v, dt);  // 3c. the stuck fluid's pull
       clock_.lap(StageClock::kStick);
     }
     float min_bound = std::numeric_limits<float>::max();

@@ -108,6 +108,7 @@ __global__ void __launch_bounds__(kBlock)
 // m^2/s) in 64-bit fixed point (2^-40: 9e-13 m/s, up to 8e6 m/s), which integer atomics
 // add in any order to the same sum.
 constexpr int kStuckSums = 7;
+static_assert(kMaxBodies <= kBlock, "the per-body kernels run one block, a thread a body");
 constexpr double kStuckFixed = 1099511627776.0;  // 2^40
 __device__ __forceinline__ unsigned long long stuck_fixed(float x, float mass) {
   return static_cast<unsigned long long>(llrint(double(x) / mass * kStuckFixed));
@@ -590,7 +591,7 @@ class CudaBackend final : public Backend {
         rebuild_boundary_connections(i, p, grids, s);
       });
       VESPH_CUDA_CHECK(cudaGetLastError());
-      if (floating_ && moving) enqueue_stuck_pull(n, ctrl, p, v, n_active_ptr);
+      if (floating_ && moving && !p.verlet) enqueue_stuck_pull(n, ctrl, p, v, n_active_ptr);
     }
     size_t tb = temp_bytes_;
     VESPH_CUDA_CHECK(
@@ -631,9 +632,9 @@ class CudaBackend final : public Backend {
   }
 
   // (Public only for nvcc's extended lambdas, as enqueue_step_with.)
-  // Stage 3c (stick on, floating bodies; the CPU's pull_floating_bodies): each body's stuck
-  // connections counted (their shares in stuck_pull), then the momentum and moment they
-  // take from the fluid this step summed (kStuckSums) and given to the body
+  // Stage 3c (stick on, floating bodies; the CPU's pull_floating_bodies): each body's
+  // pulling stuck connections counted (their shares in stuck_pull), then the momentum and
+  // moment they take from the fluid this step summed (kStuckSums) and given to the body
   // (apply_stuck_impulse), before stage 4-5 places its particles.
   void enqueue_stuck_pull(uint32_t n, const DeviceControl* ctrl, const SphParams& p,
                           const StepViews& v, const uint32_t* n_active_ptr) {
@@ -645,9 +646,8 @@ class CudaBackend final : public Backend {
     stage_kernel<<<grid_blocks(n), kBlock, 0, stream_>>>(n, ctrl, [=] __device__(uint32_t i) {
       StepViews s = v;
       s.n_active = *n_active_ptr;
-      for_each_floating_stuck(i, s, [&](int body, size_t, uint32_t) {
-        atomicAdd(usums + kStuckSums * (body - 1), 1ull);
-      });
+      count_floating_pulls(i, s, static_cast<float>(ctrl->dt),
+                           [&](int body) { atomicAdd(usums + kStuckSums * (body - 1), 1ull); });
     });
     VESPH_CUDA_CHECK(cudaGetLastError());
     stage_kernel<<<1, kBlock, 0, stream_>>>(n_bodies, ctrl, [=] __device__(uint32_t b) {

@@ -77,10 +77,10 @@ struct BodyMotion {
   Vec3 a{};
   Vec3 alpha{};
   // Fluid stuck to it (stick on; derived each step, not state): the step's count of stuck
-  // connections to its particles; its inverse inertia in the world frame (xx yy zz xy xz
-  // yz, 1 / (kg m^2); 0 when it does not rotate) and its centre, both at the step's end
-  // pose before the stuck fluid's pull moves it, which the connections' shares and the
-  // pull's moment are taken with (advance_floating sets them).
+  // connections to its particles that pull (stage 3c sets it); its inverse inertia in the
+  // world frame (xx yy zz xy xz yz, 1 / (kg m^2); 0 when it does not rotate) and its
+  // centre, both at the step's end pose before the stuck fluid's pull moves it, which the
+  // connections' shares and the pull's moment are taken with (advance_floating sets them).
   float stuck = 0.0f;
   float inv_inertia[6] = {};
   Vec3 pull_center{};
@@ -423,7 +423,7 @@ VESPH_HD VESPH_INLINE void advance_floating(BodyMotion* m, const BodyLoad& load,
   set_world_inverse_inertia(m);
 }
 
-// Stage 5b (stick on): the pull of the fluid stuck to a floating body over the step, the
+// Stage 3c (stick on): the pull of the fluid stuck to a floating body over the step, the
 // momentum J its stuck connections took from the fluid particles (impulse.f) and its
 // moment H about the centre (impulse.t), given to the body at the step's end: to its
 // velocities and to the pose they move it to over this step,

@@ -432,9 +432,10 @@ VESPH_HD VESPH_INLINE int floating_body_of(const Vec4& pos_k, const StepViews& s
 //   dv_i = C / (1 + m N w_k),  w_k = 1/M + (r x n) . I^-1 (r x n)
 // with m the fluid particle's mass, M and I^-1 the body's (world frame), r from its centre
 // to the wall particle, n the connection's direction and N the body's stuck connections
-// this step; the body takes the opposite momentum (stage 3c). One connection alone closes
-// C (both ends' velocities change by the pair's share); the body's N connections, in one
-// pass, close at most C together where they all pull one way, and never overshoot.
+// that pull this step (count_floating_pulls); the body takes the opposite momentum (stage
+// 3c). One connection alone closes C (both ends' velocities change by the pair's share);
+// the body's N connections, in one pass, close at most C together where they all pull one
+// way, and never overshoot.
 VESPH_HD VESPH_INLINE Vec3 stuck_pull(const SphParams& p, const StepViews& s, size_t slot,
                                       uint32_t k, const Vec3& pred_i, float c_i, float dt,
                                       Vec3* pred_k_out = nullptr) {
@@ -468,6 +469,20 @@ VESPH_HD VESPH_INLINE void for_each_floating_stuck(uint32_t i, const StepViews& 
     const int body = floating_body_of(s.pos[k], s);
     if (body > 0) fn(body, slot, k);
   }
+}
+
+// Stage 3c's count: fn(body) for each of fluid particle i's stuck connections to a floating
+// body that pulls this step (stretched between the predicted positions, as stuck_pull
+// tests it): a slack one's correction is 0, and it takes no share of the body.
+template <class Fn>
+VESPH_HD VESPH_INLINE void count_floating_pulls(uint32_t i, const StepViews& s, float dt, Fn&& fn) {
+  if (i < s.n_boundary || i >= s.n_active || s.bconn.count[s.id[i]] == 0) return;
+  const Vec3 pred_i = xyz(s.pos[i]) + dt * xyz(s.vstar[i]);
+  for_each_floating_stuck(i, s, [&](int body, size_t slot, uint32_t k) {
+    const Vec3 pred_k = xyz(s.pos[k]) + dt * xyz(s.vstar[k]);
+    const float d = norm(pred_i - pred_k);
+    if (d - s.bconn.rest[slot] > 0.0f && d > 0.0f) fn(body);
+  });
 }
 
 // Stage 3c: fn(body, j, h) for each of fluid particle i's stuck connections to a floating
