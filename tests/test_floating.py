@@ -304,6 +304,42 @@ def test_stuck_gel_and_body_keep_their_momentum():
     assert free.floating_bodies()[0]["velocity"][2] == pytest.approx(-0.5, abs=0.01)
 
 
+def slide_scene(friction: float) -> dict:
+    """A 0.1 x 0.1 x 0.05 m box of 2500 kg/m^3 (1.25 kg, held upright) on the floor,
+    sliding at 0.5 m/s; a little water in a far corner."""
+    return {"name": "slide",
+            "simulation": {"dp": 0.01, "end_time": 0.4, "output_interval": 0.0},
+            "fluid": {"correction": 0.0, "xsph_eps": 0.0,
+                      "shapes": [{"type": "box", "min": [0, 0, 0], "max": [0.06, 0.06, 0.04]}]},
+            "domain": {"min": [0, 0, 0], "max": [1.0, 0.3, 0.3], "walls": ["z-", "x-", "y-"],
+                       "obstacles": [{"type": "box", "min": [0.3, 0.1, 0.0],
+                                      "max": [0.4, 0.2, 0.05], "floating": {
+                                          "density": 2500.0, "velocity": [0.5, 0.0, 0.0],
+                                          "rotates": False, "friction": friction}}]}}
+
+
+def test_friction_stops_a_sliding_box():
+    """Coulomb friction mu stops a box sliding at v0 = 0.5 m/s within v0^2 / (2 g (mu +
+    mu_0)), to 10%: mu_0 is the particle floor's own roughness (its bumps hold a box that
+    slides on them without friction: about 0.2, from the frictionless slide's distance).
+    Measured 0.025 and 0.015 m for mu = 0.3 and 0.6 against 0.0257 and 0.0160."""
+    def slide(friction: float) -> float:
+        sim = quiet(slide_scene(friction))
+        x0 = sim.floating_bodies()[0]["center"][0]
+        sim.advance_to(0.4)
+        body = sim.floating_bodies()[0]
+        assert abs(body["velocity"][0]) < 0.02  # stopped
+        return body["center"][0] - x0
+
+    v0, g = 0.5, 9.81
+    mu_0 = v0**2 / (2 * g * slide(0.0))
+    assert 0.1 < mu_0 < 0.3
+    for mu in (0.3, 0.6):
+        assert slide(mu) == pytest.approx(v0**2 / (2 * g * (mu + mu_0)), rel=0.1)
+    with pytest.raises(SceneError, match="friction"):
+        scene_from_dict(slide_scene(-0.1))
+
+
 def test_decomposed_run_refuses_floating():
     from vesph.distributed import DistributedError, DistributedSimulation
 

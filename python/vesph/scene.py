@@ -536,6 +536,11 @@ class Floating(_Model):
     velocity: Vec3 = _f((0.0, 0.0, 0.0), "Its velocity at the start (m/s).")
     angular_velocity: Vec3 = _f((0.0, 0.0, 0.0), "Its angular velocity at the start (rad/s, a "
                                 "vector along the axis), about its centre of mass.")
+    friction: NonNegative = _f(0.0, "Coulomb friction coefficient mu of its contacts with the "
+                               "walls and other obstacles: a sliding contact's tangential "
+                               "force is mu times its normal push (between two floating "
+                               "bodies sqrt(mu_1 mu_2)); 0 = none beyond the particle "
+                               "surfaces' own bumps (a box sliding on a floor: about 0.2).")
 
     @model_validator(mode="after")
     def _density_or_mass(self):
@@ -552,7 +557,7 @@ class _ObstacleBase(_Model):
                                "center, start, stop); unset = fixed.")
     floating: Floating | None = _f(None, "Moved by the fluid instead ([domain.obstacles."
                                    "floating] keys density or mass, rotates, velocity, "
-                                   "angular_velocity); unset = fixed or its motion.")
+                                   "angular_velocity, friction); unset = fixed or its motion.")
 
     @model_validator(mode="after")
     def _motion_or_floating(self):
@@ -570,7 +575,7 @@ class _ObstacleBase(_Model):
     def body_numbers(self) -> list[float]:
         """The core's numbers of its body: the motion's (Motion.core_tuple), or a floating
         body's: its centre of mass, 13 zeros, then -1, mass, inertia (xx yy zz xy xz yz
-        about the centre of mass), rotates, velocity, angular velocity."""
+        about the centre of mass), rotates, velocity, angular velocity, friction."""
         if self.motion is not None:
             return self.motion.core_tuple(self.bounds())
         from .rigid import solid_properties
@@ -581,7 +586,8 @@ class _ObstacleBase(_Model):
         i = inertia * (mass / volume)
         return [*map(float, com), *[0.0] * 12, 1e300, -1.0, float(mass),
                 *map(float, (i[0, 0], i[1, 1], i[2, 2], i[0, 1], i[0, 2], i[1, 2])),
-                float(fl.rotates), *map(float, fl.velocity), *map(float, fl.angular_velocity)]
+                float(fl.rotates), *map(float, fl.velocity), *map(float, fl.angular_velocity),
+                float(fl.friction)]
 
 
 class SphereObstacle(Sphere, _ObstacleBase):

@@ -69,8 +69,8 @@ Vec3 vec3_of(const std::vector<float>& v, const char* what) {
 
 // A floating body's numbers after the 16: -1 (the mark), mass, inertia 6 (xx yy zz xy xz
 // yz about the centre, which is its centre of mass), rotates (0 or 1), velocity 3,
-// angular velocity 3 at the start.
-constexpr size_t kFloatingNumbers = 31;
+// angular velocity 3 at the start, its contacts' friction coefficient.
+constexpr size_t kFloatingNumbers = 32;
 
 BodyMotion floating_of(const std::vector<double>& m) {
   if (m.size() != kFloatingNumbers)
@@ -85,9 +85,11 @@ BodyMotion floating_of(const std::vector<double>& m) {
     b.v[k] = m[25 + k];
     b.w[k] = b.rotates ? m[28 + k] : 0.0;
   }
+  b.friction = static_cast<float>(m[31]);
   for (double x : m)
     if (!std::isfinite(x)) throw InputError("a floating body's numbers must be finite");
   if (!(b.mass > 0.0)) throw InputError("a floating body's mass must be > 0");
+  if (!(b.friction >= 0.0f)) throw InputError("a floating body's friction must be >= 0");
   const double* I = b.inertia;  // positive definite: its leading minors > 0
   const double m2 = I[0] * I[1] - I[3] * I[3];
   const double m3 = I[0] * (I[1] * I[2] - I[5] * I[5]) - I[3] * (I[3] * I[2] - I[5] * I[4]) +

@@ -66,6 +66,7 @@ struct BodyMotion {
   // force and torque its particles received (two-way coupling), and placed from it.
   int floating = 0;
   int rotates = 1;         // 0: it only translates (its rotation held)
+  float friction = 0.0f;   // its contacts' Coulomb coefficient mu (stages.h: floating_force)
   double mass = 0.0;       // kg
   double inertia[6] = {};  // about its centre of mass at t = 0: xx yy zz xy xz yz (kg m^2)
   double d[3] = {};        // its centre's translation since t = 0 (m), summed in double

@@ -147,9 +147,12 @@ VESPH_HD VESPH_INLINE void update_wall(uint32_t i, const SphParams& p, const Wen
 //    (m a_ji, the pair written from i's side: the same coefficient, x_ij = -x_ji, so the
 //    pair's momentum balances), m the particles' mass;
 //  * contact with another body's wall particle k (static walls, moving or floating bodies)
-//    closer than dp: a normal spring-dashpot K (dp - r) - D v_ik . n, n = x_ik / r, pushing
-//    only, K = m c0^2 / dp^2 (the fluid's own stiffness: rho0 c0^2 on a face dp^2 over a
-//    strain (dp - r) / dp), D = 2 sqrt(K m). No friction.
+//    closer than dp: a normal spring-dashpot N = K (dp - r) - D v_ik . n, n = x_ik / r,
+//    pushing only, K = m c0^2 / dp^2 (the fluid's own stiffness: rho0 c0^2 on a face dp^2
+//    over a strain (dp - r) / dp), D = 2 sqrt(K m); and Coulomb friction against the
+//    tangential slip u = v_ik - (v_ik . n) n, -min(mu N, D |u|) u / |u| (regularised: below
+//    the slip speed mu N / D, a drag D u that holds the contact), mu the body's friction
+//    (between two floating bodies sqrt(mu_1 mu_2), as the pair sees it from both sides).
 VESPH_HD VESPH_INLINE Vec3 floating_force(uint32_t i, const SphParams& p, const WendlandC2& k,
                                           const StepGrids& grids, const StepViews& s) {
   const Vec4 pos_i = s.pos[i];
@@ -168,15 +171,27 @@ VESPH_HD VESPH_INLINE Vec3 floating_force(uint32_t i, const SphParams& p, const 
       });
   Vec3 force = acc * p.mass;
   const int body = body_of(pos_i);
+  const float friction = s.bodies[body - 1].friction;
   const float stiffness = p.mass * p.c0 * p.c0 / (p.dp * p.dp);
   const float damping = 2.0f * sqrtf(stiffness * p.mass);
   grids.boundary.for_each_neighbor(
       i, x_i, s.pos, p.dp * p.dp, [&](uint32_t j, const Vec4& pos_j, const Vec3& x_ij, float r2) {
-        if (body_of(pos_j) == body || !(r2 > 0.0f)) return;
+        const int body_j = body_of(pos_j);
+        if (body_j == body || !(r2 > 0.0f)) return;
         const float r = sqrtf(r2);
         const Vec3 n = x_ij * (1.0f / r);
-        const float push = stiffness * (p.dp - r) - damping * dot(v_i - xyz(s.velrho[j]), n);
-        if (push > 0.0f) force += n * push;
+        const Vec3 v_ij = v_i - xyz(s.velrho[j]);
+        const float push = stiffness * (p.dp - r) - damping * dot(v_ij, n);
+        if (!(push > 0.0f)) return;
+        force += n * push;
+        const float mu_ij = body_j > 0 && s.bodies[body_j - 1].floating
+                                ? sqrtf(friction * s.bodies[body_j - 1].friction)
+                                : friction;
+        if (mu_ij > 0.0f) {
+          const Vec3 slip = v_ij - n * dot(v_ij, n);
+          const float speed = norm(slip);
+          if (speed > 0.0f) force += slip * (-fminf(mu_ij * push, damping * speed) / speed);
+        }
       });
   return force;
 }
