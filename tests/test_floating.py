@@ -152,6 +152,20 @@ def test_stone_sinks_and_rests_on_the_floor():
     assert body["center"][2] == pytest.approx(lowest + 0.04 - dp / 2, abs=1e-3)
 
 
+def ball_momenta(sim: Simulation):
+    """The linear and angular momentum (about the origin) of the fluid and the scene's one
+    floating body, a ball (I = its inertia's xx), and the ball's own linear momentum."""
+    m, numbers = sim.initial.mass, sim.initial.bodies[0]
+    mass, inertia = numbers[17], numbers[18]
+    x, v = sim.positions().astype(np.float64), sim.velocities().astype(np.float64)
+    b = sim.floating_bodies()[0]
+    c, vb = np.array(b["center"]), np.array(b["velocity"])
+    linear = m * v.sum(axis=0) + mass * vb
+    angular = (m * np.cross(x, v).sum(axis=0) + inertia * np.array(b["angular_velocity"])
+               + mass * np.cross(c, vb))
+    return linear, angular, mass * vb
+
+
 def test_fluid_and_body_keep_their_momentum():
     """No gravity, no walls: a water cube at 1 m/s hits a floating ball. The linear and
     angular momentum of fluid and ball together are kept (the forces on the ball are the
@@ -168,21 +182,9 @@ def test_fluid_and_body_keep_their_momentum():
                     "obstacles": [{"type": "sphere", "center": [0.3, 0.3, 0.32],
                                    "radius": 0.05, "floating": {"density": 500.0}}]}}
     sim = quiet(d)
-    m, numbers = sim.initial.mass, sim.initial.bodies[0]
-    mass, inertia = numbers[17], numbers[18]  # (a ball: I = inertia 1)
-
-    def momenta():
-        x, v = sim.positions().astype(np.float64), sim.velocities().astype(np.float64)
-        b = sim.floating_bodies()[0]
-        c, vb = np.array(b["center"]), np.array(b["velocity"])
-        linear = m * v.sum(axis=0) + mass * vb
-        angular = (m * np.cross(x, v).sum(axis=0) + inertia * np.array(b["angular_velocity"])
-                   + mass * np.cross(c, vb))
-        return linear, angular, mass * vb
-
-    p0, l0, _ = momenta()
+    p0, l0, _ = ball_momenta(sim)
     sim.advance_to(0.3)
-    p1, l1, pb = momenta()
+    p1, l1, pb = ball_momenta(sim)
     assert sim.fluid_count == 1000  # (nobody left the box)
     np.testing.assert_allclose(p1, p0, atol=1e-6 * np.linalg.norm(p0))
     np.testing.assert_allclose(l1, l0, atol=1e-5 * np.linalg.norm(l0))
@@ -267,21 +269,9 @@ def test_stuck_gel_and_body_keep_their_momentum():
     with it, and the ball slows. Without stick the ball leaves the gel behind."""
     def run(stick: bool):
         sim = quiet(stuck_gel_scene(stick))
-        m, numbers = sim.initial.mass, sim.initial.bodies[0]
-        mass, inertia = numbers[17], numbers[18]  # (a ball: I = inertia 1)
-
-        def momenta():
-            x, v = sim.positions().astype(np.float64), sim.velocities().astype(np.float64)
-            b = sim.floating_bodies()[0]
-            c, vb = np.array(b["center"]), np.array(b["velocity"])
-            linear = m * v.sum(axis=0) + mass * vb
-            angular = (m * np.cross(x, v).sum(axis=0) + mass * np.cross(c, vb)
-                       + inertia * np.array(b["angular_velocity"]))
-            return linear, angular
-
-        p0, l0 = momenta()
+        p0, l0, _ = ball_momenta(sim)
         sim.advance_to(0.1)
-        p1, l1 = momenta()
+        p1, l1, _ = ball_momenta(sim)
         return sim, (p0, l0), (p1, l1)
 
     sim, (p0, l0), (p1, l1) = run(True)
