@@ -63,18 +63,22 @@ CASES = {
     "floating_stick": {"simulation.dp": 0.02, "simulation.integrator": "euler",
                        "simulation.density_update": "symplectic", "domain.stick": True,
                        "fluid.correction": 0.3},
+    # The same bodies with Coulomb friction in their contacts (the stone lands on the floor).
+    "floating_friction": {"simulation.dp": 0.02, **{
+        f"domain.obstacles.{k}.floating.friction": 0.5 for k in range(3)}},
 }
 # Cases that are a scene with other settings.
 SCENE_OF = {"dam_break_verlet": "dam_break", "slime_stirred": "slime_ball",
             "wave_tank_adami": "wave_tank", "dam_break_adami": "dam_break",
-            "floating_stick": "floating"}
+            "floating_stick": "floating", "floating_friction": "floating"}
 CHECKPOINTS = [1, 10, 100, 400, 1000]
 # The simulated time after n steps (the adaptive step) must agree to this, relatively (1e-5
 # unless named). The floating ball's splash is chaotic in the step: a 1e-6 m/s nudge of the
 # ball moves the CPU's own time at step 1000 by 2.8e-4 (and by 5e-8 at step 400); the Verlet
 # dam break's splash, a 1e-6 m/s nudge of the column by 1.1e-5 (the GPU's difference: 1.2e-5
 # on an H100 at 098d383).
-TIME_RTOL = {"floating": 1e-3, "floating_stick": 1e-3, "dam_break_verlet": 5e-5}
+TIME_RTOL = {"floating": 1e-3, "floating_stick": 1e-3, "floating_friction": 1e-3,
+             "dam_break_verlet": 5e-5}
 
 
 @pytest.fixture(scope="module")
