@@ -2,16 +2,17 @@
 prints the numbers that show each behaviour: the gel bar that tears, the two gel spheres
 that merge, the plastic sphere that stays flat, the stiff gel dropped on the soft one, the
 honey that sits on a ball (fluid.viscosity) where a runnier one slides off, and the spoon
-(a keyframed obstacle) that pulls strands of slime out of a pool, and the floating
-bodies (a ball, a board and a stone the water moves).
+(a keyframed obstacle) that pulls strands of slime out of a pool, the floating
+bodies (a ball, a board and a stone the water moves), and a ball caught by a gel that
+sticks to it.
 
     python scripts/readme_images_control.py [RUNS_DIR] [docs/images] [PICTURE,...]
 
 Run it from the repository root; RUNS_DIR defaults to runs/. A run missing there (no
 finished run.json) is made first, on the CPU, with the `vesph run` command printed (RUNS
 below: scene and --set overrides); delete a run directory to make it again. Writes
-docs/images/control_*.png, honey.png, spoon.png and floating.png (three 640x480 stills each, labelled
-with the time).
+docs/images/control_*.png, honey.png, spoon.png, floating.png and sticky_wall.png
+(three 640x480 stills each, labelled with the time).
 """
 
 from __future__ import annotations
@@ -56,6 +57,10 @@ RUNS = {
     "spoon": ("scenes/spoon.toml", []),
     "floating": ("scenes/floating.toml", [
         "simulation.dp=0.015", "simulation.output_interval=0.05"]),
+    "sticky_wall": ("scenes/sticky_wall.toml", []),
+    # The control: the same throw at gel that does not stick (only its numbers are used).
+    "sticky_wall_loose": ("scenes/sticky_wall.toml", [
+        "domain.stick=false", "simulation.output_interval=0.05"]),
     # The control: a runnier honey (only its numbers are used).
     "honey_runny": ("scenes/honey.toml", [
         "simulation.output_interval=0.05", "fluid.viscosity=0.02"]),
@@ -79,6 +84,8 @@ STRIPS = {
               {"camera_pos": (0.2, -0.45, 0.4), "camera_target": (0.2, 0.15, 0.08)}),
     "floating": ("floating", (0.1, 0.25, 3.0),
                  {"camera_pos": (0.3, -0.55, 0.55), "camera_target": (0.3, 0.15, 0.15)}),
+    "sticky_wall": ("sticky_wall", (0.1, 0.2, 1.5),
+                    {"camera_pos": (0.2, -0.45, 0.35), "camera_target": (0.4, 0.15, 0.12)}),
 }
 
 
@@ -229,6 +236,23 @@ def floating_numbers(runs: Path) -> str:
     return "; ".join(parts)
 
 
+def sticky_wall_numbers(runs: Path) -> str:
+    """The thrown ball's centre (run.json's floating records) at the end, and how far it
+    fell and came back from the wall, at gel that sticks and at gel that does not."""
+    parts = []
+    for name in ("sticky_wall", "sticky_wall_loose"):
+        frames = [f for f in json.loads((runs / name / "run.json").read_text())["frames"]
+                  if "floating" in f]
+        t = np.array([f["time"] for f in frames])
+        c = np.array([f["floating"][0]["center"] for f in frames])
+        late = t > 0.3
+        speed = np.linalg.norm(frames[-1]["floating"][0]["velocity"])
+        parts.append(f"{name}: at the end x {c[-1, 0] * 100:.1f} cm, z {c[-1, 2] * 100:.1f} "
+                     f"cm, moving {speed * 100:.1f} cm/s; after 0.3 s z down to "
+                     f"{c[late, 2].min() * 100:.1f} cm, x back to {c[late, 0].min() * 100:.1f} cm")
+    return "; ".join(parts)
+
+
 def save_small(image: Image.Image, path: Path, limit: int = 400_000) -> None:
     image.save(path, optimize=True)
     if path.stat().st_size > limit:
@@ -266,6 +290,8 @@ def main(runs: Path, out: Path, only: list[str] | None = None) -> None:
         print(f"spoon: {spoon_numbers(runs)}")
     if "floating" in strips:
         print(f"floating: {floating_numbers(runs)}")
+    if "sticky_wall" in strips:
+        print(f"sticky_wall: {sticky_wall_numbers(runs)}")
     print("wrote", *sorted(str(out / f"{p}.png") for p in strips))
 
 

@@ -294,6 +294,25 @@ def test_stuck_gel_and_body_keep_their_momentum():
     assert free.floating_bodies()[0]["velocity"][2] == pytest.approx(-0.5, abs=0.01)
 
 
+def test_sticky_wall_catches_the_ball():
+    """scenes/sticky_wall.toml at dp = 0.02: the ball thrown at the gel on the far wall
+    sticks and hangs there, held up against gravity; at gel that does not stick it falls to
+    the floor (measured at 0.6 s: its centre at 0.152 m, against 0.031 m)."""
+    def thrown(stick: bool) -> dict:
+        scene = load_scene(builtin_scene_path("sticky_wall"), overrides={
+            "simulation.dp": 0.02, "domain.stick": stick})
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            sim = Simulation(scene, backend="cpu")
+        sim.advance_to(0.6)
+        return sim.floating_bodies()[0]
+
+    held, fell = thrown(True), thrown(False)
+    assert held["center"][0] > 0.44 and held["center"][2] > 0.1
+    assert np.linalg.norm(held["velocity"]) < 0.1
+    assert fell["center"][2] < 0.07
+
+
 def slide_scene(friction: float) -> dict:
     """A 0.1 x 0.1 x 0.05 m box of 2500 kg/m^3 (1.25 kg, held upright) on the floor,
     sliding at 0.5 m/s; a little water in a far corner."""
