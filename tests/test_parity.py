@@ -63,6 +63,8 @@ CASES = {
     "floating_stick": {"simulation.dp": 0.02, "simulation.integrator": "euler",
                        "simulation.density_update": "symplectic", "domain.stick": True,
                        "fluid.correction": 0.3},
+    # A floating ball caught and held up by a gel stuck to the wall (stage 3c's pull).
+    "sticky_wall": {"simulation.dp": 0.02},
     # The same bodies with Coulomb friction in their contacts (the stone lands on the floor).
     "floating_friction": {"simulation.dp": 0.02, **{
         f"domain.obstacles.{k}.floating.friction": 0.5 for k in range(3)}},
