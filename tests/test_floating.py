@@ -313,6 +313,43 @@ def test_sticky_wall_catches_the_ball():
     assert fell["center"][2] < 0.07
 
 
+def test_glancing_balls_with_friction_keep_their_momentum():
+    """Two balls with friction 0.8 and 0.2 (the pair's sqrt(mu_1 mu_2) from both sides) meet
+    off-centre at 0.5 m/s each, no gravity: the linear and angular momentum of the two
+    together are kept (the friction acts at the contact point; measured 2.4e-8 of the
+    angular, 8% off when it acted at each particle), and friction spins them up more than
+    the bare contact does (10.1 against 5.3 rad/s: the lattice's bumps turn them too)."""
+    def glance(friction: tuple[float, float]):
+        d = tank_scene(500.0)
+        d["simulation"].update(gravity=[0, 0, 0], end_time=0.5)
+        d["fluid"].update(hydrostatic_init=False, c0=10.0, shapes=[
+            {"type": "box", "min": [0.0, 0.0, 0.0], "max": [0.06, 0.06, 0.06]}])
+        d["domain"].update(walls=[], max=[0.6, 0.4, 0.4], obstacles=[
+            {"type": "sphere", "center": [0.2, 0.2, 0.22], "radius": 0.05, "floating": {
+                "density": 500.0, "velocity": [0.5, 0, 0], "friction": friction[0]}},
+            {"type": "sphere", "center": [0.4, 0.2, 0.17], "radius": 0.05, "floating": {
+                "density": 500.0, "velocity": [-0.5, 0, 0], "friction": friction[1]}}])
+        sim = quiet(d)
+        mass, inertia = sim.initial.bodies[0][17], sim.initial.bodies[0][18]
+
+        def momenta():
+            bodies = sim.floating_bodies()
+            c = [np.array(b["center"]) for b in bodies]
+            v = [np.array(b["velocity"]) for b in bodies]
+            w = [np.array(b["angular_velocity"]) for b in bodies]
+            return (mass * (v[0] + v[1]), sum(mass * np.cross(c[k], v[k]) + inertia * w[k]
+                                               for k in (0, 1)), np.linalg.norm(w[0]))
+
+        p0, l0, _ = momenta()
+        sim.advance_to(0.4)
+        p1, l1, spin = momenta()
+        np.testing.assert_allclose(p1, p0, atol=1e-6 * mass)
+        np.testing.assert_allclose(l1, l0, atol=1e-5 * np.linalg.norm(l0))
+        return spin
+
+    assert glance((0.8, 0.2)) > 1.5 * glance((0.0, 0.0))
+
+
 def slide_scene(friction: float) -> dict:
     """A 0.1 x 0.1 x 0.05 m box of 2500 kg/m^3 (1.25 kg, held upright) on the floor,
     sliding at 0.5 m/s; a little water in a far corner."""

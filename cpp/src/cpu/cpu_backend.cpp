@@ -416,18 +416,22 @@ class CpuBackend final : public Backend {
     const uint32_t nm = static_cast<uint32_t>(msort_.mid.size());
     const uint32_t* mid = msort_.mid.data();
     floating_force_.resize(nm);
+    floating_couple_.resize(nm);
     parallel_for(threads_, nm, [&](uint32_t k) {
       const uint32_t i = static_cast<uint32_t>(index_of_id_[nf + mid[k]]);
+      floating_couple_[k] = Vec3{0.0f, 0.0f, 0.0f};
       floating_force_[k] = init_.bodies[body_of(pos_[i]) - 1].floating
-                               ? floating_force(i, p, kernel_, grids, v)
+                               ? floating_force(i, p, kernel_, grids, v, &floating_couple_[k])
                                : Vec3{0.0f, 0.0f, 0.0f};
     });
     std::vector<BodyLoad> loads(init_.bodies.size());
     for (uint32_t k = 0; k < nm; ++k) {
       const Vec4 pos = pos_[index_of_id_[nf + mid[k]]];
       const int b = body_of(pos) - 1;
-      if (init_.bodies[b].floating)
+      if (init_.bodies[b].floating) {
         add_body_load(&loads[b], xyz(pos), floating_center(init_.bodies[b]), floating_force_[k]);
+        add_body_couple(&loads[b], floating_couple_[k]);
+      }
     }
     for (size_t b = 0; b < loads.size(); ++b)
       if (init_.bodies[b].floating) advance_floating(&init_.bodies[b], loads[b], p.gravity, dt);
@@ -646,7 +650,8 @@ class CpuBackend final : public Backend {
   // flags of the static walls.
   bool moving_ = false;
   bool floating_ = false;
-  std::vector<Vec3> floating_force_;  // stage 1c: by moving particle (msort_.mid's order)
+  std::vector<Vec3> floating_force_;   // stage 1c: by moving particle (msort_.mid's order)
+  std::vector<Vec3> floating_couple_;  // (the contact friction's moments about them)
   MovingSortTables msort_;
   std::vector<uint32_t> mkey_, mperm_, mkey_sorted_, mid_new_, bperm_;
   std::vector<uint8_t> static_near_;

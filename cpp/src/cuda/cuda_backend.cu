@@ -73,7 +73,8 @@ __global__ void finish_step_kernel(DeviceControl* ctrl, SphParams p, TimeStepRul
 // over the step's dt.
 __global__ void __launch_bounds__(kBlock)
     floating_bodies_kernel(const DeviceControl* ctrl, uint32_t nm, const Vec4* force,
-                           const Vec4* where, BodyMotion* bodies, Vec3 gravity) {
+                           const Vec4* couple, const Vec4* where, BodyMotion* bodies,
+                           Vec3 gravity) {
   if (!running(ctrl)) return;
   BodyMotion& m = bodies[blockIdx.x];
   if (!m.floating) return;
@@ -81,7 +82,10 @@ __global__ void __launch_bounds__(kBlock)
   const Vec3 c = floating_center(m);
   BodyLoad load;
   for (uint32_t k = threadIdx.x; k < nm; k += kBlock)
-    if (body_of(where[k]) == body) add_body_load(&load, xyz(where[k]), c, xyz(force[k]));
+    if (body_of(where[k]) == body) {
+      add_body_load(&load, xyz(where[k]), c, xyz(force[k]));
+      add_body_couple(&load, xyz(couple[k]));
+    }
   __shared__ double sums[6][kBlock];
   for (int a = 0; a < 3; ++a) {
     sums[a][threadIdx.x] = load.f[a];
@@ -541,19 +545,22 @@ class CudaBackend final : public Backend {
       const int32_t* index_of_id = index_of_id_.data();
       const BodyMotion* bodies = bodies_.data();
       Vec4* force = floating_force_.data();
+      Vec4* couple = floating_couple_.data();
       Vec4* where = floating_where_.data();
       const StepViews vf = v;
       stage_kernel<<<grid_blocks(nm), kBlock, 0, stream_>>>(nm, ctrl, [=] __device__(uint32_t m) {
         const uint32_t i = static_cast<uint32_t>(index_of_id[nf + mid[m]]);
         const Vec4 pos_i = vf.pos[i];
+        Vec3 moment{0.0f, 0.0f, 0.0f};
         force[m] = bodies[body_of(pos_i) - 1].floating
-                       ? make_vec4(floating_force(i, p, k, grids, vf))
+                       ? make_vec4(floating_force(i, p, k, grids, vf, &moment))
                        : Vec4{0.0f, 0.0f, 0.0f, 0.0f};
+        couple[m] = make_vec4(moment);
         where[m] = pos_i;
       });
       VESPH_CUDA_CHECK(cudaGetLastError());
       floating_bodies_kernel<<<static_cast<unsigned>(init_.bodies.size()), kBlock, 0, stream_>>>(
-          ctrl, nm, force, where, bodies_.data(), p.gravity);
+          ctrl, nm, force, couple, where, bodies_.data(), p.gravity);
       VESPH_CUDA_CHECK(cudaGetLastError());
     }
 
@@ -887,6 +894,7 @@ class CudaBackend final : public Backend {
     n_moving_ = static_cast<uint32_t>(t.mid.size());
     if (floating_ && floating_force_.size() != t.mid.size()) {
       alloc(floating_force_, t.mid.size());
+      alloc(floating_couple_, t.mid.size());
       alloc(floating_where_, t.mid.size());
     }
     auto upload = [&](DeviceBuffer<uint32_t>& b, const std::vector<uint32_t>& v) {
@@ -940,8 +948,9 @@ class CudaBackend final : public Backend {
   DeviceBuffer<uint8_t> static_near_;
   DeviceBuffer<BodyMotion> bodies_;  // (a floating body's state advances in it)
   bool floating_ = false;
-  DeviceBuffer<Vec4> floating_force_, floating_where_;  // stage 1c, by moving particle
-  DeviceBuffer<long long> stuck_sums_;                  // stage 3c, kStuckSums per body
+  // Stage 1c, by moving particle: the forces, the contact friction's couples, the positions.
+  DeviceBuffer<Vec4> floating_force_, floating_couple_, floating_where_;
+  DeviceBuffer<long long> stuck_sums_;  // stage 3c, kStuckSums per body
   DeviceBuffer<Vec4> body_ref_;
   DeviceBuffer<int32_t> index_of_id_, wanted_;
   DeviceBuffer<uint8_t> free_slots_, near_connected_, boundary_near_;

@@ -318,6 +318,13 @@ VESPH_HD VESPH_INLINE void add_body_load(BodyLoad* load, const Vec3& x, const Ve
   load->t[2] += r[0] * fd[1] - r[1] * fd[0];
 }
 
+// Adds a couple (a moment without a force) to a body's load.
+VESPH_HD VESPH_INLINE void add_body_couple(BodyLoad* load, const Vec3& m) {
+  load->t[0] += m.x;
+  load->t[1] += m.y;
+  load->t[2] += m.z;
+}
+
 // Its inertia about its centre in the world frame now, I = R I_0 R^T (R from q).
 VESPH_HD VESPH_INLINE void world_inertia(const BodyMotion& m, double I[3][3]) {
   const double qw = m.q[0], qx = m.q[1], qy = m.q[2], qz = m.q[3];

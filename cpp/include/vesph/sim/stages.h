@@ -153,8 +153,11 @@ VESPH_HD VESPH_INLINE void update_wall(uint32_t i, const SphParams& p, const Wen
 //    tangential slip u = v_ik - (v_ik . n) n, -min(mu N, D |u|) u / |u| (regularised: below
 //    the slip speed mu N / D, a drag D u that holds the contact), mu the body's friction
 //    (between two floating bodies sqrt(mu_1 mu_2), as the pair sees it from both sides).
+//    The friction acts at the contact point x_i - x_ik / 2, not at x_i: *couple gets its
+//    moment about x_i, so that a pair's tangential forces keep the angular momentum.
 VESPH_HD VESPH_INLINE Vec3 floating_force(uint32_t i, const SphParams& p, const WendlandC2& k,
-                                          const StepGrids& grids, const StepViews& s) {
+                                          const StepGrids& grids, const StepViews& s,
+                                          Vec3* couple) {
   const Vec4 pos_i = s.pos[i];
   const Vec3 x_i = xyz(pos_i);
   const Vec4 vr_i = s.velrho[i];
@@ -170,6 +173,7 @@ VESPH_HD VESPH_INLINE Vec3 floating_force(uint32_t i, const SphParams& p, const 
                              p_over_rho2_i, vr_j.w, s.p_over_rho2[j], &mu);
       });
   Vec3 force = acc * p.mass;
+  *couple = Vec3{0.0f, 0.0f, 0.0f};
   const int body = body_of(pos_i);
   const float friction = s.bodies[body - 1].friction;
   const float stiffness = p.mass * p.c0 * p.c0 / (p.dp * p.dp);
@@ -190,7 +194,11 @@ VESPH_HD VESPH_INLINE Vec3 floating_force(uint32_t i, const SphParams& p, const 
         if (mu_ij > 0.0f) {
           const Vec3 slip = v_ij - n * dot(v_ij, n);
           const float speed = norm(slip);
-          if (speed > 0.0f) force += slip * (-fminf(mu_ij * push, damping * speed) / speed);
+          if (speed > 0.0f) {
+            const Vec3 drag = slip * (-fminf(mu_ij * push, damping * speed) / speed);
+            force += drag;
+            *couple += cross(x_ij * -0.5f, drag);
+          }
         }
       });
   return force;
