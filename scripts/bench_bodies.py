@@ -12,8 +12,7 @@ from __future__ import annotations
 import json
 import sys
 
-import numpy as np
-
+from vesph.bench import interleaved
 from vesph.validate import common
 from vesph.simulation import Simulation
 
@@ -35,17 +34,11 @@ def main() -> None:
             **gate, "domain.obstacles.0.motion.velocity": [0.0, 0.0, 0.0]}), backend=backend),
         "rising": Simulation(common.scene("dam_break_gate", gate), backend=backend),
     }
-    ms = {k: [] for k in sims}
-    for s in sims.values():
-        s._solver.timed_steps(20)  # warm-up
-    for _ in range(reps):
-        for k, s in sims.items():
-            ms[k].append(float(np.mean(s._solver.timed_steps(steps))))
+    times = interleaved(sims, steps, reps)
     out = {"a_over_dp": n, "backend": backend, "device": sims["rising"].device,
-           "fluid": {k: s.fluid_count for k, s in sims.items()},
-           "boundary": {k: s.boundary_count for k, s in sims.items()},
+           "fluid": times["fluid"], "boundary": times["boundary"],
            "moving": int((sims["rising"].boundary_bodies() > 0).sum()),
-           "ms_per_step": {k: float(np.median(v)) for k, v in ms.items()}, "runs_ms": ms}
+           "ms_per_step": times["ms_per_step"], "runs_ms": times["runs_ms"]}
     print(json.dumps(out, indent=1))
 
 

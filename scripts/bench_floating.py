@@ -16,9 +16,8 @@ import json
 import sys
 import warnings
 
-import numpy as np
-
 import vesph
+from vesph.bench import interleaved
 from vesph.scene import builtin_scene_path
 
 
@@ -49,17 +48,11 @@ def main() -> None:
                 "still_stick": vesph.Simulation(variant(
                     sticky, floating=None, motion=vesph.scene.Motion(**still)), backend=backend),
                 "floating_stick": vesph.Simulation(sticky, backend=backend)}
-    ms = {k: [] for k in sims}
-    for s in sims.values():
-        s._solver.timed_steps(20)  # warm-up
-    for _ in range(reps):
-        for k, s in sims.items():
-            ms[k].append(float(np.mean(s._solver.timed_steps(steps))))
+    times = interleaved(sims, steps, reps)
     out = {"dp": dp, "backend": backend, "device": sims["floating"].device,
-           "fluid": {k: s.fluid_count for k, s in sims.items()},
-           "boundary": {k: s.boundary_count for k, s in sims.items()},
+           "fluid": times["fluid"], "boundary": times["boundary"],
            "floating_particles": int((sims["floating"].boundary_bodies() > 0).sum()),
-           "ms_per_step": {k: float(np.median(v)) for k, v in ms.items()}, "runs_ms": ms,
+           "ms_per_step": times["ms_per_step"], "runs_ms": times["runs_ms"],
            "bodies": sims["floating"].floating_bodies(),
            "bodies_stick": sims["floating_stick"].floating_bodies()}
     print(json.dumps(out, indent=1))

@@ -150,6 +150,23 @@ def dam_break_overrides(total: int) -> dict:
     }
 
 
+def interleaved(sims: dict, steps: int, reps: int, warmup: int = 20) -> dict:
+    """A/B timing of several simulations (scripts/bench_*.py): each warmed up, then `reps`
+    rounds that time `steps` steps of each in turn (the core's timed steps: CUDA events on
+    the GPU), so a drift of the machine falls on all alike. The record's ms_per_step
+    (median of the rounds' means) and runs_ms (every round's), by name, and its fluid and
+    boundary counts."""
+    ms = {k: [] for k in sims}
+    for s in sims.values():
+        s._solver.timed_steps(warmup)
+    for _ in range(reps):
+        for k, s in sims.items():
+            ms[k].append(float(np.mean(s._solver.timed_steps(steps))))
+    return {"fluid": {k: s.fluid_count for k, s in sims.items()},
+            "boundary": {k: s.boundary_count for k, s in sims.items()},
+            "ms_per_step": {k: float(np.median(v)) for k, v in ms.items()}, "runs_ms": ms}
+
+
 def measure(scene, backend: str, steps: int, warmup: int, threads: int | None = None,
             settle: float = 0.0) -> dict:
     sim = Simulation(scene, backend=backend, threads=threads)

@@ -1395,11 +1395,11 @@ TEST(Stick, FloatingBodyTakesItsShareOfAStuckConnection) {
   EXPECT_EQ(visits, 1);  // (the static wall's connection is not the body's)
   // The count of the body's connections that pull: this one; slack, none.
   int pulls = 0;
-  count_floating_pulls(2, s, dt, [&](int b) { pulls += b == 1; });
+  count_floating_pulls(2, p, s, dt, [&](int b) { pulls += b == 1; });
   EXPECT_EQ(pulls, 1);
   const float taut = rest[0];
   rest[0] = 0.05f;  // longer than the predicted distance: slack, C = 0
-  count_floating_pulls(2, s, dt, [&](int) { ++pulls; });
+  count_floating_pulls(2, p, s, dt, [&](int) { ++pulls; });
   EXPECT_EQ(pulls, 1);
   EXPECT_EQ(norm(stuck_pull(p, s, 0, 0, pred_i, 0.4f, dt)), 0.0f);
   rest[0] = taut;

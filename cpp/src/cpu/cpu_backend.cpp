@@ -444,7 +444,7 @@ class CpuBackend final : public Backend {
   void pull_floating_bodies(const SphParams& p, const StepViews& v, float dt) {
     std::vector<uint32_t> count(init_.bodies.size(), 0);
     for (uint32_t i = v.n_boundary; i < v.n_active; ++i)
-      count_floating_pulls(i, v, dt, [&](int body) { ++count[body - 1]; });
+      count_floating_pulls(i, p, v, dt, [&](int body) { ++count[body - 1]; });
     for (size_t b = 0; b < count.size(); ++b) init_.bodies[b].stuck = float(count[b]);
     std::vector<BodyLoad> pull(init_.bodies.size());
     for (uint32_t i = v.n_boundary; i < v.n_active; ++i)

@@ -280,11 +280,7 @@ class CudaBackend final : public Backend {
     download(s.pos, state_pos_);
     download(s.velrho, state_velrho_);
     if (init_.params.verlet) download(s.prev, state_prev_);
-    if (floating_) {
-      std::vector<BodyMotion> bodies;
-      download(bodies, bodies_);
-      s.floating = vesph::floating_states(bodies);
-    }
+    s.floating = floating_states();
     download(s.conn_partner, conn_partner_);
     download(s.conn_rest, conn_rest_);
     download(s.conn_count, conn_count_);
@@ -653,7 +649,7 @@ class CudaBackend final : public Backend {
     stage_kernel<<<grid_blocks(n), kBlock, 0, stream_>>>(n, ctrl, [=] __device__(uint32_t i) {
       StepViews s = v;
       s.n_active = *n_active_ptr;
-      count_floating_pulls(i, s, static_cast<float>(ctrl->dt),
+      count_floating_pulls(i, p, s, static_cast<float>(ctrl->dt),
                            [&](int body) { atomicAdd(usums + kStuckSums * (body - 1), 1ull); });
     });
     VESPH_CUDA_CHECK(cudaGetLastError());

@@ -447,36 +447,44 @@ VESPH_HD VESPH_INLINE int floating_body_of(const Vec4& pos_k, const StepViews& s
   return body > 0 && s.bodies && s.bodies[body - 1].floating ? body : 0;
 }
 
-// The velocity change of fluid particle i (predicted position pred_i, coefficient c_i)
-// from its stuck connection in `slot` to wall particle k (sorted index; seed Eq. 10 with
-// the wall's predicted position x_k + dt v_k). A static or moving wall has infinite mass
-// and takes none of the correction C (factor 1, c_k = c_i). A floating body takes its
-// position-based share: the fluid particle's
+// The correction C of fluid particle i's stuck connection in `slot` to wall particle k
+// (sorted index): seed Eq. 10 between i's predicted position pred_i and the wall's
+// x_k + dt v_k (*pred_k), with i's coefficient c_i (c_k = c_i).
+VESPH_HD VESPH_INLINE Vec3 stuck_correction(const StepViews& s, size_t slot, uint32_t k,
+                                            const Vec3& pred_i, float c_i, float dt, Vec3* pred_k) {
+  *pred_k = xyz(s.pos[k]) + dt * xyz(s.vstar[k]);
+  return connection_correction(pred_i - *pred_k, s.bconn.rest[slot], c_i, 1.0f / dt);
+}
+
+// The share of a stuck connection's correction C that the fluid particle takes from
+// floating body m, position-based dynamics' split of a constraint between two masses:
 //   dv_i = C / (1 + m N w_k),  w_k = 1/M + (r x n) . I^-1 (r x n)
 // with m the fluid particle's mass, M and I^-1 the body's (world frame), r from its centre
-// to the wall particle, n the connection's direction and N the body's stuck connections
-// that pull this step (count_floating_pulls); the body takes the opposite momentum (stage
-// 3c). One connection alone closes C (both ends' velocities change by the pair's share);
-// the body's N connections, in one pass, close at most C together where they all pull one
-// way, and never overshoot.
-VESPH_HD VESPH_INLINE Vec3 stuck_pull(const SphParams& p, const StepViews& s, size_t slot,
-                                      uint32_t k, const Vec3& pred_i, float c_i, float dt,
-                                      Vec3* pred_k_out = nullptr) {
-  const Vec4 pos_k = s.pos[k];
-  const Vec3 pred_k = xyz(pos_k) + dt * xyz(s.vstar[k]);
-  if (pred_k_out) *pred_k_out = pred_k;
-  const Vec3 p_ik = pred_i - pred_k;
-  const Vec3 dv = connection_correction(p_ik, s.bconn.rest[slot], c_i, 1.0f / dt);
-  const int body = floating_body_of(pos_k, s);
-  if (body == 0) return dv;
-  const BodyMotion& m = s.bodies[body - 1];
+// to the wall particle (predicted: pred_k), n the connection's direction p_ik and N the
+// body's stuck connections that pull this step (count_floating_pulls); the body takes the
+// opposite momentum (stage 3c). One connection alone closes C (both ends' velocities
+// change by the pair's share); the body's N connections, in one pass, close at most C
+// together where they all pull one way, and never overshoot.
+VESPH_HD VESPH_INLINE float floating_share(const SphParams& p, const BodyMotion& m,
+                                           const Vec3& pred_k, const Vec3& p_ik) {
   const float d = norm(p_ik);
   float w = float(1.0 / m.mass);
   if (d > 0.0f) {
     const Vec3 u = cross(pred_k - m.pull_center, p_ik * (1.0f / d));
     w += dot(u, symmetric_times(m.inv_inertia, u));
   }
-  return dv * (1.0f / (1.0f + p.mass * m.stuck * w));
+  return 1.0f / (1.0f + p.mass * m.stuck * w);
+}
+
+// The velocity change of fluid particle i (predicted position pred_i, coefficient c_i)
+// from its stuck connection in `slot` to wall particle k: all of C from a static or moving
+// wall (infinite mass: factor 1), its floating_share of C from a floating body.
+VESPH_HD VESPH_INLINE Vec3 stuck_pull(const SphParams& p, const StepViews& s, size_t slot,
+                                      uint32_t k, const Vec3& pred_i, float c_i, float dt) {
+  Vec3 pred_k;
+  const Vec3 dv = stuck_correction(s, slot, k, pred_i, c_i, dt, &pred_k);
+  const int body = floating_body_of(s.pos[k], s);
+  return body == 0 ? dv : dv * floating_share(p, s.bodies[body - 1], pred_k, pred_i - pred_k);
 }
 
 // fn(body, slot, k) for each of fluid particle i's stuck connections to a floating body
@@ -494,36 +502,44 @@ VESPH_HD VESPH_INLINE void for_each_floating_stuck(uint32_t i, const StepViews& 
   }
 }
 
-// Stage 3c's count: fn(body) for each of fluid particle i's stuck connections to a floating
-// body that pulls this step (stretched between the predicted positions, as stuck_pull
-// tests it): a slack one's correction is 0, and it takes no share of the body.
+// fn(body, C, pred_k, p_ik) for each of fluid particle i's stuck connections to a floating
+// body that pulls this step (C != 0: a slack one's correction is 0, and it takes no share
+// of the body), with i's predicted position and coefficient as stage 4-5 computes them.
 template <class Fn>
-VESPH_HD VESPH_INLINE void count_floating_pulls(uint32_t i, const StepViews& s, float dt, Fn&& fn) {
-  if (i < s.n_boundary || i >= s.n_active || s.bconn.count[s.id[i]] == 0) return;
-  const Vec3 pred_i = xyz(s.pos[i]) + dt * xyz(s.vstar[i]);
-  for_each_floating_stuck(i, s, [&](int body, size_t slot, uint32_t k) {
-    const Vec3 pred_k = xyz(s.pos[k]) + dt * xyz(s.vstar[k]);
-    const float d = norm(pred_i - pred_k);
-    if (d - s.bconn.rest[slot] > 0.0f && d > 0.0f) fn(body);
-  });
-}
-
-// Stage 3c: fn(body, j, h) for each of fluid particle i's stuck connections to a floating
-// body: the momentum j = -m dv_i the body takes from it (stuck_pull, with i's predicted
-// position and coefficient as stage 4-5 computes them) and its moment h = (x_k - c) x j
-// about the body's centre, x_k the wall particle's predicted position.
-template <class Fn>
-VESPH_HD VESPH_INLINE void stuck_momenta(uint32_t i, const SphParams& p, const StepViews& s,
-                                         float dt, Fn&& fn) {
+VESPH_HD VESPH_INLINE void for_each_floating_pull(uint32_t i, const SphParams& p,
+                                                  const StepViews& s, float dt, Fn&& fn) {
   if (i < s.n_boundary || i >= s.n_active || s.bconn.count[s.id[i]] == 0) return;
   const Vec4 pos_i = s.pos[i];
   const Vec3 pred_i = xyz(pos_i) + dt * xyz(s.vstar[i]);
   const float c_i = effective_correction(p, p.materials[material_of(pos_i)].correction, dt);
   for_each_floating_stuck(i, s, [&](int body, size_t slot, uint32_t k) {
     Vec3 pred_k;
-    const Vec3 j = stuck_pull(p, s, slot, k, pred_i, c_i, dt, &pred_k) * (-p.mass);
-    fn(body, j, cross(pred_k - s.bodies[body - 1].pull_center, j));
+    const Vec3 C = stuck_correction(s, slot, k, pred_i, c_i, dt, &pred_k);
+    if (C.x != 0.0f || C.y != 0.0f || C.z != 0.0f) fn(body, C, pred_k, pred_i - pred_k);
   });
+}
+
+// Stage 3c's count: fn(body) for each of fluid particle i's stuck connections that pull a
+// floating body this step.
+template <class Fn>
+VESPH_HD VESPH_INLINE void count_floating_pulls(uint32_t i, const SphParams& p, const StepViews& s,
+                                                float dt, Fn&& fn) {
+  for_each_floating_pull(i, p, s, dt,
+                         [&](int body, const Vec3&, const Vec3&, const Vec3&) { fn(body); });
+}
+
+// Stage 3c's sums: fn(body, j, h) for each of them, the momentum j = -m dv_i the body takes
+// (dv_i: C times floating_share, as stuck_pull gives it to i) and its moment
+// h = (x_k - c) x j about the body's centre, x_k the wall particle's predicted position.
+template <class Fn>
+VESPH_HD VESPH_INLINE void stuck_momenta(uint32_t i, const SphParams& p, const StepViews& s,
+                                         float dt, Fn&& fn) {
+  for_each_floating_pull(i, p, s, dt,
+                         [&](int body, const Vec3& C, const Vec3& pred_k, const Vec3& p_ik) {
+                           const BodyMotion& m = s.bodies[body - 1];
+                           const Vec3 j = C * floating_share(p, m, pred_k, p_ik) * (-p.mass);
+                           fn(body, j, cross(pred_k - m.pull_center, j));
+                         });
 }
 
 // Stage 4's terms of fluid neighbour j for particle i: XSPH's share and, with
